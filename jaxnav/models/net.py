@@ -1,0 +1,173 @@
+"""DroneActionNet: per-frame CNN -> ConvLSTM over time -> pool + victim embedding -> action logits."""
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from jaxnav.models import backbones
+from jaxnav.models import convlstm
+
+# The victim vector (dx, dy, dz, distance) in metres, body frame, is divided by this
+# inside the model, so a victim 20 m away has unit distance.
+VICTIM_SCALE_M = 20.0
+
+DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
+FEATURE_STRIDES = (8, 16)
+
+
+def default_model_config() -> ml_collections.ConfigDict:
+  """The `model` config; `num_actions` is overwritten by the trainer from the action table."""
+  return ml_collections.ConfigDict(dict(
+      backbone='small_cnn',        # 'small_cnn' | 'mobilenet_v3_small'
+      width=1.0,                   # channel multiplier of the backbone
+      feature_stride=8,            # 8 | 16: backbone output stride (64x64 -> 8x8 or 4x4)
+      norm='group',                # 'group' | 'none' (no BatchNorm: train == eval == streaming)
+      convlstm_features=64,        # hidden/cell channels
+      convlstm_kernel=3,           # odd
+      peepholes=False,             # Shi et al. peepholes; tie params to the feature-map size
+      forget_bias=1.0,             # added to the forget-gate pre-activation
+      victim_embed_dim=32,
+      head_hidden=128,
+      dropout=0.1,                 # on the fused vector and the head's hidden layer, train only
+      dtype='float32',             # compute dtype: 'float32' | 'bfloat16'; params stay float32
+      num_actions=9,               # the paper's nine actions
+  ))
+
+
+def validate_model_config(cfg) -> None:
+  """Raises ValueError naming the first bad field of a `model` config (ConfigDict or dict)."""
+  cfg = dict(cfg)
+  known = set(default_model_config().keys())
+  extra = sorted(set(cfg) - known)
+  if extra:
+    raise ValueError(f'unknown model config field(s) {extra}; known: {sorted(known)}')
+  missing = sorted(known - set(cfg))
+  if missing:
+    raise ValueError(f'missing model config field(s) {missing}')
+  if cfg['backbone'] not in backbones.BACKBONES:
+    raise ValueError(f"model.backbone={cfg['backbone']!r}: expected one of {sorted(backbones.BACKBONES)}")
+  if cfg['feature_stride'] not in FEATURE_STRIDES:
+    raise ValueError(f"model.feature_stride={cfg['feature_stride']!r}: expected one of {FEATURE_STRIDES}")
+  if cfg['norm'] not in backbones.NORMS:
+    raise ValueError(f"model.norm={cfg['norm']!r}: expected one of {backbones.NORMS}")
+  if cfg['dtype'] not in DTYPES:
+    raise ValueError(f"model.dtype={cfg['dtype']!r}: expected one of {sorted(DTYPES)}")
+  if not cfg['width'] > 0:
+    raise ValueError(f"model.width={cfg['width']!r}: must be > 0")
+  for field in ('convlstm_features', 'convlstm_kernel', 'victim_embed_dim', 'head_hidden',
+                'num_actions'):
+    v = cfg[field]
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+      raise ValueError(f'model.{field}={v!r}: must be a positive int')
+  if cfg['convlstm_kernel'] % 2 == 0:
+    raise ValueError(f"model.convlstm_kernel={cfg['convlstm_kernel']!r}: must be odd ('SAME' padding)")
+  if not 0.0 <= cfg['dropout'] < 1.0:
+    raise ValueError(f"model.dropout={cfg['dropout']!r}: must be in [0, 1)")
+
+
+class DroneActionNet(nn.Module):
+  """CNN + ConvLSTM action classifier (seed paper, Sec. II.B). Fields mirror `default_model_config()`.
+
+  `__call__(depth, victim)` is exactly `classify(encode(frames), victim)`, so a streaming
+  engine can cache `encode` outputs per frame and call `classify` on the window.
+  """
+
+  backbone: str = 'small_cnn'
+  width: float = 1.0
+  feature_stride: int = 8
+  norm: str = 'group'
+  convlstm_features: int = 64
+  convlstm_kernel: int = 3
+  peepholes: bool = False
+  forget_bias: float = 1.0
+  victim_embed_dim: int = 32
+  head_hidden: int = 128
+  dropout: float = 0.1
+  dtype: str = 'float32'
+  num_actions: int = 9
+
+  def __post_init__(self):
+    validate_model_config({k: getattr(self, k) for k in default_model_config().keys()})
+    super().__post_init__()
+
+  def setup(self):
+    cdtype = DTYPES[self.dtype]
+    self.cnn = backbones.make_backbone(
+        self.backbone, width=self.width, feature_stride=self.feature_stride, norm=self.norm,
+        dtype=cdtype)
+    self.convlstm = convlstm.ConvLSTM(
+        features=self.convlstm_features, kernel_size=self.convlstm_kernel,
+        peepholes=self.peepholes, forget_bias=self.forget_bias, dtype=cdtype)
+    self.victim_embed = nn.Dense(self.victim_embed_dim, dtype=cdtype)
+    self.head_fc = nn.Dense(self.head_hidden, dtype=cdtype)
+    self.head_out = nn.Dense(self.num_actions, dtype=cdtype)
+    self.drop = nn.Dropout(self.dropout)
+
+  def encode(self, frames: jax.Array) -> jax.Array:
+    """Per-frame CNN: frames (N, H, W, 1) in [0, 1] -> features (N, H/s, W/s, C) float32."""
+    return self.cnn(frames).astype(jnp.float32)
+
+  def initial_carry(self, features_t: jax.Array) -> convlstm.Carry:
+    """Zero ConvLSTM state for one frame of features (B, h, w, C)."""
+    return self.convlstm.initial_carry(features_t)
+
+  def lstm_step(self, carry: convlstm.Carry, features_t: jax.Array):
+    """One ConvLSTM step on features (B, h, w, C) -> (carry', h' (B, h, w, F))."""
+    return self.convlstm.step(carry, features_t)
+
+  def readout(self, h_last: jax.Array, victim: jax.Array, train: bool = False) -> jax.Array:
+    """Last hidden state (B, h, w, F) + victim (B, 4) metres -> logits (B, num_actions) float32."""
+    pooled = jnp.mean(h_last, axis=(1, 2))
+    emb = self.victim_embed(victim.astype(jnp.float32) / VICTIM_SCALE_M)
+    x = jnp.concatenate([pooled.astype(emb.dtype), emb], axis=-1)
+    x = self.drop(x, deterministic=not train)
+    x = nn.relu(self.head_fc(x))
+    x = self.drop(x, deterministic=not train)
+    return self.head_out(x).astype(jnp.float32)
+
+  def classify(self, features: jax.Array, victim: jax.Array, train: bool = False) -> jax.Array:
+    """Cached features (B, T, h, w, C) + victim (B, 4) -> logits (B, num_actions) float32."""
+    _, hs = self.convlstm(features)
+    return self.readout(hs[:, -1], victim, train)
+
+  def __call__(self, depth: jax.Array, victim: jax.Array, train: bool = False) -> jax.Array:
+    """Depth (B, T, H, W, 1) in [0, 1] + victim (B, 4) -> logits (B, num_actions) float32.
+
+    Dropout (train=True, dropout > 0) needs `rngs={'dropout': key}`.
+    """
+    b, t = depth.shape[:2]
+    feats = self.encode(depth.reshape((b * t,) + depth.shape[2:]))
+    feats = feats.reshape((b, t) + feats.shape[1:])
+    return self.classify(feats, victim, train)
+
+
+def build_model(cfg) -> DroneActionNet:
+  """DroneActionNet from a `model` ConfigDict (or dict), validated."""
+  cfg = dict(cfg)
+  validate_model_config(cfg)
+  return DroneActionNet(**cfg)
+
+
+def normalize_depth(depth_mm, max_range_m: float):
+  """uint16 depth in millimetres -> float32 in [0, 1] (1 = max range); 0 (no return) -> 1.0.
+
+  NumPy in, NumPy out; JAX in, JAX out.
+  """
+  xp = np if isinstance(depth_mm, np.ndarray) else jnp
+  d = depth_mm.astype(xp.float32) / (1000.0 * max_range_m)
+  d = xp.where(depth_mm == 0, 1.0, d)
+  return xp.clip(d, 0.0, 1.0).astype(xp.float32)
+
+
+def normalize_victim(victim_m):
+  """The internal victim scaling, for inspection: (dx, dy, dz, dist) metres / VICTIM_SCALE_M."""
+  return victim_m / VICTIM_SCALE_M
+
+
+def count_params(params) -> int:
+  """Total number of scalars in a params pytree."""
+  return int(sum(np.prod(np.shape(x)) for x in jax.tree_util.tree_leaves(params)))

@@ -1,0 +1,230 @@
+"""Fast tests of jaxnav.models: shapes, encode/classify split, ConvLSTM vs NumPy, config, bf16, training."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from jaxnav import models
+
+
+def tiny_config(**overrides):
+  cfg = models.default_model_config()
+  cfg.width = 0.25
+  cfg.convlstm_features = 8
+  cfg.victim_embed_dim = 8
+  cfg.head_hidden = 16
+  cfg.num_actions = 5
+  cfg.update(overrides)
+  return cfg
+
+
+def key(seed):
+  # RBG keys: threefry init of a conv net takes ~8 s to compile on CPU, RBG ~1.5 s.
+  return jax.random.key(seed, impl='rbg')
+
+
+def random_inputs(seed, b, t, hw=64):
+  rng = np.random.default_rng(seed)
+  depth = rng.uniform(size=(b, t, hw, hw, 1)).astype(np.float32)
+  victim = (10.0 * rng.normal(size=(b, 4))).astype(np.float32)
+  return jnp.asarray(depth), jnp.asarray(victim)
+
+
+def randomize(params, seed, scale=0.3):
+  """Replaces every leaf with N(0, scale^2) so zero-initialised biases/peepholes matter."""
+  rng = np.random.default_rng(seed)
+  return jax.tree_util.tree_map(
+      lambda x: jnp.asarray(scale * rng.normal(size=x.shape), x.dtype), params)
+
+
+# ---------------------------------------------------------------- helpers
+
+def test_normalize_depth():
+  mm = np.array([[0, 500, 10_000, 65_535]], np.uint16)
+  out = models.normalize_depth(mm, max_range_m=10.0)
+  assert isinstance(out, np.ndarray) and out.dtype == np.float32
+  np.testing.assert_allclose(out, [[1.0, 0.05, 1.0, 1.0]], rtol=1e-6)
+  out_j = models.normalize_depth(jnp.asarray(mm), max_range_m=10.0)
+  np.testing.assert_allclose(np.asarray(out_j), out)
+
+
+def test_count_params():
+  assert models.count_params({'a': jnp.zeros((2, 3)), 'b': [jnp.zeros(4)]}) == 10
+
+
+@pytest.mark.parametrize('field,value', [
+    ('backbone', 'resnet50'),
+    ('feature_stride', 32),
+    ('norm', 'batch'),
+    ('dtype', 'float16'),
+    ('width', 0.0),
+    ('convlstm_features', 0),
+    ('convlstm_kernel', 4),
+    ('victim_embed_dim', -1),
+    ('head_hidden', 0),
+    ('num_actions', 0),
+    ('dropout', 1.0),
+])
+def test_config_validation(field, value):
+  cfg = models.default_model_config()
+  cfg[field] = value
+  with pytest.raises(ValueError, match=field):
+    models.build_model(cfg)
+  with pytest.raises(ValueError, match=field):
+    models.DroneActionNet(**cfg)
+
+
+def test_config_unknown_field():
+  cfg = dict(models.default_model_config())
+  cfg['convlstm_featurs'] = 8
+  with pytest.raises(ValueError, match='convlstm_featurs'):
+    models.build_model(cfg)
+
+
+# ---------------------------------------------------------------- ConvLSTM vs NumPy
+
+def np_conv_same(x, k):
+  """'SAME' cross-correlation, stride 1: x (B, H, W, Ci), k (kh, kw, Ci, Co) -> (B, H, W, Co)."""
+  kh, kw = k.shape[:2]
+  b, h, w, _ = x.shape
+  xp = np.pad(x, ((0, 0), (kh // 2, kh // 2), (kw // 2, kw // 2), (0, 0)))
+  out = np.zeros((b, h, w, k.shape[-1]))
+  for dy in range(kh):
+    for dx in range(kw):
+      out += np.einsum('bhwc,co->bhwo', xp[:, dy:dy + h, dx:dx + w], k[dy, dx])
+  return out
+
+
+def np_convlstm(xs, p, features, forget_bias, peepholes):
+  """Step-by-step NumPy ConvLSTM over xs (B, T, H, W, C); returns hs (B, T, H, W, F)."""
+  sig = lambda z: 1.0 / (1.0 + np.exp(-z))
+  b, t, h, w, _ = xs.shape
+  c = np.zeros((b, h, w, features))
+  hid = np.zeros((b, h, w, features))
+  kern = np.asarray(p['gates']['kernel'], np.float64)
+  bias = np.asarray(p['gates']['bias'], np.float64)
+  pw = {n: np.asarray(p[n], np.float64) if peepholes else 0.0 for n in ('w_ci', 'w_cf', 'w_co')}
+  hs = []
+  for step in range(t):
+    z = np_conv_same(np.concatenate([xs[:, step], hid], -1), kern) + bias
+    zi, zf, zg, zo = np.split(z, 4, axis=-1)
+    i = sig(zi + pw['w_ci'] * c)
+    f = sig(zf + forget_bias + pw['w_cf'] * c)
+    c = f * c + i * np.tanh(zg)
+    o = sig(zo + pw['w_co'] * c)
+    hid = o * np.tanh(c)
+    hs.append(hid)
+  return np.stack(hs, 1)
+
+
+@pytest.mark.parametrize('peepholes', [False, True])
+def test_convlstm_matches_numpy(peepholes):
+  feats, fb = 4, 1.0
+  layer = models.ConvLSTM(features=feats, kernel_size=3, peepholes=peepholes, forget_bias=fb)
+  xs = jnp.asarray(np.random.default_rng(0).normal(size=(2, 4, 6, 5, 3)), jnp.float32)
+  params = randomize(jax.jit(layer.init)(key(1), xs), 2)
+  cell_p = params['params']['cell']
+  assert ('w_ci' in cell_p) == peepholes
+  if peepholes:
+    assert cell_p['w_ci'].shape == (6, 5, feats)
+  ref = np_convlstm(np.asarray(xs, np.float64), cell_p, feats, fb, peepholes)
+
+  (c_last, h_last), hs = jax.jit(layer.apply)(params, xs)
+  np.testing.assert_allclose(np.asarray(hs), ref, atol=1e-5)
+  np.testing.assert_allclose(np.asarray(h_last), ref[:, -1], atol=1e-5)
+
+  # The streaming path: one `step` at a time from the zero carry gives the same sequence.
+  step = jax.jit(functools.partial(layer.apply, method=layer.step))
+  carry = models.zero_carry(2, 6, 5, feats)
+  for t in range(xs.shape[1]):
+    carry, h_t = step(params, carry, xs[:, t])
+    np.testing.assert_allclose(np.asarray(h_t), ref[:, t], atol=1e-5)
+  np.testing.assert_allclose(np.asarray(carry[0]), np.asarray(c_last), atol=1e-6)
+
+
+# ---------------------------------------------------------------- DroneActionNet
+
+@pytest.mark.parametrize('backbone', ['small_cnn', 'mobilenet_v3_small'])
+def test_net_shapes_and_encode_classify(backbone):
+  cfg = tiny_config(backbone=backbone)
+  model = models.build_model(cfg)
+  depth, victim = random_inputs(0, b=2, t=3)
+  params = jax.jit(model.init)(key(1), depth, victim)
+
+  fwd = jax.jit(model.apply)
+  encode = jax.jit(functools.partial(model.apply, method=model.encode))
+  classify = jax.jit(functools.partial(model.apply, method=model.classify))
+
+  logits = fwd(params, depth, victim)
+  assert logits.shape == (2, cfg.num_actions) and logits.dtype == jnp.float32
+  assert np.all(np.isfinite(np.asarray(logits)))
+
+  # T=1 (CNN-only ablation) with the same params.
+  logits1 = fwd(params, depth[:, :1], victim)
+  assert logits1.shape == (2, cfg.num_actions)
+
+  # Feature map is spatial at output stride 8.
+  feats = encode(params, depth.reshape((6, 64, 64, 1)))
+  assert feats.shape[:3] == (6, 8, 8) and feats.dtype == jnp.float32
+
+  # __call__ == classify(encode(frames)); per-frame encoding (ring buffer) agrees too.
+  split = classify(params, feats.reshape((2, 3) + feats.shape[1:]), victim)
+  np.testing.assert_array_equal(np.asarray(split), np.asarray(logits))
+  per_frame = jnp.stack([encode(params, depth[:, t]) for t in range(3)], axis=1)
+  np.testing.assert_allclose(
+      np.asarray(classify(params, per_frame, victim)), np.asarray(logits), rtol=1e-5, atol=1e-5)
+
+  # Other stride / input sizes: shapes only (no compile).
+  for stride, (hh, ww) in [(16, (64, 64)), (8, (96, 128))]:
+    m = models.build_model(tiny_config(backbone=backbone, feature_stride=stride))
+    d = jax.ShapeDtypeStruct((1, 2, hh, ww, 1), jnp.float32)
+    v = jax.ShapeDtypeStruct((1, 4), jnp.float32)
+    p = jax.eval_shape(m.init, key(0), d, v)
+    f = jax.eval_shape(functools.partial(m.apply, method=m.encode), p,
+                       jax.ShapeDtypeStruct((2, hh, ww, 1), jnp.float32))
+    assert f.shape[1:3] == (hh // stride, ww // stride)
+    assert jax.eval_shape(m.apply, p, d, v).shape == (1, cfg.num_actions)
+
+
+def test_bfloat16_close_to_float32():
+  depth, victim = random_inputs(0, b=2, t=2)
+  m32 = models.build_model(tiny_config(peepholes=True))
+  m16 = models.build_model(tiny_config(peepholes=True, dtype='bfloat16'))
+  params = jax.jit(m32.init)(key(1), depth, victim)
+  assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(params))
+  l32 = np.asarray(jax.jit(m32.apply)(params, depth, victim))
+  l16 = jax.jit(m16.apply)(params, depth, victim)
+  assert l16.dtype == jnp.float32
+  l16 = np.asarray(l16)
+  assert np.all(np.isfinite(l16))
+  np.testing.assert_allclose(l16, l32, atol=0.05 * np.abs(l32).max() + 1e-2)
+
+
+def test_adam_reduces_loss():
+  cfg = tiny_config(dropout=0.1)
+  model = models.build_model(cfg)
+  depth, victim = random_inputs(0, b=8, t=2, hw=32)
+  labels = jnp.arange(8) % cfg.num_actions
+  params = jax.jit(model.init)(key(1), depth, victim)
+  tx = optax.adam(3e-3)
+  opt_state = tx.init(params)
+
+  @jax.jit
+  def train_step(params, opt_state, rng):
+    def loss_fn(params):
+      logits = model.apply(params, depth, victim, train=True, rngs={'dropout': rng})
+      return optax.softmax_cross_entropy_with_integer_labels(logits, labels).mean()
+    loss, grads = jax.value_and_grad(loss_fn)(params)
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss
+
+  losses = []
+  for k in range(30):
+    params, opt_state, loss = train_step(params, opt_state, key(k))
+    losses.append(float(loss))
+  assert np.all(np.isfinite(losses))
+  assert np.mean(losses[-3:]) < 0.7 * losses[0], losses
