@@ -1,0 +1,293 @@
+"""The config schema of jaxnav: every field, its default and its unit, plus validation.
+
+`defaults()` is the single source of truth. Config files in `configs/` start from it
+and change a few fields; `validate()` rejects unknown fields and impossible values
+with a message naming the field, before any compute starts.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.util
+import json
+import math
+import pathlib
+from typing import Any
+
+import ml_collections
+
+ACTION_FIELDS = ("vx_mps", "vy_mps", "vz_mps", "yaw_rate_dps")
+
+
+class ConfigError(ValueError):
+  """A user-fixable problem with a config (unknown field, impossible value)."""
+
+
+def _action(vx=0.0, vy=0.0, vz=0.0, yaw=0.0) -> ml_collections.ConfigDict:
+  return ml_collections.ConfigDict(
+      dict(vx_mps=float(vx), vy_mps=float(vy), vz_mps=float(vz), yaw_rate_dps=float(yaw)))
+
+
+def default_actions(speed_mps: float = 2.5, climb_mps: float = 1.0,
+                    yaw_dps: float = 60.0) -> ml_collections.ConfigDict:
+  """The paper's 9 actions as body-frame velocity and yaw-rate commands (in order)."""
+  return ml_collections.ConfigDict(dict(
+      hover=_action(),
+      forward=_action(vx=speed_mps),
+      backward=_action(vx=-speed_mps),
+      left=_action(vy=speed_mps),
+      right=_action(vy=-speed_mps),
+      up=_action(vz=climb_mps),
+      down=_action(vz=-climb_mps),
+      yaw_left=_action(yaw=yaw_dps),
+      yaw_right=_action(yaw=-yaw_dps),
+  ))
+
+
+def defaults() -> ml_collections.ConfigDict:
+  """Every config field of jaxnav with its default value."""
+  c = ml_collections.ConfigDict()
+  c.seed = 0
+
+  # --- what the world is: 540 objects, birds included, as in the paper ---
+  c.scene = ml_collections.ConfigDict()
+  c.scene.area_m = 50.0                  # square side of the site, centred on the origin
+  c.scene.num_trees = 70                 # trunk capsule + canopy ellipsoid each
+  c.scene.num_fallen_trees = 20          # capsules lying on the ground
+  c.scene.num_rocks = 100                # half boxes, half ellipsoids
+  c.scene.num_rubble = 60                # boxes, random orientation
+  c.scene.num_bushes = 100               # spheres on the ground
+  c.scene.num_foliage = 100              # ellipsoids at trunk height (hanging branches)
+  c.scene.num_birds = 20                 # mocap spheres with random smooth paths
+  c.scene.tilted_tree_fraction = 0.25    # of standing trees, tilted 10-35 deg
+  c.scene.bird_speed_mps = (2.0, 6.0)    # U(min, max)
+  c.scene.bird_turn_rate_dps = 90.0      # std of the random-walk heading rate
+  c.scene.bird_height_m = (1.0, 6.0)
+  c.scene.bird_crossing_fraction = 0.4   # birds launched across the drone's path
+  c.scene.victim_distance_m = (18.0, 30.0)   # start-to-victim, beyond camera range
+  c.scene.victims_per_episode = 4        # a reached victim is replaced by the next
+  c.scene.keepout_m = 2.0                # free radius around the start and every victim
+
+  # --- how the drone moves: a ~1 kg quadrotor stepped with mjx.step ---
+  c.sim = ml_collections.ConfigDict()
+  c.sim.physics_dt_s = 0.01
+  c.sim.control_dt_s = 0.1               # one frame and one action per control step
+  c.sim.mass_kg = 1.0
+  c.sim.arm_length_m = 0.17
+  c.sim.max_rotor_thrust_n = 6.0         # thrust-to-weight ~2.4
+  c.sim.yaw_torque_per_thrust_m = 0.016  # rotor drag-torque coefficient
+  c.sim.collision_radius_m = 0.25        # sphere around the drone for clearance tests
+  c.sim.start_height_m = (1.8, 3.0)
+  c.sim.goal_height_m = 2.0              # the expert flies to this height above a victim
+  c.sim.goal_radius_m = 1.5              # reached when this close to that point
+  c.sim.max_tilt_deg = 30.0
+  c.sim.vel_gain = 4.0                   # 1/s, velocity loop
+  c.sim.att_freq_hz = 3.0                # attitude loop natural frequency (critically damped)
+  c.sim.actions = default_actions()      # name -> body-frame command; order = label ids
+
+  # --- what it sees ---
+  c.camera = ml_collections.ConfigDict()
+  c.camera.width = 64
+  c.camera.height = 64
+  c.camera.fovy_deg = 60.0
+  c.camera.max_range_m = 12.0            # no return beyond this (stored as 0 mm)
+  c.camera.candidates = (32, 64, 32, 64)  # culled geoms kept per frame: sphere, ellipsoid, capsule, box
+
+  # --- what it should do: privileged scripted expert ---
+  c.expert = ml_collections.ConfigDict()
+  c.expert.horizon_s = 1.5               # each scored action is held this long
+  c.expert.directions = 16               # headings fanned out to find the sub-goal
+  c.expert.lookahead_m = 8.0             # how far each heading is marched
+  c.expert.lookahead_samples = 10
+  c.expert.free_margin_m = 0.4           # a heading is blocked where clearance drops below this
+  c.expert.rollout_dt_s = 0.1
+  c.expert.response_time_s = 0.3         # first-order lag assumed for the velocity response
+  c.expert.safe_distance_m = 1.0         # clearance below this is penalised
+  c.expert.progress_weight = 1.0
+  c.expert.heading_weight = 3.0
+  c.expert.clearance_weight = 4.0
+  c.expert.collision_penalty = 50.0
+  c.expert.blind_motion_weight = 0.3     # cost of moving where the camera does not look
+  c.expert.nearest = (16, 24, 16, 16)    # obstacles considered per step: sphere, ellipsoid, capsule, box
+  c.expert.action_noise_prob = 0.1       # fly a random other action, label the expert's
+
+  # --- what is stored ---
+  c.data = ml_collections.ConfigDict()
+  c.data.num_episodes = 45               # 45 x 130 = 5,850 frames, the paper's dataset size
+  c.data.steps_per_episode = 130
+  c.data.worlds_per_batch = 45           # worlds stepped in parallel (one shard per batch)
+  c.data.split_fractions = (0.7, 0.2, 0.1)   # train / val / test, by episode
+  c.data.min_episode_frames = 10         # shorter episodes (early crash) are dropped
+
+  # --- what learns: DroneActionNet (fields documented in jaxnav/models/net.py) ---
+  from jaxnav.models import default_model_config  # pylint: disable=import-outside-toplevel
+  c.model = default_model_config()
+
+  # --- how it learns (owned by jaxnav/training; fields documented there) ---
+  c.train = ml_collections.ConfigDict()
+  c.train.seq_len = 10                   # T frames per sample (1 = CNN-only ablation)
+  c.train.batch_size = 32
+  c.train.learning_rate = 1e-3
+  c.train.epochs = 20
+  c.train.class_balance = "weights"      # "none" | "weights" (inverse-frequency CE) | "sampling"
+  c.train.label_noise = 0.0              # fraction of training labels corrupted
+  c.train.label_noise_mode = "random"    # "random" | "target_motion" (the paper's labelling)
+  c.train.seed = 0
+  return c
+
+
+# ------------------------------------------------------------------------ validation
+
+
+def _flat(cfg: Any, prefix: str = "") -> dict[str, Any]:
+  out = {}
+  for k, v in cfg.items():
+    name = f"{prefix}{k}"
+    if isinstance(v, ml_collections.ConfigDict):
+      out.update(_flat(v, name + "."))
+    else:
+      out[name] = v
+  return out
+
+
+def _unknown_fields(cfg: ml_collections.ConfigDict, ref: ml_collections.ConfigDict,
+                    prefix: str = "") -> list[str]:
+  errors = []
+  for k, v in cfg.items():
+    name = f"{prefix}{k}"
+    if name == "sim.actions":
+      continue  # free-form table, checked by _check_actions
+    if k not in ref:
+      near = difflib.get_close_matches(k, list(ref.keys()), n=1)
+      hint = f" (did you mean '{prefix}{near[0]}'?)" if near else ""
+      errors.append(f"unknown config field '{name}'{hint}")
+    elif isinstance(v, ml_collections.ConfigDict) and isinstance(ref[k], ml_collections.ConfigDict):
+      errors.extend(_unknown_fields(v, ref[k], name + "."))
+  return errors
+
+
+def _check_actions(actions: Any) -> list[str]:
+  if not isinstance(actions, ml_collections.ConfigDict) or len(actions) < 2:
+    return ["sim.actions must be a table of at least 2 actions: name -> "
+            f"{{{', '.join(ACTION_FIELDS)}}}"]
+  errors = []
+  for name, entry in actions.items():
+    fields = set(entry.keys()) if isinstance(entry, ml_collections.ConfigDict) else set()
+    missing = [f for f in ACTION_FIELDS if f not in fields]
+    extra = sorted(fields - set(ACTION_FIELDS))
+    if missing:
+      errors.append(f"sim.actions.{name} is missing field(s) {missing}; every action needs "
+                    f"{list(ACTION_FIELDS)}")
+    if extra:
+      errors.append(f"sim.actions.{name} has unknown field(s) {extra}")
+    for f in ACTION_FIELDS:
+      if f in fields and not isinstance(entry[f], (int, float)):
+        errors.append(f"sim.actions.{name}.{f} must be a number, got {entry[f]!r}")
+  return errors
+
+
+def _range_ok(v: Any) -> bool:
+  return (isinstance(v, (tuple, list)) and len(v) == 2
+          and all(isinstance(x, (int, float)) for x in v) and v[0] <= v[1])
+
+
+def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+  """Raises ConfigError listing every bad field; returns cfg unchanged if it is valid."""
+  ref = defaults()
+  errors = _unknown_fields(cfg, ref)
+  if errors:
+    raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+  flat = _flat(cfg)
+
+  def need(field: str, ok: bool, what: str):
+    if field in flat and not ok:
+      errors.append(f"{field} = {flat[field]!r}: {what}")
+
+  def num(field):
+    v = flat.get(field)
+    return v if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan")
+
+  for f in [k for k in flat if k.startswith("scene.num_")] + ["scene.victims_per_episode"]:
+    need(f, isinstance(flat[f], int) and flat[f] >= 0, "must be an integer >= 0")
+  need("scene.victims_per_episode", num("scene.victims_per_episode") >= 1, "must be >= 1")
+  for f in ("scene.area_m", "sim.physics_dt_s", "sim.control_dt_s", "sim.mass_kg",
+            "sim.arm_length_m", "sim.max_rotor_thrust_n", "sim.collision_radius_m",
+            "sim.goal_radius_m", "sim.vel_gain", "sim.att_freq_hz", "camera.max_range_m",
+            "expert.horizon_s", "expert.lookahead_m", "expert.free_margin_m", "expert.rollout_dt_s", "expert.response_time_s",
+            "expert.safe_distance_m"):
+    need(f, num(f) > 0 and math.isfinite(num(f)), "must be a positive number")
+  for f in ("scene.bird_speed_mps", "scene.bird_height_m", "scene.victim_distance_m",
+            "sim.start_height_m"):
+    need(f, _range_ok(flat[f]) and flat[f][0] >= 0, "must be a (min, max) pair with 0 <= min <= max")
+  for f in ("scene.tilted_tree_fraction", "scene.bird_crossing_fraction",
+            "expert.action_noise_prob"):
+    need(f, 0.0 <= num(f) <= 1.0, "must be a probability in [0, 1]")
+  need("camera.fovy_deg", 0.0 < num("camera.fovy_deg") < 180.0, "must be in (0, 180) degrees")
+  for f in ("camera.width", "camera.height", "data.num_episodes", "data.steps_per_episode",
+            "data.worlds_per_batch", "expert.directions", "expert.lookahead_samples"):
+    need(f, isinstance(flat[f], int) and flat[f] > 0, "must be an integer > 0")
+  for f in ("camera.candidates", "expert.nearest"):
+    need(f, isinstance(flat[f], (tuple, list)) and len(flat[f]) == 4
+         and all(isinstance(x, int) and x >= 0 for x in flat[f]),
+         "must be 4 integers >= 0 (sphere, ellipsoid, capsule, box)")
+  need("sim.max_tilt_deg", 0.0 < num("sim.max_tilt_deg") < 90.0, "must be in (0, 90) degrees")
+  if num("sim.control_dt_s") > 0 and num("sim.physics_dt_s") > 0:
+    ratio = flat["sim.control_dt_s"] / flat["sim.physics_dt_s"]
+    need("sim.control_dt_s", abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
+         "must be a whole multiple of sim.physics_dt_s")
+  fr = flat["data.split_fractions"]
+  need("data.split_fractions", isinstance(fr, (tuple, list)) and len(fr) == 3
+       and all(isinstance(x, (int, float)) and x >= 0 for x in fr) and abs(sum(fr) - 1) < 1e-6,
+       "must be 3 fractions (train, val, test) >= 0 that sum to 1")
+  need("data.min_episode_frames", isinstance(flat["data.min_episode_frames"], int)
+       and 1 <= flat["data.min_episode_frames"] <= num("data.steps_per_episode"),
+       "must be an integer in [1, data.steps_per_episode]")
+  hover_thrust = num("sim.mass_kg") * 9.81 / 4
+  need("sim.max_rotor_thrust_n", num("sim.max_rotor_thrust_n") > 1.2 * hover_thrust,
+       f"must exceed 1.2 x hover thrust per rotor ({1.2 * hover_thrust:.2f} N) to fly")
+  errors.extend(_check_actions(cfg.sim.actions))
+  if "model" in cfg:
+    from jaxnav.models import validate_model_config  # pylint: disable=import-outside-toplevel
+    try:
+      validate_model_config(cfg.model)
+    except ValueError as e:
+      errors.append(f"model: {e}")
+  if errors:
+    raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+  return cfg
+
+
+def action_names(cfg: ml_collections.ConfigDict) -> list[str]:
+  return list(cfg.sim.actions.keys())
+
+
+def action_table(cfg: ml_collections.ConfigDict):
+  """(num_actions, 4) float array: vx, vy, vz (m/s, heading frame), yaw rate (rad/s)."""
+  import numpy as np
+  rows = [[a.vx_mps, a.vy_mps, a.vz_mps, math.radians(a.yaw_rate_dps)]
+          for a in cfg.sim.actions.values()]
+  return np.asarray(rows, np.float32)
+
+
+def load_config_file(path: str | pathlib.Path) -> ml_collections.ConfigDict:
+  """Loads `get_config()` from a config file path (what --config=FILE does)."""
+  path = pathlib.Path(path)
+  if not path.is_file():
+    raise ConfigError(f"config file '{path}' does not exist")
+  spec = importlib.util.spec_from_file_location(f"_jaxnav_config_{path.stem}", path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  if not hasattr(module, "get_config"):
+    raise ConfigError(f"config file '{path}' has no get_config() function")
+  return module.get_config()
+
+
+def to_json(cfg: ml_collections.ConfigDict) -> str:
+  """Canonical JSON of a config (sorted keys), used to compare a workdir with a config."""
+  return json.dumps(cfg.to_dict(), sort_keys=True, indent=1, default=list)
+
+
+def section_json(cfg: ml_collections.ConfigDict, sections: tuple[str, ...]) -> str:
+  return json.dumps({s: cfg[s].to_dict() if isinstance(cfg[s], ml_collections.ConfigDict)
+                     else cfg[s] for s in sections if s in cfg},
+                    sort_keys=True, indent=1, default=list)

@@ -1,0 +1,44 @@
+"""Reading a generated dataset: manifest, verified shards, splits by episode, T-frame windows."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from jaxnav.data.shards import DataError, read_json, read_npz
+
+MANIFEST = "manifest.json"
+SPLITS = ("train", "val", "test")
+
+
+def manifest(dataset_dir: str | pathlib.Path) -> dict:
+  path = pathlib.Path(dataset_dir) / MANIFEST
+  if not path.is_file():
+    raise DataError(f"no dataset at '{dataset_dir}' ({MANIFEST} missing); create one with "
+                    f"`python -m jaxnav.generate --config=configs/default.py --workdir=DIR`")
+  return read_json(path)
+
+
+def load_split(dataset_dir: str | pathlib.Path, split: str) -> dict[str, np.ndarray]:
+  """All frames of a split, in (episode, step) order, each shard checked against its sha256."""
+  if split not in SPLITS:
+    raise ValueError(f"split must be one of {SPLITS}, got '{split}'")
+  man = manifest(dataset_dir)
+  parts = [read_npz(pathlib.Path(dataset_dir) / s["file"], s["sha256"])
+           for s in man["shards"] if s["split"] == split]
+  if not parts:
+    raise DataError(f"dataset '{dataset_dir}' has no '{split}' episodes "
+                    f"(data.split_fractions gives it none)")
+  return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def window_ends(episode: np.ndarray, step: np.ndarray, length: int) -> np.ndarray:
+  """Indices i such that frames i-length+1 .. i are consecutive steps of one episode."""
+  if length < 1:
+    raise ValueError(f"window length must be >= 1, got {length}")
+  n = episode.shape[0]
+  idx = np.arange(length - 1, n)
+  start = idx - (length - 1)
+  ok = (episode[start] == episode[idx]) & (step[idx] - step[start] == length - 1)
+  return idx[ok]

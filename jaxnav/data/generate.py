@@ -1,0 +1,219 @@
+"""Dataset regeneration: batches of worlds stepped in parallel, written as verified shards.
+
+Layout of DIR/dataset/:
+  config.json            the config that made it (a rerun with another config is refused)
+  batch-00000.json       per batch: its shard files and sha256 (written after the shards)
+  {split}-00000.npz      frames of one batch's episodes of one split
+  manifest.json          written last: config, seed, splits, counts per action, shards + sha256
+  overview.png           a top-down map of one scene with the expert's path, and its depth frames
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from jaxnav import config as jconfig
+from jaxnav.data import rollout
+from jaxnav.data.dataset import MANIFEST, SPLITS
+from jaxnav.data.shards import DataError, read_json, sha256, write_json, write_npz
+from jaxnav.render import raycast
+from jaxnav.sim.env import Env
+
+DATA_SECTIONS = ("seed", "scene", "sim", "camera", "expert", "data")
+
+
+def split_of_episodes(num_episodes: int, fractions) -> dict[str, range]:
+  """Contiguous episode-id ranges per split. Scenes are iid, so this is a random split by scene."""
+  n_train = int(round(fractions[0] * num_episodes))
+  n_val = int(round(fractions[1] * num_episodes))
+  n_val = min(n_val, num_episodes - n_train)
+  return {"train": range(0, n_train), "val": range(n_train, n_train + n_val),
+          "test": range(n_train + n_val, num_episodes)}
+
+
+def _chunk_length(steps: int, limit: int = 16) -> int:
+  """The largest divisor of steps up to limit: one compiled chunk, a progress update per chunk."""
+  return max(d for d in range(1, min(steps, limit) + 1) if steps % d == 0)
+
+
+def data_config_json(cfg) -> str:
+  return jconfig.section_json(cfg, DATA_SECTIONS)
+
+
+def prepare_dir(out: pathlib.Path, cfg) -> bool:
+  """Creates out or checks it holds the same config. Returns True when resuming."""
+  cfg_json = data_config_json(cfg)
+  if out.exists() and any(out.iterdir()):
+    cfg_file = out / "config.json"
+    if not cfg_file.is_file():
+      raise DataError(f"'{out}' is not empty and is not a jaxnav dataset; refusing to write into it. "
+                      "Pick an empty or new --workdir.")
+    if cfg_file.read_text() != cfg_json:
+      raise DataError(f"'{out}' holds a dataset made with a different config; refusing to overwrite it. "
+                      "Use a new --workdir, or delete that folder yourself.")
+    return True
+  out.mkdir(parents=True, exist_ok=True)
+  (out / "config.json").write_text(cfg_json)
+  return False
+
+
+def _batch_done(out: pathlib.Path, b: int):
+  side = out / f"batch-{b:05d}.json"
+  if not side.is_file():
+    return None
+  try:
+    info = read_json(side)
+  except DataError:
+    return None
+  ok = all((out / s["file"]).is_file() and sha256(out / s["file"]) == s["sha256"] for s in info)
+  return info if ok else None
+
+
+def _episode_frames(frames: dict, ids: np.ndarray, min_frames: int):
+  """Flattens (W, T, ...) frames to valid frames only; drops episodes shorter than min_frames."""
+  alive = frames["alive"]                              # (W, T)
+  keep_ep = alive.sum(1) >= min_frames
+  mask = alive & keep_ep[:, None]
+  out = {k: v[mask] for k, v in frames.items() if k != "alive"}
+  out["episode"] = np.broadcast_to(ids[:, None], alive.shape)[mask].astype(np.int32)
+  return out, keep_ep
+
+
+def _with_intrinsics(flat: dict, camera) -> dict:
+  flat["intrinsics"] = np.tile(np.asarray(raycast.intrinsics(camera), np.float32),
+                               (flat["label"].shape[0], 1))
+  return flat
+
+
+def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress: bool = True) -> dict:
+  """Generates (or resumes) the dataset of cfg in out_dir; returns the manifest."""
+  jconfig.validate(cfg)
+  out = pathlib.Path(out_dir)
+  if (out / MANIFEST).is_file() and prepare_dir(out, cfg):
+    man = read_json(out / MANIFEST)
+    if export_scenes:
+      export_scene_files(cfg, out, export_scenes)
+    return man
+  prepare_dir(out, cfg)
+  env = Env(cfg)
+  dcfg = cfg.data
+  splits = split_of_episodes(dcfg.num_episodes, dcfg.split_fractions)
+  split_names = np.empty(dcfg.num_episodes, dtype=object)
+  for name, r in splits.items():
+    split_names[list(r)] = name
+  width = min(dcfg.worlds_per_batch, dcfg.num_episodes)
+  num_batches = -(-dcfg.num_episodes // width)
+  chunk = _chunk_length(dcfg.steps_per_episode)
+  init = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))
+  run_chunk = rollout.make_chunk_fn(env, chunk)
+
+  shards, dropped = [], 0
+  total = dcfg.num_episodes * dcfg.steps_per_episode
+  bar = tqdm(total=total, unit="frame", disable=not progress, desc="generate", smoothing=0.1)
+  t0 = time.time()
+  for b in range(num_batches):
+    ids = np.arange(b * width, (b + 1) * width)
+    real = ids < dcfg.num_episodes
+    done = _batch_done(out, b)
+    if done is not None:
+      shards.extend(done)
+      bar.update(int(real.sum()) * dcfg.steps_per_episode)
+      continue
+    models, states, keys = init(jnp.asarray(np.minimum(ids, dcfg.num_episodes - 1), jnp.int32))
+    parts = []
+    for _ in range(dcfg.steps_per_episode // chunk):
+      states, keys, frames = run_chunk(models, states, keys)
+      parts.append(jax.device_get(frames))
+      bar.update(int(real.sum()) * chunk)
+      bar.set_postfix(worlds=width, fps=f"{bar.n / max(time.time() - t0, 1e-9):.0f}")
+    frames = {k: np.concatenate([p[k] for p in parts], axis=1)[real] for k in parts[0]}
+    flat, keep = _episode_frames(frames, ids[real], dcfg.min_episode_frames)
+    flat = _with_intrinsics(flat, env.camera)
+    dropped += int((~keep).sum())
+    info = []
+    for split in SPLITS:
+      sel = split_names[flat["episode"]] == split
+      if not sel.any():
+        continue
+      name = f"{split}-{b:05d}.npz"
+      digest = write_npz(out / name, {k: v[sel] for k, v in flat.items()})
+      info.append(dict(file=name, split=split, sha256=digest, frames=int(sel.sum()),
+                       episodes=sorted(int(e) for e in np.unique(flat["episode"][sel]))))
+    write_json(out / f"batch-{b:05d}.json", info)
+    shards.extend(info)
+  bar.close()
+  seconds = time.time() - t0
+
+  man = _manifest(cfg, env, out, shards, splits, dropped)
+  write_json(out / MANIFEST, man)
+  try:
+    from jaxnav.data import overview
+    overview.plot_overview(cfg, out, out / "overview.png")
+  except DataError:
+    pass
+  if export_scenes:
+    export_scene_files(cfg, out, export_scenes)
+  if progress:
+    print(f"wrote {man['num_frames']} frames of {man['num_episodes']} episodes to {out} "
+          f"in {seconds:.1f} s; expert reached a victim without collision in "
+          f"{100 * man['expert']['success_rate']:.1f}% of episodes")
+  return man
+
+
+def _manifest(cfg, env: Env, out: pathlib.Path, shards, splits, dropped) -> dict:
+  names = env.action_names
+  counts = np.zeros(len(names), np.int64)
+  executed = np.zeros(len(names), np.int64)
+  episodes = {}
+  for s in shards:
+    arr = np.load(out / s["file"], allow_pickle=False)
+    counts += np.bincount(arr["label"], minlength=len(names))
+    executed += np.bincount(arr["executed"], minlength=len(names))
+    for e in np.unique(arr["episode"]):
+      sel = arr["episode"] == e
+      episodes[int(e)] = dict(collided=bool(arr["collision"][sel].any()),
+                              reached=int(arr["reached"][sel].sum()), frames=int(sel.sum()))
+  success = [v["reached"] > 0 and not v["collided"] for v in episodes.values()]
+  fx, fy, cx, cy = raycast.intrinsics(env.camera)
+  return dict(
+      format="jaxnav-dataset-1", config=json.loads(data_config_json(cfg)), seed=int(cfg.seed),
+      action_names=names, num_frames=int(counts.sum()), num_episodes=len(episodes),
+      dropped_short_episodes=dropped,
+      splits={k: [e for e in r if e in episodes] for k, r in splits.items()},
+      frames_per_split={k: int(sum(s["frames"] for s in shards if s["split"] == k)) for k in SPLITS},
+      label_counts=dict(zip(names, counts.tolist())),
+      executed_counts=dict(zip(names, executed.tolist())),
+      camera=dict(width=env.camera.width, height=env.camera.height, fovy_deg=env.camera.fovy_deg,
+                  max_range_m=env.camera.max_range_m, fx=fx, fy=fy, cx=cx, cy=cy,
+                  depth_units="uint16 millimetres, 0 = no return"),
+      num_objects=env.layout.num_objects,
+      expert=dict(success_rate=float(np.mean(success)) if success else 0.0,
+                  collision_rate=float(np.mean([v["collided"] for v in episodes.values()]))
+                  if episodes else 0.0,
+                  victims_reached=int(sum(v["reached"] for v in episodes.values()))),
+      shards=sorted(shards, key=lambda s: s["file"]))
+
+
+def export_scene_files(cfg, out: pathlib.Path, count: int) -> list[pathlib.Path]:
+  """Standalone MJCF files of the first `count` episodes' scenes (open them in MuJoCo's viewer)."""
+  from jaxnav.scene import mjcf
+  env = Env(cfg)
+  folder = out / "scenes"
+  folder.mkdir(exist_ok=True)
+  sample = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))
+  paths = []
+  for e in range(min(count, cfg.data.num_episodes)):
+    scene = jax.tree.map(np.asarray, sample(jnp.int32(e)))
+    half = scene.start_yaw / 2
+    quat = np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
+    path = folder / f"episode_{e:05d}.xml"
+    path.write_text(mjcf.build_mjcf(env.layout, cfg, scene, (scene.start_pos, quat)))
+    paths.append(path)
+  return paths

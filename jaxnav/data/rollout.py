@@ -1,0 +1,94 @@
+"""Labelled rollouts: many worlds stepped in parallel, the expert labelling every frame.
+
+Every episode is a pure function of (config, seed, episode id): its scene, its birds'
+noise and its action noise come from `episode_keys(seed, id)`. `replay` feeds stored
+executed actions back through the same simulator.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav.expert import planner
+from jaxnav.render import raycast
+from jaxnav.sim.env import Env, EnvState
+
+# Per-frame fields of the dataset (see README "Dataset format").
+FRAME_FIELDS = ("depth_mm", "victim", "pos", "quat", "vel", "ang_vel", "cam_pos", "cam_mat",
+                "birds", "label", "executed", "collision", "reached", "victim_index", "alive",
+                "step")
+
+
+def episode_keys(seed: int, episode: jnp.ndarray):
+  """(scene, bird noise, action noise) keys of one episode."""
+  key = jax.random.fold_in(jax.random.PRNGKey(seed), episode)
+  return jax.random.split(key, 3)
+
+
+def init_world(env: Env, seed: int, episode: jnp.ndarray):
+  """Scene, MJX model and initial state of one episode."""
+  k_scene, k_birds, k_noise = episode_keys(seed, episode)
+  scene = env.sample_scene(k_scene)
+  model = env.world_model(scene)
+  return scene, model, env.reset(model, scene, k_birds), k_noise
+
+
+def init_batch(env: Env, seed: int, episodes: jnp.ndarray):
+  """Batched (models, states, noise keys) for episode ids (W,)."""
+  keys = jax.vmap(lambda e: episode_keys(seed, e))(episodes)            # (W, 3, key)
+  scenes = jax.vmap(env.sample_scene)(keys[:, 0])
+  models, in_axes = env.batched_model(scenes)
+  states = jax.vmap(env.reset, in_axes=(in_axes, 0, 0))(models, scenes, keys[:, 1])
+  return models, states, keys[:, 2]
+
+
+def record(env: Env, model, state: EnvState) -> tuple[dict, jnp.ndarray]:
+  """The stored fields of the current frame (before the action), and the expert's label."""
+  obs = env.observe(model, state)
+  data = state.data
+  frame = dict(
+      depth_mm=raycast.depth_to_mm(obs.depth_m), victim=obs.victim,
+      pos=data.qpos[:3], quat=data.qpos[3:7], vel=data.qvel[:3], ang_vel=data.qvel[3:6],
+      cam_pos=obs.cam_pos, cam_mat=obs.cam_mat.reshape(9), birds=state.birds.pos,
+      victim_index=state.victim_index, alive=state.alive, step=state.step)
+  return frame, planner.act(env, state)
+
+
+def _control_step(env: Env, model, carry, _):
+  state, key = carry
+  frame, label = record(env, model, state)
+  key, sub = jax.random.split(key)
+  executed = planner.perturb(sub, label, env.actions.shape[0], env.cfg.expert.action_noise_prob)
+  nxt = env.step(model, state, executed)
+  frame.update(label=label, executed=executed, collision=nxt.collided, reached=nxt.reached)
+  return (nxt, key), frame
+
+
+def make_chunk_fn(env: Env, num_steps: int):
+  """jit(models, states, keys) -> (states, keys, frames with leading (W, num_steps))."""
+
+  def one_world(model, state, key):
+    (state, key), frames = jax.lax.scan(functools.partial(_control_step, env, model),
+                                        (state, key), None, length=num_steps)
+    return state, key, frames
+
+  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0)))
+
+
+def replay(env: Env, seed: int, episode: int, executed: jnp.ndarray):
+  """Re-flies an episode from its seed with the stored executed actions.
+
+  Returns the frames (without labels) that the simulator produces; they must equal
+  the stored ones.
+  """
+  _, model, state, _ = init_world(env, seed, jnp.int32(episode))
+
+  def body(state, action):
+    frame, _ = record(env, model, state)
+    return env.step(model, state, action), frame
+
+  _, frames = jax.lax.scan(body, state, executed)
+  return frames

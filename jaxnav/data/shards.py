@@ -1,0 +1,90 @@
+"""Shard files: plain `.npz` archives written deterministically and atomically.
+
+`np.savez` stamps every member with the current time, so two identical runs differ
+byte for byte; here members get a fixed timestamp and a fixed order. A shard is
+written to `NAME.tmp` and renamed into place only when complete, and the manifest
+records its sha256, so a killed run never leaves a file a loader would accept.
+No pickle anywhere: `np.load(..., allow_pickle=False)` reads every shard.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import pathlib
+import zipfile
+
+import numpy as np
+
+_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+class DataError(RuntimeError):
+  """A dataset on disk is missing, damaged or does not match what was asked for."""
+
+
+def sha256(path: str | os.PathLike) -> str:
+  h = hashlib.sha256()
+  with open(path, "rb") as f:
+    for block in iter(lambda: f.read(1 << 20), b""):
+      h.update(block)
+  return h.hexdigest()
+
+
+def _atomic_write(path: pathlib.Path, payload: bytes) -> None:
+  tmp = path.with_name(path.name + ".tmp")
+  with open(tmp, "wb") as f:
+    f.write(payload)
+    f.flush()
+    os.fsync(f.fileno())
+  os.replace(tmp, path)
+
+
+def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:
+  """Writes arrays (sorted by name) to path atomically; returns the file's sha256."""
+  path = pathlib.Path(path)
+  buf = io.BytesIO()
+  with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+    for name in sorted(arrays):
+      arr = np.ascontiguousarray(arrays[name])
+      if arr.dtype == object:
+        raise TypeError(f"array '{name}' has dtype object; shards never hold pickled data")
+      member = io.BytesIO()
+      np.lib.format.write_array(member, arr, allow_pickle=False)
+      info = zipfile.ZipInfo(f"{name}.npy", date_time=_EPOCH)
+      info.external_attr = 0o644 << 16
+      zf.writestr(info, member.getvalue())
+  payload = buf.getvalue()
+  _atomic_write(path, payload)
+  return hashlib.sha256(payload).hexdigest()
+
+
+def read_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict[str, np.ndarray]:
+  """Reads a shard, checking its sha256 first when one is given."""
+  path = pathlib.Path(path)
+  if not path.is_file():
+    raise DataError(f"shard '{path}' is missing; regenerate the dataset (python -m jaxnav.generate)")
+  if expected_sha256 is not None and sha256(path) != expected_sha256:
+    raise DataError(f"shard '{path}' is damaged (sha256 differs from the manifest); "
+                    "delete it and rerun `python -m jaxnav.generate` on the same workdir to rebuild it")
+  try:
+    with np.load(path, allow_pickle=False) as z:
+      return {k: z[k] for k in z.files}
+  except (zipfile.BadZipFile, ValueError, OSError) as e:
+    raise DataError(f"shard '{path}' cannot be read ({e}); delete it and regenerate") from e
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+  _atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+
+
+def read_json(path: str | os.PathLike):
+  path = pathlib.Path(path)
+  try:
+    return json.loads(path.read_text())
+  except FileNotFoundError:
+    raise DataError(f"'{path}' is missing") from None
+  except json.JSONDecodeError as e:
+    raise DataError(f"'{path}' is damaged ({e}); delete it and regenerate") from e

@@ -1,0 +1,134 @@
+"""Privileged scripted expert: scores every action by rolling it forward against the predicted scene.
+
+Two stages, both privileged (all obstacles, birds with their velocities, the victim):
+
+1. Sub-goal. Fan out `directions` horizontal headings from the drone, march each
+   until the clearance drops below `safe_distance_m`, and pick the heading that
+   makes the most progress toward the goal (ties lean toward the current heading).
+   If the goal itself lies within the free run the sub-goal is the goal.
+2. Action. Roll out every action held for `horizon_s` (first-order velocity
+   response, birds extrapolated at their current velocity) and score
+
+     progress_weight * (distance to the sub-goal removed) / (max_speed * horizon)
+   + heading_weight * max_t cos(bearing of the sub-goal)
+   - clearance_weight * mean((1 - clearance / safe_distance)_+^2)
+   - collision_penalty * [any clearance < 0]
+   - blind_motion_weight * (|vy| + max(-vx, 0)) / max_speed
+
+The label of a frame is the argmax (first index on ties) from that exact state, so
+labels are a deterministic function of the drone's own state and scene.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.sim import collision
+from jaxnav.sim import transforms as tf
+from jaxnav.sim.env import Env, EnvState
+
+
+def rollouts(env: Env, state: EnvState) -> tuple[jnp.ndarray, jnp.ndarray]:
+  """Positions (A, K, 3) and headings (A, K) of every action held at times dt..horizon."""
+  ecfg = env.cfg.expert
+  k = int(round(ecfg.horizon_s / ecfg.rollout_dt_s))
+  dt = ecfg.rollout_dt_s
+  table = env.actions                                               # (A, 4)
+  pos0 = state.data.qpos[:3]
+  vel0 = state.data.qvel[:3]
+  yaw0 = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
+  yaw = yaw0 + table[:, 3:4] * dt * jnp.arange(1, k + 1)            # (A, K)
+  c, s = jnp.cos(yaw), jnp.sin(yaw)
+  vx, vy = table[:, 0:1], table[:, 1:2]
+  v_cmd = jnp.stack([c * vx - s * vy, s * vx + c * vy,
+                     jnp.broadcast_to(table[:, 2:3], yaw.shape)], -1)  # (A, K, 3) world frame
+  decay = jnp.exp(-dt * jnp.arange(1, k + 1) / ecfg.response_time_s)[None, :, None]
+  v = v_cmd + (vel0[None, None] - v_cmd[:, :1]) * decay
+  return pos0 + jnp.cumsum(v * dt, axis=1), yaw
+
+
+def _clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
+  """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the scene."""
+  flat = points.reshape(-1, 3)
+  static = collision.obstacle_clearance(prims, flat)
+  if birds.pos.shape[0]:
+    future = birds.pos[None] + times.reshape(-1, 1, 1) * birds.velocity[None]   # (N, B, 3)
+    gap = jnp.min(jnp.linalg.norm(flat[:, None] - future, axis=-1) - birds.radius, axis=-1)
+    static = jnp.minimum(static, gap)
+  return (static - env.cfg.sim.collision_radius_m).reshape(points.shape[:-1])
+
+
+def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
+  """The privileged sub-goal (3,): the goal, or the end of the best free run toward it."""
+  ecfg = env.cfg.expert
+  prims = prims if prims is not None else _near(env, state)
+  pos0 = state.data.qpos[:3]
+  goal = env.goal(state)
+  yaw0 = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
+  theta = yaw0 + jnp.linspace(-jnp.pi, jnp.pi, ecfg.directions, endpoint=False)   # (D,)
+  step = ecfg.lookahead_m / ecfg.lookahead_samples
+  dist = step * jnp.arange(1, ecfg.lookahead_samples + 1)                           # (S,)
+  z = jnp.full_like(dist, pos0[2])
+  u = jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)                              # (D, 2)
+  pts = jnp.concatenate([pos0[None, None, :2] + dist[None, :, None] * u[:, None],
+                         jnp.broadcast_to(z, (ecfg.directions, dist.shape[0]))[..., None]], -1)
+  speed = float(np.max(np.linalg.norm(np.asarray(env.actions)[:, :3], axis=-1)))
+  clear = _clearance(env, prims, state.birds, pts,
+                     jnp.broadcast_to(dist / speed, pts.shape[:-1]))               # (D, S)
+  blocked = clear < ecfg.free_margin_m
+  free = jnp.where(jnp.any(blocked, axis=1), dist[jnp.argmax(blocked, axis=1)] - step,
+                   ecfg.lookahead_m)                                                 # (D,)
+  to_goal = goal[:2] - pos0[:2]
+  d_goal = jnp.linalg.norm(to_goal)
+  goal_dir = jnp.arctan2(to_goal[1], to_goal[0])
+  value = jnp.minimum(free, d_goal) * jnp.cos(theta - goal_dir) + 0.5 * jnp.cos(theta - yaw0)
+  best = jnp.argmax(value)
+  ahead = pos0[:2] + free[best] * u[best]
+  clear_path = free[best] >= d_goal * jnp.cos(theta[best] - goal_dir) - 1e-3
+  direct = jnp.abs(tf.wrap_angle(theta[best] - goal_dir)) < jnp.pi / ecfg.directions + 1e-6
+  xy = jnp.where(clear_path & direct, goal[:2], ahead)
+  return jnp.concatenate([xy, goal[2:]])
+
+
+def _near(env: Env, state: EnvState):
+  return collision.nearest(state.obstacles, state.data.qpos[:3], tuple(env.cfg.expert.nearest))
+
+
+def scores(env: Env, state: EnvState) -> jnp.ndarray:
+  """(A,) score of every action from this state (higher is better)."""
+  ecfg = env.cfg.expert
+  prims = _near(env, state)
+  target = subgoal(env, state, prims)
+  pos, yaw = rollouts(env, state)
+  num_a, k, _ = pos.shape
+  t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
+  clear = _clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+
+  pos0 = state.data.qpos[:3]
+  table = np.asarray(env.actions)
+  max_speed = float(np.max(np.linalg.norm(table[:, :3], axis=-1)))
+  progress = jnp.linalg.norm(pos0 - target) - jnp.linalg.norm(pos[:, -1] - target, axis=-1)
+  progress = progress / (max_speed * ecfg.horizon_s)
+  to_target = target[None, None, :2] - pos[..., :2]
+  bearing = jnp.arctan2(to_target[..., 1], to_target[..., 0]) - yaw
+  heading = jnp.max(jnp.cos(bearing), axis=1)
+  safety = jnp.mean(jnp.square(jnp.maximum(1.0 - clear / ecfg.safe_distance_m, 0.0)), axis=1)
+  crash = jnp.any(clear < 0.0, axis=1)
+  blind = jnp.asarray((np.abs(table[:, 1]) + np.maximum(-table[:, 0], 0.0)) / max_speed)
+  return (ecfg.progress_weight * progress + ecfg.heading_weight * heading
+          - ecfg.clearance_weight * safety - ecfg.collision_penalty * crash
+          - ecfg.blind_motion_weight * blind)
+
+
+def act(env: Env, state: EnvState) -> jnp.ndarray:
+  """The expert's action (int32) from this state."""
+  return jnp.argmax(scores(env, state)).astype(jnp.int32)
+
+
+def perturb(key: jax.Array, label: jnp.ndarray, num_actions: int, prob: float) -> jnp.ndarray:
+  """With probability `prob` a uniformly random *other* action, else the label."""
+  k1, k2 = jax.random.split(key)
+  other = (label + jax.random.randint(k2, (), 1, num_actions)) % num_actions
+  return jnp.where(jax.random.uniform(k1) < prob, other, label).astype(jnp.int32)

@@ -1,0 +1,91 @@
+"""Analytic clearance from points to the scene's primitives (the sim's collision test).
+
+MJX lacks several primitive pairs (ellipsoid-box, ...), so the drone never enters
+MJX's collision pipeline: it is a sphere of `collision_radius_m`, and every physics
+step checks its centre's signed distance to every obstacle, bird and the ground.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav.render.primitives import Primitives
+
+BIG = 1e6
+
+
+def _min_or_big(d):
+  return jnp.min(d, axis=-1) if d.shape[-1] else jnp.full(d.shape[:-1], BIG)
+
+
+def sphere_distance(points, pos, radius):
+  """(N,) points x (M,) spheres -> (N,) smallest signed distance."""
+  d = jnp.linalg.norm(points[:, None, :] - pos[None], axis=-1) - radius[None]
+  return _min_or_big(d)
+
+
+def capsule_distance(points, pos, mat, radius, half_length):
+  axis = mat[:, :, 2]                                      # (M, 3)
+  w = points[:, None, :] - pos[None]                       # (N, M, 3)
+  s = jnp.clip(jnp.sum(w * axis[None], -1), -half_length[None], half_length[None])
+  d = jnp.linalg.norm(w - s[..., None] * axis[None], axis=-1) - radius[None]
+  return _min_or_big(d)
+
+
+def box_distance(points, pos, mat, half):
+  local = jnp.einsum("nmk,mkj->nmj", points[:, None, :] - pos[None], mat)  # world -> local
+  q = jnp.abs(local) - half[None]
+  outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
+  inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
+  return _min_or_big(outside + inside)
+
+
+def ellipsoid_distance(points, pos, mat, radii):
+  """Signed distance, first-order accurate near the surface (exact for spheres)."""
+  local = jnp.einsum("nmk,mkj->nmj", points[:, None, :] - pos[None], mat)
+  k0 = jnp.linalg.norm(local / radii[None], axis=-1)
+  k1 = jnp.linalg.norm(local / (radii[None] ** 2), axis=-1)
+  d = k0 * (k0 - 1.0) / jnp.maximum(k1, 1e-9)
+  return _min_or_big(d)
+
+
+def obstacle_clearance(prims: Primitives, points: jnp.ndarray) -> jnp.ndarray:
+  """(N, 3) points -> (N,) signed distance to the nearest obstacle, ground included."""
+  d = jnp.minimum(sphere_distance(points, prims.sphere_pos, prims.sphere_radius),
+                  capsule_distance(points, prims.capsule_pos, prims.capsule_mat,
+                                   prims.capsule_radius, prims.capsule_half_length))
+  d = jnp.minimum(d, box_distance(points, prims.box_pos, prims.box_mat, prims.box_half))
+  d = jnp.minimum(d, ellipsoid_distance(points, prims.ellipsoid_pos, prims.ellipsoid_mat,
+                                        prims.ellipsoid_radii))
+  return jnp.minimum(d, points[:, 2] - prims.ground_z)
+
+
+def bounding_radius(prims: Primitives) -> dict[str, jnp.ndarray]:
+  return dict(sphere=prims.sphere_radius,
+              capsule=prims.capsule_radius + prims.capsule_half_length,
+              box=jnp.linalg.norm(prims.box_half, axis=-1),
+              ellipsoid=jnp.max(prims.ellipsoid_radii, axis=-1))
+
+
+def nearest(prims: Primitives, point: jnp.ndarray, k: tuple[int, int, int, int]) -> Primitives:
+  """The k nearest primitives of each type (sphere, ellipsoid, capsule, box) to a point.
+
+  "Nearest" by bounding-sphere surface distance, so no primitive closer than the
+  k-th one is dropped. Static shapes: k is clipped to each group's size.
+  """
+  rb = bounding_radius(prims)
+
+  def pick(pos, radius, kk, *fields):
+    kk = min(kk, pos.shape[0])
+    gap = jnp.linalg.norm(pos - point, axis=-1) - radius
+    _, idx = jax.lax.top_k(-gap, kk)
+    return tuple(f[idx] for f in (pos,) + fields)
+
+  sp, sr = pick(prims.sphere_pos, rb["sphere"], k[0], prims.sphere_radius)
+  ep, em, er = pick(prims.ellipsoid_pos, rb["ellipsoid"], k[1], prims.ellipsoid_mat,
+                    prims.ellipsoid_radii)
+  cp, cm, cr, ch = pick(prims.capsule_pos, rb["capsule"], k[2], prims.capsule_mat,
+                        prims.capsule_radius, prims.capsule_half_length)
+  bp, bm, bh = pick(prims.box_pos, rb["box"], k[3], prims.box_mat, prims.box_half)
+  return Primitives(sp, sr, ep, em, er, cp, cm, cr, ch, bp, bm, bh, prims.ground_z)

@@ -1,0 +1,55 @@
+"""Shared fixtures: a tiny config and one tiny generated dataset for the whole session."""
+
+import pathlib
+
+import pytest
+
+from jaxnav import config as jconfig
+
+
+def tiny_config():
+  """A scene of 27 objects, 32x32 depth, 6 episodes of 24 steps: compiles fast on 2 cores."""
+  c = jconfig.defaults()
+  c.scene.area_m = 24.0
+  c.scene.num_trees = 4
+  c.scene.num_fallen_trees = 2
+  c.scene.num_rocks = 4
+  c.scene.num_rubble = 3
+  c.scene.num_bushes = 4
+  c.scene.num_foliage = 4
+  c.scene.num_birds = 2
+  c.scene.victim_distance_m = (6.0, 9.0)
+  c.scene.victims_per_episode = 2
+  c.camera.width = 32
+  c.camera.height = 32
+  c.camera.max_range_m = 8.0
+  c.camera.candidates = (4, 8, 8, 8)
+  c.expert.nearest = (4, 6, 6, 6)
+  c.expert.directions = 8
+  c.data.num_episodes = 6
+  c.data.steps_per_episode = 24
+  c.data.worlds_per_batch = 3
+  c.data.split_fractions = (0.5, 0.34, 0.16)
+  c.data.min_episode_frames = 4
+  c.model.convlstm_features = 8
+  c.model.head_hidden = 16
+  c.model.victim_embed_dim = 8
+  c.model.width = 0.5
+  c.train.seq_len = 4
+  c.train.batch_size = 8
+  c.train.epochs = 2
+  return c
+
+
+@pytest.fixture(scope="session")
+def tiny_cfg():
+  return tiny_config()
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> pathlib.Path:
+  """A generated tiny dataset directory (generated once per test session)."""
+  from jaxnav.data.generate import generate
+  out = tmp_path_factory.mktemp("tiny") / "dataset"
+  generate(tiny_config(), out, export_scenes=1, progress=False)
+  return out
