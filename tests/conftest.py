@@ -1,10 +1,19 @@
 """Shared fixtures: a tiny config and one tiny generated dataset for the whole session."""
 
+import os
 import pathlib
+import tempfile
 
+import jax
 import pytest
 
 from jaxnav import config as jconfig
+
+
+# Identical programs compiled by several tests (and CI reruns) come from this cache.
+jax.config.update("jax_compilation_cache_dir",
+                  os.environ.get("JAXNAV_TEST_CACHE", os.path.join(tempfile.gettempdir(), "jaxnav-jit-cache")))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def tiny_config():

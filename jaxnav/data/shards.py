@@ -72,7 +72,7 @@ def read_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dic
   try:
     with np.load(path, allow_pickle=False) as z:
       return {k: z[k] for k in z.files}
-  except (zipfile.BadZipFile, ValueError, OSError) as e:
+  except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
     raise DataError(f"shard '{path}' cannot be read ({e}); delete it and regenerate") from e
 
 

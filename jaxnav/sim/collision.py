@@ -46,8 +46,9 @@ def ellipsoid_distance(points, pos, mat, radii):
   local = jnp.einsum("nmk,mkj->nmj", points[:, None, :] - pos[None], mat)
   k0 = jnp.linalg.norm(local / radii[None], axis=-1)
   k1 = jnp.linalg.norm(local / (radii[None] ** 2), axis=-1)
-  d = k0 * (k0 - 1.0) / jnp.maximum(k1, 1e-9)
-  return _min_or_big(d)
+  outside = k0 * (k0 - 1.0) / jnp.maximum(k1, 1e-9)
+  inside = (k0 - 1.0) * jnp.min(radii, axis=-1)[None]   # the formula degenerates at the centre
+  return _min_or_big(jnp.where(k0 < 1.0, inside, outside))
 
 
 def obstacle_clearance(prims: Primitives, points: jnp.ndarray) -> jnp.ndarray:

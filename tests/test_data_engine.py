@@ -1,0 +1,213 @@
+"""Data engine: config errors, scene structure, determinism, splits, replay, resume, damaged files."""
+
+import json
+import pathlib
+import shutil
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import tiny_config
+from jaxnav import config as jconfig
+from jaxnav.data import dataset, rollout
+from jaxnav.data.generate import generate, split_of_episodes
+from jaxnav.data.shards import DataError, read_npz, sha256, write_npz
+from jaxnav.scene import layout as L
+from jaxnav.scene import mjcf
+
+
+# ----------------------------------------------------------------- config errors
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("scene.num_trees", -3, "scene.num_trees"),
+    ("camera.fovy_deg", 180.0, "camera.fovy_deg"),
+    ("camera.fovy_deg", 0.0, "camera.fovy_deg"),
+    ("camera.width", 0, "camera.width"),
+    ("sim.control_dt_s", 0.015, "whole multiple"),
+    ("data.split_fractions", (0.5, 0.5, 0.5), "data.split_fractions"),
+    ("scene.bird_speed_mps", (5.0, 1.0), "scene.bird_speed_mps"),
+])
+def test_impossible_values_name_the_field(field, value, needle):
+  cfg = jconfig.defaults()
+  section, key = field.split(".")
+  cfg[section][key] = value
+  with pytest.raises(jconfig.ConfigError, match=needle.replace(".", r"\.")):
+    jconfig.validate(cfg)
+
+
+def test_unknown_field_suggests_the_right_one():
+  cfg = jconfig.defaults()
+  cfg.scene.num_tress = 5
+  with pytest.raises(jconfig.ConfigError, match=r"scene\.num_tress.*scene\.num_trees"):
+    jconfig.validate(cfg)
+
+
+def test_action_table_missing_field_and_extension():
+  cfg = jconfig.defaults()
+  del cfg.sim.actions.left["vy_mps"]
+  with pytest.raises(jconfig.ConfigError, match=r"sim\.actions\.left.*vy_mps"):
+    jconfig.validate(cfg)
+  cfg = jconfig.defaults()
+  cfg.sim.actions.forward_left = jconfig.default_actions().forward
+  cfg.sim.actions.forward_left.vy_mps = 1.5
+  jconfig.validate(cfg)
+  assert "forward_left" in jconfig.action_names(cfg)
+  assert jconfig.action_table(cfg).shape == (10, 4)
+
+
+# ----------------------------------------------------------------- scene
+
+def test_default_scene_has_540_objects_and_compiles():
+  cfg = jconfig.defaults()
+  layout = L.SceneLayout.from_config(cfg.scene)
+  assert layout.num_objects == 540
+  m = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(layout, cfg))
+  assert m.nmocap == cfg.scene.num_birds + 1 and m.nu == 4
+  assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)
+
+
+def test_exported_scene_opens_in_mujoco_and_matches(tiny_dataset):
+  cfg = tiny_config()
+  path = tiny_dataset / "scenes" / "episode_00000.xml"
+  m = mujoco.MjModel.from_xml_path(str(path))
+  from jaxnav.sim.env import Env
+  env = Env(cfg)
+  scene = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))(jnp.int32(0))
+  np.testing.assert_allclose(m.geom_pos[env.obstacle_geoms], np.asarray(scene.geom_pos), atol=1e-6)
+  np.testing.assert_allclose(m.geom_size[env.obstacle_geoms], np.asarray(scene.geom_size), atol=1e-6)
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)
+  np.testing.assert_allclose(d.qpos[:3], np.asarray(scene.start_pos), atol=1e-6)
+
+
+def test_victims_start_out_of_camera_range():
+  cfg = jconfig.defaults()
+  from jaxnav.scene.randomize import sample_scene
+  layout = L.SceneLayout.from_config(cfg.scene)
+  scenes = jax.jit(jax.vmap(lambda k: sample_scene(k, layout, cfg.scene, cfg.sim)))(
+      jax.random.split(jax.random.PRNGKey(1), 16))
+  dist = np.linalg.norm(np.asarray(scenes.victims[:, 0, :2] - scenes.start_pos[:, :2]), axis=-1)
+  assert np.all(dist > cfg.camera.max_range_m)
+  assert np.all(np.abs(np.asarray(scenes.geom_pos[..., :2])) <= cfg.scene.area_m / 2 + 1e-3 + 6.0)
+
+
+# ----------------------------------------------------------------- dataset
+
+def test_dataset_fields_and_ranges(tiny_dataset):
+  cfg = tiny_config()
+  man = dataset.manifest(tiny_dataset)
+  train = dataset.load_split(tiny_dataset, "train")
+  n = train["label"].shape[0]
+  assert train["depth_mm"].dtype == np.uint16 and train["depth_mm"].shape == (n, 32, 32)
+  assert train["depth_mm"].max() <= cfg.camera.max_range_m * 1000
+  assert (train["depth_mm"] == 0).any() and (train["depth_mm"] > 0).any()
+  for k in ("victim", "pos", "quat", "vel", "cam_pos", "cam_mat", "birds", "intrinsics"):
+    assert np.all(np.isfinite(train[k])), k
+  # victim vector = body-frame drone->victim, last entry its length (eq. 1)
+  np.testing.assert_allclose(np.linalg.norm(train["victim"][:, :3], axis=-1), train["victim"][:, 3],
+                             rtol=1e-5)
+  assert sum(man["label_counts"].values()) == man["num_frames"]
+  assert man["num_objects"] == 27
+  assert (tiny_dataset / "overview.png").stat().st_size > 10_000
+
+
+def test_splits_are_disjoint_by_episode(tiny_dataset):
+  man = dataset.manifest(tiny_dataset)
+  seen = {}
+  for split in dataset.SPLITS:
+    frames = dataset.load_split(tiny_dataset, split)
+    eps = set(np.unique(frames["episode"]).tolist())
+    assert eps == set(man["splits"][split])
+    for other, other_eps in seen.items():
+      assert not eps & other_eps, (split, other)
+    seen[split] = eps
+  r = split_of_episodes(45, (0.7, 0.2, 0.1))
+  assert [len(v) for v in r.values()] == [31, 9, 5]
+
+
+def test_windows_never_cross_episodes():
+  episode = np.array([0, 0, 0, 1, 1, 1, 1, 2])
+  step = np.array([0, 1, 2, 0, 1, 2, 3, 0])
+  assert dataset.window_ends(episode, step, 3).tolist() == [2, 5, 6]
+  assert dataset.window_ends(episode, step, 1).tolist() == list(range(8))
+
+
+def test_replay_reproduces_trajectory_and_frames(tiny_dataset):
+  cfg = tiny_config()
+  from jaxnav.sim.env import Env
+  env = Env(cfg)
+  frames = dataset.load_split(tiny_dataset, "val")
+  ep = int(frames["episode"][0])
+  sel = frames["episode"] == ep
+  replayed = jax.jit(lambda a: rollout.replay(env, cfg.seed, ep, a))(jnp.asarray(frames["executed"][sel]))
+  np.testing.assert_allclose(np.asarray(replayed["pos"]), frames["pos"][sel], atol=1e-5)
+  # The single-world replay program fuses differently from the batched generator, so a
+  # pixel may round to the neighbouring millimetre; nothing more.
+  diff = np.abs(np.asarray(replayed["depth_mm"]).astype(int) - frames["depth_mm"][sel])
+  assert diff.max() <= 1 and np.mean(diff > 0) < 1e-3
+  np.testing.assert_allclose(np.asarray(replayed["birds"]), frames["birds"][sel], atol=1e-5)
+
+
+def test_expert_labels_are_its_own_actions(tiny_dataset):
+  frames = dataset.load_split(tiny_dataset, "train")
+  noise = np.mean(frames["label"] != frames["executed"])
+  assert 0.0 < noise < 0.3  # executed-action noise 0.1: perturbed but labelled with the expert's choice
+  # the expert makes progress toward its victims
+  d0 = frames["victim"][frames["step"] == 0, 3].mean()
+  later = frames["step"] == frames["step"].max()
+  assert frames["victim"][later, 3].mean() < d0
+
+
+def test_same_config_gives_identical_bytes_and_resumes(tiny_dataset, tmp_path):
+  out = tmp_path / "again"
+  # A run killed after its first batch: batch 0 complete, batch 1 left a partial shard behind.
+  out.mkdir()
+  for f in ["config.json", "batch-00000.json"] + [s["file"] for s in dataset.manifest(tiny_dataset)["shards"]
+                                                  if s["file"].endswith("00000.npz")]:
+    shutil.copy(tiny_dataset / f, out / f)
+  (out / "val-00001.npz.tmp").write_bytes(b"partial")
+  man = generate(tiny_config(), out, progress=False)
+  ref = dataset.manifest(tiny_dataset)
+  assert [s["sha256"] for s in man["shards"]] == [s["sha256"] for s in ref["shards"]]
+  for s in ref["shards"]:
+    assert sha256(out / s["file"]) == s["sha256"]
+
+
+def test_refuses_foreign_or_mismatched_workdir(tiny_dataset, tmp_path):
+  foreign = tmp_path / "mine"
+  foreign.mkdir()
+  (foreign / "notes.txt").write_text("my thesis")
+  with pytest.raises(DataError, match="not a jaxnav dataset"):
+    generate(tiny_config(), foreign, progress=False)
+  assert (foreign / "notes.txt").read_text() == "my thesis"
+  other = tiny_config()
+  other.seed = 123
+  with pytest.raises(DataError, match="different config"):
+    generate(other, tiny_dataset, progress=False)
+
+
+def test_damaged_and_partial_shards_are_rejected(tiny_dataset, tmp_path):
+  copy = tmp_path / "copy"
+  shutil.copytree(tiny_dataset, copy)
+  shard = dataset.manifest(copy)["shards"][0]["file"]
+  data = bytearray((copy / shard).read_bytes())
+  data[len(data) // 2] ^= 0xFF
+  (copy / shard).write_bytes(bytes(data))
+  with pytest.raises(DataError, match=shard):
+    dataset.load_split(copy, dataset.manifest(copy)["shards"][0]["split"])
+  (copy / shard).write_bytes(b"")
+  with pytest.raises(DataError, match="cannot be read"):
+    read_npz(copy / shard)
+
+
+def test_shards_are_byte_deterministic_and_pickle_free(tmp_path):
+  arrays = {"b": np.arange(5, dtype=np.int32), "a": np.ones((2, 3), np.uint16)}
+  h1 = write_npz(tmp_path / "x.npz", arrays)
+  h2 = write_npz(tmp_path / "y.npz", dict(reversed(list(arrays.items()))))
+  assert h1 == h2 == sha256(tmp_path / "x.npz")
+  with pytest.raises(TypeError, match="pickled"):
+    write_npz(tmp_path / "z.npz", {"o": np.array([{}], dtype=object)})
+  assert not (tmp_path / "z.npz").exists()

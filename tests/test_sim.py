@@ -1,0 +1,91 @@
+"""Quadrotor and collision: controller tracks commands, clearance matches closed forms."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from conftest import tiny_config
+from jaxnav import config as jconfig
+from jaxnav.render.primitives import Primitives
+from jaxnav.scene import layout as L
+from jaxnav.scene import mjcf
+from jaxnav.sim import collision, control
+from jaxnav.sim import transforms as tf
+
+
+def _fly(cfg, command, seconds=2.5, yaw0=0.4):
+  layout = L.SceneLayout.from_config(cfg.scene)
+  model = mjx.put_model(mujoco.MjModel.from_xml_string(mjcf.build_mjcf(layout, cfg)))
+  params = control.ControlParams.from_config(cfg.sim)
+  data = mjx.make_data(model)
+  q = tf.quat_from_axis_angle(jnp.array([0.0, 0.0, 1.0]), yaw0)
+  data = data.replace(qpos=data.qpos.at[:3].set(jnp.array([0.0, 0.0, 2.0])).at[3:7].set(q))
+  dt = cfg.sim.physics_dt_s
+
+  def body(carry, _):
+    d, yaw_ref = carry
+    rotors = control.rotor_thrusts(params, d.qpos[3:7], d.qvel[:3], d.qvel[3:6], yaw_ref, command)
+    d = mjx.step(model, d.replace(ctrl=rotors))
+    return (d, yaw_ref + command[3] * dt), None
+
+  (data, _), _ = jax.lax.scan(body, (data, jnp.float32(yaw0)), None, length=int(seconds / dt))
+  return data
+
+
+def test_controller_tracks_velocity_and_yaw_commands():
+  cfg = tiny_config()
+  table = jnp.asarray(jconfig.action_table(cfg))
+  names = jconfig.action_names(cfg)
+  fly = jax.jit(lambda c: _fly(cfg, c))
+  for name in ("forward", "left", "up", "yaw_left", "hover"):
+    cmd = table[names.index(name)]
+    d = fly(cmd)
+    yaw = float(tf.yaw_of(tf.quat_to_mat(d.qpos[3:7])))
+    want_yaw = 0.4 + float(cmd[3]) * 2.5
+    want_v = np.asarray(tf.rot_z(jnp.float32(want_yaw)) @ cmd[:3])
+    np.testing.assert_allclose(np.asarray(d.qvel[:3]), want_v, atol=0.05, err_msg=name)
+    assert abs(float(tf.wrap_angle(yaw - want_yaw))) < 0.05, name
+    if name in ("forward", "left", "yaw_left", "hover"):
+      assert abs(float(d.qpos[2]) - 2.0) < 0.15, name  # holds altitude
+
+
+def _prims(**kw):
+  e3 = jnp.zeros((0, 3))
+  base = dict(sphere_pos=e3, sphere_radius=jnp.zeros(0), ellipsoid_pos=e3,
+              ellipsoid_mat=jnp.zeros((0, 3, 3)), ellipsoid_radii=e3, capsule_pos=e3,
+              capsule_mat=jnp.zeros((0, 3, 3)), capsule_radius=jnp.zeros(0),
+              capsule_half_length=jnp.zeros(0), box_pos=e3, box_mat=jnp.zeros((0, 3, 3)),
+              box_half=e3, ground_z=jnp.float32(-100.0))
+  base.update(kw)
+  return Primitives(**base)
+
+
+def test_clearance_closed_forms():
+  eye = jnp.eye(3)[None]
+  p = _prims(sphere_pos=jnp.array([[0.0, 0, 0]]), sphere_radius=jnp.array([1.0]))
+  pts = jnp.array([[3.0, 0, 0], [0.5, 0, 0]])
+  np.testing.assert_allclose(collision.obstacle_clearance(p, pts), [2.0, -0.5], atol=1e-6)
+  p = _prims(box_pos=jnp.array([[0.0, 0, 0]]), box_mat=eye, box_half=jnp.array([[1.0, 2, 3]]))
+  np.testing.assert_allclose(collision.obstacle_clearance(p, jnp.array([[2.0, 3, 0], [0, 0, 0]])),
+                             [np.sqrt(2.0), -1.0], atol=1e-6)
+  p = _prims(capsule_pos=jnp.array([[0.0, 0, 0]]), capsule_mat=eye, capsule_radius=jnp.array([0.5]),
+             capsule_half_length=jnp.array([2.0]))
+  np.testing.assert_allclose(collision.obstacle_clearance(p, jnp.array([[1.5, 0, 1], [0, 0, 4]])),
+                             [1.0, 1.5], atol=1e-6)
+  p = _prims(ellipsoid_pos=jnp.array([[0.0, 0, 0]]), ellipsoid_mat=eye,
+             ellipsoid_radii=jnp.array([[1.0, 2, 3]]))
+  d = collision.obstacle_clearance(p, jnp.array([[2.0, 0, 0], [0, 0, 3.5], [0, 0, 0]]))
+  np.testing.assert_allclose(d[:2], [1.0, 0.5], atol=1e-5)
+  assert d[2] < 0
+  p = _prims(ground_z=jnp.float32(0.0))
+  np.testing.assert_allclose(collision.obstacle_clearance(p, jnp.array([[5.0, 5, 1.25]])), [1.25])
+
+
+def test_nearest_keeps_the_closest():
+  pos = jnp.array([[10.0, 0, 0], [1.0, 0, 0], [5.0, 0, 0], [2.0, 0, 0]])
+  p = _prims(sphere_pos=pos, sphere_radius=jnp.array([0.1, 0.1, 4.5, 0.1]))
+  near = collision.nearest(p, jnp.zeros(3), (2, 0, 0, 0))
+  got = sorted(np.asarray(near.sphere_pos[:, 0]).tolist())
+  assert got == [1.0, 5.0]  # the big sphere at 5 m reaches to 0.5 m
