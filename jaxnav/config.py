@@ -127,12 +127,15 @@ def defaults() -> ml_collections.ConfigDict:
   c.train = ml_collections.ConfigDict()
   c.train.seq_len = 10                   # T frames per sample (1 = CNN-only ablation)
   c.train.batch_size = 32
-  c.train.learning_rate = 1e-3
+  c.train.eval_batch_size = 256          # windows per validation/evaluation forward pass
+  c.train.learning_rate = 1e-3           # Adam, constant
   c.train.epochs = 20
   c.train.class_balance = "weights"      # "none" | "weights" (inverse-frequency CE) | "sampling"
   c.train.label_noise = 0.0              # fraction of training labels corrupted
   c.train.label_noise_mode = "random"    # "random" | "target_motion" (the paper's labelling)
-  c.train.seed = 0
+  c.train.seed = 0                       # model init, dropout, data order, label noise
+  c.train.device_data_max_mb = 4096      # a split larger than this is gathered on the host
+  c.train.checkpoint_every_epochs = 1    # latest checkpoint cadence (best is kept on every gain)
   return c
 
 

@@ -1,0 +1,46 @@
+"""Training of DroneActionNet: windows on device, a jitted Adam step, metrics, Orbax checkpoints."""
+
+from __future__ import annotations
+
+import math
+
+from jaxnav import config as jconfig
+
+CLASS_BALANCE = ("none", "weights", "sampling")
+LABEL_NOISE_MODES = ("random", "target_motion")
+
+
+def validate_train_config(cfg) -> None:
+  """Raises ConfigError listing every bad `train` field (the rest is `jaxnav.config.validate`)."""
+  t = cfg.train
+  errors = []
+
+  def need(field, ok, what):
+    if not ok:
+      errors.append(f"train.{field} = {t[field]!r}: {what}")
+
+  def is_int(v):
+    return isinstance(v, int) and not isinstance(v, bool)
+
+  def is_num(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+  for f in ("seq_len", "batch_size", "eval_batch_size", "epochs", "checkpoint_every_epochs"):
+    need(f, is_int(t[f]) and t[f] >= 1, "must be an integer >= 1")
+  need("seed", is_int(t.seed) and t.seed >= 0, "must be an integer >= 0")
+  need("learning_rate", is_num(t.learning_rate) and t.learning_rate > 0, "must be a positive number")
+  need("device_data_max_mb", is_num(t.device_data_max_mb) and t.device_data_max_mb >= 0,
+       "must be a number of MiB >= 0 (0 = always gather on the host)")
+  need("class_balance", t.class_balance in CLASS_BALANCE, f"must be one of {CLASS_BALANCE}")
+  need("label_noise", is_num(t.label_noise) and 0.0 <= t.label_noise <= 1.0,
+       "must be a fraction in [0, 1]")
+  need("label_noise_mode", t.label_noise_mode in LABEL_NOISE_MODES,
+       f"must be one of {LABEL_NOISE_MODES}")
+  if errors:
+    raise jconfig.ConfigError("invalid config:\n  " + "\n  ".join(errors))
+
+
+def validate_all(cfg) -> None:
+  """The whole config: schema, data and model fields (jaxnav.config), then the train fields."""
+  jconfig.validate(cfg)
+  validate_train_config(cfg)

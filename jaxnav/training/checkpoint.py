@@ -1,0 +1,184 @@
+"""Orbax checkpoints of a workdir, and `load_model` to rebuild the network from the workdir alone.
+
+Layout of DIR/checkpoints/:
+  config.json          the full config of the run (model.num_actions set from the dataset)
+  action_names.json    label id -> action name, in order
+  latest/<step>/       params + optimizer state, step, rng + meta (epoch, best so far): resume
+  best/<step>/         params + meta of the epoch with the highest val/macro_f1
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import jax
+import ml_collections
+import orbax.checkpoint as ocp
+
+from jaxnav import config as jconfig
+from jaxnav import models
+from jaxnav.training import state as tstate
+
+WHICH = ("latest", "best")
+CONFIG_FILE = "config.json"
+ACTIONS_FILE = "action_names.json"
+# Fields that may change when a run is resumed: they do not change what is computed.
+RESUMABLE_FIELDS = ("train.epochs", "train.eval_batch_size", "train.device_data_max_mb",
+                    "train.checkpoint_every_epochs")
+
+
+class CheckpointError(RuntimeError):
+  """A workdir has no usable checkpoint, or one made with an incompatible config."""
+
+
+def ckpt_dir(workdir) -> pathlib.Path:
+  return pathlib.Path(workdir).absolute() / "checkpoints"
+
+
+def _manager(path: pathlib.Path) -> ocp.CheckpointManager:
+  return ocp.CheckpointManager(path, options=ocp.CheckpointManagerOptions(
+      max_to_keep=1, create=True, enable_async_checkpointing=False))
+
+
+def _tuples(x):
+  if isinstance(x, dict):
+    return {k: _tuples(v) for k, v in x.items()}
+  if isinstance(x, list):
+    return tuple(_tuples(v) for v in x)
+  return x
+
+
+def config_from_json(text: str) -> ml_collections.ConfigDict:
+  """A config written with `jaxnav.config.to_json` back as a ConfigDict (lists as tuples)."""
+  return ml_collections.ConfigDict(_tuples(json.loads(text)))
+
+
+def _flat(d, prefix=""):
+  out = {}
+  for k, v in d.items():
+    if isinstance(v, dict):
+      out.update(_flat(v, f"{prefix}{k}."))
+    else:
+      out[f"{prefix}{k}"] = v
+  return out
+
+
+def config_differences(a: ml_collections.ConfigDict, b: ml_collections.ConfigDict) -> list[str]:
+  """Dotted fields whose values differ between two configs (missing on one side included)."""
+  fa = _flat(json.loads(jconfig.to_json(a)))
+  fb = _flat(json.loads(jconfig.to_json(b)))
+  return sorted(k for k in set(fa) | set(fb) if fa.get(k, "<missing>") != fb.get(k, "<missing>"))
+
+
+def write_run_files(workdir, cfg, action_names: list[str]) -> None:
+  """The config and action names beside the checkpoints; refuses a workdir of another run."""
+  d = ckpt_dir(workdir)
+  d.mkdir(parents=True, exist_ok=True)
+  path = d / CONFIG_FILE
+  if path.is_file():
+    old = config_from_json(path.read_text())
+    diff = [f for f in config_differences(old, cfg) if f not in RESUMABLE_FIELDS]
+    if diff:
+      raise CheckpointError(
+          f"'{workdir}' holds a training run with a different config ({', '.join(diff[:8])}"
+          f"{' ...' if len(diff) > 8 else ''} differ); refusing to mix them. Use a new --workdir, "
+          "or pass the same overrides as that run.")
+  path.write_text(jconfig.to_json(cfg))
+  (d / ACTIONS_FILE).write_text(json.dumps(list(action_names)))
+
+
+def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
+  d = ckpt_dir(workdir)
+  if not (d / CONFIG_FILE).is_file():
+    raise CheckpointError(f"'{workdir}' has no trained model ({d / CONFIG_FILE} missing); train "
+                          f"one with `python -m jaxnav.train --config=configs/default.py "
+                          f"--workdir={workdir}`")
+  cfg = config_from_json((d / CONFIG_FILE).read_text())
+  return cfg, json.loads((d / ACTIONS_FILE).read_text())
+
+
+class Checkpointer:
+  """The latest (full state, for resuming) and best-by-val-F1 (params) checkpoints of a run."""
+
+  def __init__(self, workdir):
+    d = ckpt_dir(workdir)
+    self.latest = _manager(d / "latest")
+    self.best = _manager(d / "best")
+
+  def save_latest(self, state: tstate.TrainState, meta: dict) -> None:
+    step = int(meta["step"])
+    train = dict(opt_state=state.opt_state, step=state.step, rng=state.rng)
+    self.latest.save(step, args=ocp.args.Composite(
+        params=ocp.args.StandardSave(state.params), train=ocp.args.StandardSave(train),
+        meta=ocp.args.JsonSave(meta)))
+    self.latest.wait_until_finished()
+
+  def save_best(self, params, meta: dict) -> None:
+    step = int(meta["step"])
+    if step in self.best.all_steps():   # the same epoch redone after a resume
+      self.best.delete(step)
+    self.best.save(step, args=ocp.args.Composite(
+        params=ocp.args.StandardSave(params), meta=ocp.args.JsonSave(meta)))
+    self.best.wait_until_finished()
+
+  def restore_latest(self, fresh: tstate.TrainState):
+    """(state, meta) of the latest checkpoint shaped like `fresh`, or None when there is none."""
+    step = self.latest.latest_step()
+    if step is None:
+      return None
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, fresh)
+    train = dict(opt_state=abstract.opt_state, step=abstract.step, rng=abstract.rng)
+    out = self.latest.restore(step, args=ocp.args.Composite(
+        params=ocp.args.StandardRestore(abstract.params), train=ocp.args.StandardRestore(train),
+        meta=ocp.args.JsonRestore()))
+    t = out["train"]
+    return (tstate.TrainState(params=out["params"], opt_state=t["opt_state"], step=t["step"],
+                              rng=t["rng"]), out["meta"])
+
+  def close(self) -> None:
+    self.latest.close()
+    self.best.close()
+
+
+def load_model(workdir, which: str = "best"):
+  """Rebuilds the trained network of a workdir.
+
+  Args:
+    workdir: a directory written by `python -m jaxnav.train`.
+    which: 'best' (highest val/macro_f1) or 'latest'.
+
+  Returns:
+    (model, params, cfg, action_names): a `DroneActionNet`, its float32 params pytree (call
+    `model.apply({'params': params}, depth (B,T,H,W,1) in [0,1], victim (B,4) m)`), the
+    run's full ConfigDict (cfg.train.seq_len = T, cfg.camera.max_range_m for
+    `normalize_depth`) and the action names indexed by label id.
+  """
+  if which not in WHICH:
+    raise ValueError(f"which must be one of {WHICH}, got {which!r}")
+  cfg, names = read_run_files(workdir)
+  model = models.build_model(cfg.model)
+  path = ckpt_dir(workdir) / which
+  mngr = _manager(path) if path.is_dir() else None
+  step = mngr.latest_step() if mngr else None
+  if step is None:
+    raise CheckpointError(f"'{workdir}' has no '{which}' checkpoint yet (no finished epoch)")
+  abstract = tstate.abstract_params(model, cfg.train.seq_len, cfg.camera.height, cfg.camera.width)
+  out = mngr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(abstract)))
+  mngr.close()
+  return model, out["params"], cfg, names
+
+
+def load_meta(workdir, which: str = "best") -> dict | None:
+  """The meta (epoch, step, metrics) of a workdir's checkpoint, or None."""
+  path = ckpt_dir(workdir) / which
+  if not path.is_dir():
+    return None
+  mngr = _manager(path)
+  step = mngr.latest_step()
+  meta = None
+  if step is not None:
+    meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+  mngr.close()
+  return meta
+

@@ -1,0 +1,91 @@
+"""Evaluation of a trained workdir on a split (Algorithms 2-3): metrics JSON, table, figures."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+from jaxnav import models
+from jaxnav.data import dataset
+from jaxnav.training import checkpoint, loop, metrics, plots, windows
+from jaxnav.training import state as tstate
+
+
+def evaluate(workdir, split: str = "test", which: str = "best", num_examples: int = 4,
+             progress: bool = True) -> dict:
+  """Evaluates checkpoint `which` of workdir on `split` of DIR/dataset (true expert labels).
+
+  Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion),
+  DIR/eval/<split>_predictions.npz and PNGs: accuracy_curves.png (Fig. 4), f1_curve.png
+  (Fig. 5), confusion_<split>.png, examples_<split>.png (Figs. 6-8), timeline_<split>.png.
+
+  Returns:
+    The report dict written to <split>.json.
+  """
+  workdir = pathlib.Path(workdir)
+  model, params, cfg, names = checkpoint.load_model(workdir, which)
+  data_dir = workdir / "dataset"
+  man = dataset.manifest(data_dir)
+  if list(man["action_names"]) != list(names):
+    raise checkpoint.CheckpointError(
+        f"the dataset in {data_dir} has actions {man['action_names']}, the model {names}")
+  max_range_m = float(man["camera"]["max_range_m"])
+  s = loop.load_splits(cfg, data_dir, names, splits=(split,), noisy_train=False)[split]
+  predict = tstate.make_predict(model, max_range_m, cfg.train.seq_len, indexed=s.on_device)
+  logits = tstate.predict_split(predict, params, s, cfg.train.eval_batch_size)
+  y = s.true_labels[s.ends]
+  pred = np.argmax(logits, -1).astype(np.int32)
+  report = metrics.classification_report(y, pred, names)
+  meta = checkpoint.load_meta(workdir, which) or {}
+  report.update(split=split, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
+                checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))
+
+  out = workdir / "eval"
+  out.mkdir(parents=True, exist_ok=True)
+  (out / f"{split}.json").write_text(json.dumps(report, indent=1))
+  np.savez(out / f"{split}_predictions.npz", window_end=s.ends, episode=s.episode[s.ends],
+           step=s.step[s.ends], label=y, pred=pred, logits=logits.astype(np.float32))
+  figures = write_figures(workdir, out, s, y, pred, names, report, max_range_m, split,
+                          num_examples)
+  report["figures"] = [str(p) for p in figures]
+  if progress:
+    print(f"{split} split of {data_dir}, checkpoint '{which}' (epoch {meta.get('epoch')}):")
+    print(metrics.format_report(report))
+    print(f"wrote {out / (split + '.json')} and {len(figures)} figures in {out}")
+  return report
+
+
+def pick_examples(y: np.ndarray, pred: np.ndarray, count: int) -> np.ndarray:
+  """Window positions to show: misclassified ones first (Fig. 7), then correct ones (Fig. 8)."""
+  wrong, right = np.flatnonzero(y != pred), np.flatnonzero(y == pred)
+  n_wrong = min(len(wrong), max(count // 2, count - len(right)))
+  take = lambda ix, n: ix[np.linspace(0, len(ix) - 1, n).round().astype(int)] if n else ix[:0]
+  return np.concatenate([take(wrong, n_wrong), take(right, min(len(right), count - n_wrong))])
+
+
+def write_figures(workdir, out, s: windows.Split, y, pred, names, report, max_range_m, split,
+                  num_examples) -> list[pathlib.Path]:
+  paths = []
+  history = loop._read_metrics(pathlib.Path(workdir) / loop.METRICS_FILE)  # pylint: disable=protected-access
+  if history:
+    paths.append(plots.accuracy_curves(history, out / "accuracy_curves.png"))
+    paths.append(plots.f1_curve(history, out / "f1_curve.png"))
+  paths.append(plots.confusion(np.asarray(report["confusion"]), names, out / f"confusion_{split}.png",
+                               title=f"Confusion matrix ({split}, accuracy {report['accuracy']:.3f}, "
+                                     f"macro-F1 {report['macro_f1']:.3f})"))
+  examples = []
+  for w in pick_examples(y, pred, num_examples):
+    i = int(s.ends[w])
+    frames = np.asarray(s.host_depth[i - s.seq_len + 1: i + 1])
+    examples.append(dict(depth=models.normalize_depth(frames, max_range_m), gt=names[y[w]],
+                         pred=names[pred[w]], episode=int(s.episode[i]), step=int(s.step[i])))
+  if examples:
+    paths.append(plots.example_sequences(examples, out / f"examples_{split}.png", max_range_m))
+  ep = s.episode[s.ends]
+  first = ep == ep[0]
+  paths.append(plots.label_timeline(s.step[s.ends][first], y[first], pred[first], names,
+                                    out / f"timeline_{split}.png",
+                                    title=f"{split} episode {int(ep[0])}: ground truth vs predicted"))
+  return paths

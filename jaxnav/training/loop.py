@@ -1,0 +1,229 @@
+"""The training loop: dataset -> device windows -> epochs of jitted steps -> metrics and checkpoints."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from tqdm import tqdm
+
+from jaxnav import config as jconfig
+from jaxnav import models
+from jaxnav.data import dataset
+from jaxnav.data.generate import generate
+from jaxnav.training import checkpoint, metrics, validate_all, windows
+from jaxnav.training import state as tstate
+
+METRICS_FILE = "metrics.jsonl"
+INFO_FILE = "train_info.json"
+
+
+class TrainingDiverged(FloatingPointError):
+  """The loss became NaN/inf; the message names the step. The last good checkpoint is kept."""
+
+
+def prepare_dataset(cfg, workdir, progress: bool = True) -> pathlib.Path:
+  """DIR/dataset, generated first when absent; DataError when it was made with another config."""
+  out = pathlib.Path(workdir) / "dataset"
+  if not (out / dataset.MANIFEST).is_file() and progress:
+    print(f"no dataset in {out}: generating it first")
+  generate(cfg, out, progress=progress)
+  return out
+
+
+def with_dataset(cfg, man: dict) -> ml_collections.ConfigDict:
+  """A copy of cfg with model.num_actions set from the dataset's action table."""
+  cfg = ml_collections.ConfigDict(cfg.to_dict())
+  cfg.model.num_actions = len(man["action_names"])
+  return cfg
+
+
+def action_table(cfg, names: list[str]) -> np.ndarray:
+  """(K, 4) vx, vy, vz, yaw rate of the actions in label order."""
+  table = jconfig.action_table(cfg)
+  order = jconfig.action_names(cfg)
+  return table[[order.index(n) for n in names]]
+
+
+def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool = True):
+  """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train."""
+  out = {}
+  for name in splits:
+    frames = dataset.load_split(data_dir, name)
+    labels = None
+    if name == "train" and noisy_train:
+      labels = windows.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
+                                    cfg.train.label_noise, cfg.train.label_noise_mode,
+                                    cfg.train.seed)
+    on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
+    out[name] = windows.Split(frames, cfg.train.seq_len, labels=labels, on_device=on_device)
+  return out
+
+
+def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_classes: int):
+  """(logits, confusion, accuracy, macro-F1, mean CE) on the split's true labels."""
+  logits = tstate.predict_split(predict, params, split, batch_size)
+  y = split.true_labels[split.ends]
+  pred = np.argmax(logits, -1)
+  cm = metrics.confusion_matrix(y, pred, num_classes)
+  z = logits - logits.max(-1, keepdims=True)
+  logp = z - np.log(np.exp(z).sum(-1, keepdims=True))
+  ce = float(-np.mean(logp[np.arange(y.shape[0]), y]))
+  return logits, cm, metrics.accuracy(y, pred), metrics.macro_f1(cm), ce
+
+
+def _read_metrics(path: pathlib.Path) -> list[dict]:
+  if not path.is_file():
+    return []
+  return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _print_histogram(info: dict) -> None:
+  names = info["action_names"]
+  cols = list(info["label_histogram"])
+  w = max(len(n) for n in names)
+  print(f"{'action':<{w}}  " + "  ".join(f"{c:>11}" for c in cols) + "  class weight")
+  for i, n in enumerate(names):
+    row = "  ".join(f"{info['label_histogram'][c][n]:11d}" for c in cols)
+    print(f"{n:<{w}}  {row}  {info['class_weights'][i]:12.3f}")
+
+
+def train(cfg, workdir, progress: bool = True) -> dict:
+  """Trains (or resumes) the run of cfg in workdir.
+
+  Args:
+    cfg: a full jaxnav config (`jaxnav.config.defaults()` plus changes).
+    workdir: DIR; the dataset is DIR/dataset (generated first when missing), metrics go to
+      DIR/metrics.jsonl, checkpoints to DIR/checkpoints.
+    progress: tqdm bars and printed summaries.
+
+  Returns:
+    {'epoch', 'step', 'final': last epoch's metrics, 'best': best epoch's metrics}.
+  """
+  validate_all(cfg)
+  workdir = pathlib.Path(workdir)
+  workdir.mkdir(parents=True, exist_ok=True)
+  data_dir = prepare_dataset(cfg, workdir, progress)
+  man = dataset.manifest(data_dir)
+  names = list(man["action_names"])
+  cfg = with_dataset(cfg, man)
+  checkpoint.write_run_files(workdir, cfg, names)
+  t = cfg.train
+  k = len(names)
+  max_range_m = float(man["camera"]["max_range_m"])
+
+  splits = load_splits(cfg, data_dir, names)
+  train_split, val_split = splits["train"], splits["val"]
+  for name, s in splits.items():
+    if s.num_windows == 0:
+      raise ValueError(f"the {name} split has no {t.seq_len}-frame windows; lower train.seq_len")
+  train_labels = train_split.labels[train_split.ends]
+  weights = windows.class_weights(train_labels, k)
+  info = dict(
+      action_names=names, num_params=None, class_balance=t.class_balance,
+      class_weights=weights.tolist() if t.class_balance == "weights" else [1.0] * k,
+      windows=dict(train=train_split.num_windows, val=val_split.num_windows),
+      data_on_device=dict(train=train_split.on_device, val=val_split.on_device),
+      label_histogram={
+          "train": windows.histogram(train_split.true_labels[train_split.ends], names),
+          "train_noisy": windows.histogram(train_labels, names),
+          "val": windows.histogram(val_split.true_labels[val_split.ends], names)})
+  if t.label_noise == 0:
+    del info["label_histogram"]["train_noisy"]
+
+  model = models.build_model(cfg.model)
+  tx = tstate.make_optimizer(t.learning_rate)
+  state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
+                                    t.seed)
+  info["num_params"] = models.count_params(state.params)
+  (workdir / INFO_FILE).write_text(json.dumps(info, indent=1))
+  ckpt = checkpoint.Checkpointer(workdir)
+  restored = ckpt.restore_latest(state)
+  meta = dict(epoch=0, step=0, best_epoch=0, best=None)
+  if restored is not None:
+    state, meta = restored
+  start = int(meta["epoch"])
+  metrics_path = workdir / METRICS_FILE
+  history = [m for m in _read_metrics(metrics_path) if m["epoch"] <= start]
+  metrics_path.write_text("".join(json.dumps(m) + "\n" for m in history))
+
+  if progress:
+    print(f"{info['num_params']:,} parameters; {train_split.num_windows} train / "
+          f"{val_split.num_windows} val windows of {t.seq_len} frames; "
+          f"{'resuming after epoch ' + str(start) if start else 'from scratch'}")
+    _print_histogram(info)
+  if start >= t.epochs:
+    ckpt.close()
+    return dict(epoch=start, step=int(meta["step"]), final=history[-1] if history else None,
+                best=meta.get("best"))
+
+  step_fn = tstate.make_train_step(model, tx, max_range_m, t.seq_len,
+                                   weights if t.class_balance == "weights" else None,
+                                   indexed=train_split.on_device)
+  predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
+  best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
+  step = saved_step = int(meta["step"])
+  last = None
+  for epoch in range(start + 1, t.epochs + 1):
+    batches = windows.epoch_batches(train_split, t.batch_size, epoch, t.seed, t.class_balance)
+    t0 = time.time()
+    sums = np.zeros(2)
+    bar = tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
+               leave=False, unit="step")
+    pending = None
+
+    def consume(out, at_step):
+      loss, acc = float(out["loss"]), float(out["accuracy"])
+      if not math.isfinite(loss):
+        bar.close()
+        ckpt.close()
+        raise TrainingDiverged(
+            f"loss is {loss} at step {at_step} (epoch {epoch}); stopping. The last good "
+            f"checkpoint (step {saved_step}) is kept in {checkpoint.ckpt_dir(workdir)}")
+      sums[:] += (loss, acc)
+      return loss, acc
+
+    for b in range(batches.shape[0]):
+      if train_split.on_device:
+        state, out = step_fn(state, train_split.data, jnp.asarray(batches[b]))
+      else:
+        state, out = step_fn(state, train_split.host_batch(batches[b]))
+      step += 1
+      if pending is not None:   # read the previous step's metrics while this one runs
+        loss, acc = consume(*pending)
+        bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.3f}",
+                        steps_per_s=f"{bar.n / max(time.time() - t0, 1e-9):.1f}")
+      bar.update(1)
+      pending = (out, step)
+    consume(*pending)
+    bar.close()
+    train_s = time.time() - t0
+    _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
+                                                     t.eval_batch_size, k)
+    n = batches.shape[0]
+    last = {"epoch": epoch, "step": step, "train/loss": sums[0] / n, "train/accuracy": sums[1] / n,
+            "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,
+            "train/steps_per_s": n / max(train_s, 1e-9), "time/epoch_s": time.time() - t0}
+    with metrics_path.open("a") as f:
+      f.write(json.dumps(last) + "\n")
+    if progress:
+      tqdm.write(f"epoch {epoch:3d}  step {step:6d}  train/loss {last['train/loss']:.4f}  "
+                 f"train/accuracy {last['train/accuracy']:.3f}  val/accuracy {val_acc:.3f}  "
+                 f"val/macro_f1 {val_f1:.3f}  ({last['train/steps_per_s']:.1f} steps/s)")
+    score = val_f1 if math.isfinite(val_f1) else -math.inf
+    if score > best_f1 or meta.get("best") is None:
+      best_f1 = score
+      meta = dict(meta, best_epoch=epoch, best=last)
+      ckpt.save_best(state.params, dict(epoch=epoch, step=step, metrics=last))
+    meta = dict(meta, epoch=epoch, step=step)
+    if epoch % t.checkpoint_every_epochs == 0 or epoch == t.epochs:
+      ckpt.save_latest(state, meta)
+      saved_step = step
+  ckpt.close()
+  return dict(epoch=t.epochs, step=step, final=last, best=meta["best"])

@@ -1,0 +1,79 @@
+"""Classification metrics in NumPy (Algorithm 3): accuracy, confusion matrix, per-class P/R/F1, macro-F1."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def confusion_matrix(y_true, y_pred, num_classes: int) -> np.ndarray:
+  """(K, K) int64 counts; row = ground truth, column = prediction."""
+  y_true = np.asarray(y_true, np.int64).ravel()
+  y_pred = np.asarray(y_pred, np.int64).ravel()
+  if y_true.shape != y_pred.shape:
+    raise ValueError(f"y_true {y_true.shape} and y_pred {y_pred.shape} differ in length")
+  cm = np.zeros((num_classes, num_classes), np.int64)
+  np.add.at(cm, (y_true, y_pred), 1)
+  return cm
+
+
+def accuracy(y_true, y_pred) -> float:
+  y_true, y_pred = np.asarray(y_true).ravel(), np.asarray(y_pred).ravel()
+  return float(np.mean(y_true == y_pred)) if y_true.size else float("nan")
+
+
+def per_class(cm: np.ndarray) -> dict[str, np.ndarray]:
+  """Precision, recall, F1 and support per class; 0 where a ratio has an empty denominator."""
+  tp = np.diag(cm).astype(np.float64)
+  predicted = cm.sum(0).astype(np.float64)
+  support = cm.sum(1).astype(np.float64)
+  precision = np.divide(tp, predicted, out=np.zeros_like(tp), where=predicted > 0)
+  recall = np.divide(tp, support, out=np.zeros_like(tp), where=support > 0)
+  denom = precision + recall
+  f1 = np.divide(2 * precision * recall, denom, out=np.zeros_like(tp), where=denom > 0)
+  return dict(precision=precision, recall=recall, f1=f1, support=cm.sum(1))
+
+
+def macro_f1(cm: np.ndarray) -> float:
+  """Mean F1 over the classes that occur in the ground truth or the predictions.
+
+  This is scikit-learn's `f1_score(average='macro')` with its default labels: a class
+  that is never seen nor predicted does not count, one that is seen but never
+  predicted (or predicted but never seen) counts as F1 = 0.
+  """
+  present = (cm.sum(0) + cm.sum(1)) > 0
+  if not present.any():
+    return float("nan")
+  return float(per_class(cm)["f1"][present].mean())
+
+
+def classification_report(y_true, y_pred, names: list[str]) -> dict:
+  """Everything evaluate writes: accuracy, macro-F1, per-class P/R/F1/support, confusion."""
+  cm = confusion_matrix(y_true, y_pred, len(names))
+  pc = per_class(cm)
+  return dict(
+      num_samples=int(cm.sum()), accuracy=accuracy(y_true, y_pred), macro_f1=macro_f1(cm),
+      per_class={n: dict(precision=float(pc["precision"][i]), recall=float(pc["recall"][i]),
+                         f1=float(pc["f1"][i]), support=int(pc["support"][i]),
+                         predicted=int(cm[:, i].sum()))
+                 for i, n in enumerate(names)},
+      confusion=cm.tolist(), action_names=list(names))
+
+
+def format_report(report: dict) -> str:
+  """A plain-text table of a classification_report."""
+  names = report["action_names"]
+  w = max(8, max(len(n) for n in names))
+  lines = [f"{'action':<{w}}  precision  recall     f1  support  predicted"]
+  for n in names:
+    r = report["per_class"][n]
+    lines.append(f"{n:<{w}}  {r['precision']:9.3f}  {r['recall']:6.3f}  {r['f1']:5.3f}  "
+                 f"{r['support']:7d}  {r['predicted']:9d}")
+  lines.append(f"accuracy {report['accuracy']:.4f}   macro-F1 {report['macro_f1']:.4f}   "
+               f"({report['num_samples']} windows)")
+  lines.append("")
+  lines.append("confusion (rows = ground truth, columns = prediction):")
+  short = [n[:6] for n in names]
+  lines.append(" " * (w + 2) + " ".join(f"{s:>6}" for s in short))
+  for n, row in zip(names, report["confusion"]):
+    lines.append(f"{n:<{w}}  " + " ".join(f"{v:6d}" for v in row))
+  return "\n".join(lines)

@@ -1,0 +1,131 @@
+"""TrainState pytree and the pure, jitted Adam + (weighted) cross-entropy step (Algorithm 1)."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxnav import models
+from jaxnav.training import windows
+
+KEY_IMPL = "rbg"   # threefry init of a conv net compiles ~5x slower on CPU
+
+
+class TrainState(flax.struct.PyTreeNode):
+  params: Any
+  opt_state: Any
+  step: jax.Array          # () int32, optimizer steps taken
+  rng: jax.Array           # raw key data (KEY_IMPL), split once per step for dropout
+
+
+def make_key(seed: int) -> jax.Array:
+  return jax.random.key(seed, impl=KEY_IMPL)
+
+
+def make_optimizer(learning_rate: float) -> optax.GradientTransformation:
+  return optax.adam(learning_rate)
+
+
+def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: int, seed: int):
+  """Model parameters from train.seed (the same seed always gives the same parameters)."""
+  key = jax.random.fold_in(make_key(seed), 0)
+  depth = jnp.zeros((1, seq_len, height, width, 1), jnp.float32)
+  victim = jnp.zeros((1, 4), jnp.float32)
+  return jax.jit(lambda k: model.init(k, depth, victim))(key)["params"]
+
+
+def create_train_state(model, tx, seq_len: int, height: int, width: int, seed: int) -> TrainState:
+  params = init_params(model, seq_len, height, width, seed)
+  rng = jax.random.key_data(jax.random.fold_in(make_key(seed), 1))
+  return TrainState(params=params, opt_state=tx.init(params), step=jnp.zeros((), jnp.int32),
+                    rng=rng)
+
+
+def abstract_params(model, seq_len: int, height: int, width: int):
+  """Shapes/dtypes of the params pytree without computing it (for restoring checkpoints)."""
+  depth = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), jnp.float32)
+  victim = jax.ShapeDtypeStruct((1, 4), jnp.float32)
+  return jax.eval_shape(model.init, make_key(0), depth, victim)["params"]
+
+
+def weighted_cross_entropy(logits, labels, weights):
+  """sum_i w[y_i] CE_i / sum_i w[y_i] (PyTorch's weighted mean); weights=None is plain CE (Eq. 3)."""
+  ce = optax.softmax_cross_entropy_with_integer_labels(logits, labels)
+  if weights is None:
+    return jnp.mean(ce)
+  w = weights[labels]
+  return jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1e-12)
+
+
+def model_inputs(batch, max_range_m: float):
+  """uint16 depth (B, T, H, W) mm -> float (B, T, H, W, 1) in [0, 1]; the victim as is."""
+  return models.normalize_depth(batch["depth_mm"], max_range_m)[..., None], batch["victim"]
+
+
+def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None):
+  """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), label (B,)}.
+
+  Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
+  """
+  rng, dropout_key = jax.random.split(jax.random.wrap_key_data(state.rng, impl=KEY_IMPL))
+  depth, victim = model_inputs(batch, max_range_m)
+
+  def loss_fn(params):
+    logits = model.apply({"params": params}, depth, victim, train=True,
+                         rngs={"dropout": dropout_key})
+    return weighted_cross_entropy(logits, batch["label"], class_weights), logits
+
+  (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+  updates, opt_state = tx.update(grads, state.opt_state, state.params)
+  params = optax.apply_updates(state.params, updates)
+  acc = jnp.mean(jnp.argmax(logits, -1) == batch["label"])
+  new = TrainState(params=params, opt_state=opt_state, step=state.step + 1,
+                   rng=jax.random.key_data(rng))
+  return new, dict(loss=loss, accuracy=acc)
+
+
+def make_train_step(model, tx, max_range_m: float, seq_len: int, class_weights=None,
+                    indexed: bool = True):
+  """The jitted step. indexed=True: step(state, data, idx) gathers the windows on the device
+  from a split held there; indexed=False: step(state, batch) on a host-gathered batch."""
+  cw = None if class_weights is None else jnp.asarray(class_weights, jnp.float32)
+  step = functools.partial(train_step, model=model, tx=tx, max_range_m=max_range_m,
+                           class_weights=cw)
+  if indexed:
+    return jax.jit(lambda state, data, idx: step(state, windows.gather(data, idx, seq_len)),
+                   donate_argnums=0)
+  return jax.jit(step, donate_argnums=0)
+
+
+def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True):
+  """Jitted logits: predict(params, data, idx) (device split) or predict(params, batch)."""
+
+  def logits_of(params, batch):
+    depth, victim = model_inputs(batch, max_range_m)
+    return model.apply({"params": params}, depth, victim, train=False)
+
+  if indexed:
+    return jax.jit(lambda params, data, idx: logits_of(params, windows.gather(data, idx, seq_len)))
+  return jax.jit(logits_of)
+
+
+def predict_split(predict, params, split: windows.Split, batch_size: int) -> np.ndarray:
+  """(num_windows, K) float32 logits of every window of a split, in window order."""
+  if split.num_windows == 0:
+    raise ValueError(f"the split has no {split.seq_len}-frame windows")
+  batch_size = min(batch_size, split.num_windows)
+  idx, mask = windows.eval_batches(split, batch_size)
+  outs = []
+  for b in range(idx.shape[0]):
+    if split.on_device:
+      outs.append(predict(params, split.data, jnp.asarray(idx[b])))
+    else:
+      outs.append(predict(params, split.host_batch(idx[b])))
+  logits = np.concatenate([np.asarray(o) for o in outs])
+  return logits[mask.ravel()]

@@ -1,0 +1,158 @@
+"""T-frame windows: a split kept on the device, batches as window-end indices, labels, noise, order.
+
+A split is stored once, depth as uint16 (N, H, W); a batch is a vector of frame indices i
+(the last frame of each window) and `gather` builds frames [i-T+1 .. i] where it runs
+(inside the jitted step when the split lives on the device). The order of an epoch is a
+pure function of (train.seed, epoch), so a resumed run sees the same batches.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.data import dataset
+
+NOISE_STREAM = 1      # sub-streams of np.random.default_rng([train.seed, stream, ...])
+ORDER_STREAM = 2
+
+
+class Split:
+  """One split: depth/victim/labels of every frame, window ends, on the device or the host."""
+
+  def __init__(self, frames: dict[str, np.ndarray], seq_len: int, labels: np.ndarray | None = None,
+               on_device: bool = True):
+    self.seq_len = seq_len
+    self.ends = dataset.window_ends(frames["episode"], frames["step"], seq_len).astype(np.int32)
+    self.labels = np.asarray(frames["label"] if labels is None else labels, np.int32)
+    self.true_labels = np.asarray(frames["label"], np.int32)
+    self.episode = frames["episode"]
+    self.step = frames["step"]
+    self.on_device = on_device
+    xp = jax.device_put if on_device else np.asarray
+    self.data = dict(depth_mm=xp(np.asarray(frames["depth_mm"], np.uint16)),
+                     victim=xp(np.asarray(frames["victim"], np.float32)),
+                     label=xp(self.labels))
+    self.host_depth = frames["depth_mm"]
+
+  @property
+  def num_windows(self) -> int:
+    return int(self.ends.shape[0])
+
+  def host_batch(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+    """The gathered batch on the host (for a split too large for the device)."""
+    return gather(dict(depth_mm=self.host_depth, victim=self.data["victim"],
+                       label=self.data["label"]), idx, self.seq_len)
+
+
+def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
+  """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16, victim (B, 4) and label (B,) of frame i.
+
+  NumPy in, NumPy out; JAX in (or traced), JAX out.
+  """
+  xp = np if isinstance(data["depth_mm"], np.ndarray) else jnp
+  frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
+  return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][idx],
+              label=data["label"][idx])
+
+
+def split_bytes(frames: dict[str, np.ndarray]) -> int:
+  return int(frames["depth_mm"].nbytes + frames["victim"].nbytes + frames["label"].nbytes)
+
+
+# ------------------------------------------------------------------------ labels
+
+
+def target_motion_labels(victim: np.ndarray, action_table: np.ndarray) -> np.ndarray:
+  """The paper's faulty labelling: the action that moves straight toward the victim.
+
+  Looks only at the body-frame victim vector (dx, dy, dz), ignoring obstacles: each action
+  scores the cosine between its commanded velocity and the victim direction; pure yaw
+  actions score half the sine of the victim's bearing toward their side; hover scores 0.
+  Returns (N,) int32 action ids.
+  """
+  d = victim[:, :3].astype(np.float64)
+  u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+  vel = action_table[:, :3].astype(np.float64)
+  speed = np.linalg.norm(vel, axis=1)
+  cos = u @ (vel / np.maximum(speed, 1e-9)[:, None]).T                # (N, K)
+  bearing_sin = u[:, 1] / np.maximum(np.linalg.norm(u[:, :2], axis=1), 1e-9)  # +: victim left
+  yaw = np.sign(action_table[:, 3])
+  score = np.where(speed[None, :] > 0, cos, 0.5 * yaw[None, :] * bearing_sin[:, None])
+  return np.argmax(score, axis=1).astype(np.int32)
+
+
+def noisy_labels(labels: np.ndarray, victim: np.ndarray, action_table: np.ndarray,
+                 fraction: float, mode: str, seed: int) -> np.ndarray:
+  """Training labels with `fraction` of frames corrupted, deterministically from seed.
+
+  mode 'random': a uniformly random *other* action; 'target_motion': the action toward the
+  victim (`target_motion_labels`), which may coincide with the expert's.
+  """
+  labels = np.asarray(labels, np.int32)
+  if fraction <= 0:
+    return labels.copy()
+  rng = np.random.default_rng([seed, NOISE_STREAM])
+  hit = rng.random(labels.shape[0]) < fraction
+  k = action_table.shape[0]
+  if mode == "random":
+    other = (labels + rng.integers(1, k, size=labels.shape[0])) % k
+  elif mode == "target_motion":
+    other = target_motion_labels(victim, action_table)
+  else:
+    raise ValueError(f"unknown label noise mode {mode!r}")
+  return np.where(hit, other, labels).astype(np.int32)
+
+
+def class_weights(labels: np.ndarray, num_classes: int) -> np.ndarray:
+  """Inverse-frequency weights n / (K_present * n_c), mean 1 over samples; 0 for absent classes."""
+  counts = np.bincount(labels, minlength=num_classes).astype(np.float64)
+  present = counts > 0
+  w = np.zeros(num_classes)
+  w[present] = labels.shape[0] / (present.sum() * counts[present])
+  return w.astype(np.float32)
+
+
+# ------------------------------------------------------------------------ order
+
+
+def epoch_batches(split: Split, batch_size: int, epoch: int, seed: int,
+                  balance: str = "none") -> np.ndarray:
+  """(steps, batch_size) window-end frame indices of one epoch, a pure function of (seed, epoch).
+
+  'none'/'weights': a permutation of all windows, the last partial batch dropped (one
+  compiled shape). 'sampling': as many windows drawn with replacement, each with
+  probability proportional to 1 / count of its label.
+  """
+  n = split.num_windows
+  steps = n // batch_size
+  if steps == 0:
+    raise ValueError(f"{n} training windows are fewer than train.batch_size={batch_size}; "
+                     "lower the batch size or generate more episodes")
+  rng = np.random.default_rng([seed, ORDER_STREAM, epoch])
+  if balance == "sampling":
+    lab = split.labels[split.ends]
+    counts = np.bincount(lab)
+    p = 1.0 / counts[lab]
+    pick = rng.choice(n, size=steps * batch_size, replace=True, p=p / p.sum())
+  else:
+    pick = rng.permutation(n)[: steps * batch_size]
+  return split.ends[pick].reshape(steps, batch_size)
+
+
+def eval_batches(split: Split, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+  """All windows in order, padded to whole batches: (steps, B) indices and (steps, B) valid mask."""
+  n = split.num_windows
+  steps = max(1, -(-n // batch_size))
+  idx = np.full(steps * batch_size, split.ends[0] if n else split.seq_len - 1, np.int32)
+  idx[:n] = split.ends
+  mask = np.zeros(steps * batch_size, bool)
+  mask[:n] = True
+  return idx.reshape(steps, batch_size), mask.reshape(steps, batch_size)
+
+
+def histogram(labels: np.ndarray, names: list[str]) -> dict[str, int]:
+  return dict(zip(names, np.bincount(labels, minlength=len(names)).tolist()))
