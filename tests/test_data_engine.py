@@ -211,3 +211,25 @@ def test_shards_are_byte_deterministic_and_pickle_free(tmp_path):
   with pytest.raises(TypeError, match="pickled"):
     write_npz(tmp_path / "z.npz", {"o": np.array([{}], dtype=object)})
   assert not (tmp_path / "z.npz").exists()
+
+
+def test_stored_frames_match_mujoco_ray_caster(tiny_dataset):
+  """Stored depth of episode 0 vs mj_multiRay on its exported MJCF, posed from the stored state."""
+  from jaxnav.render import reference
+  from jaxnav.sim.env import Env
+  cfg = tiny_config()
+  env = Env(cfg)
+  m = mujoco.MjModel.from_xml_path(str(tiny_dataset / "scenes" / "episode_00000.xml"))
+  d = mujoco.MjData(m)
+  scene = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))(jnp.int32(0))
+  frames = dataset.load_split(tiny_dataset, "train")
+  for i in np.where(frames["episode"] == 0)[0][::5]:
+    d.qpos[:3], d.qpos[3:7] = frames["pos"][i], frames["quat"][i]
+    d.mocap_pos[env.bird_mocap] = frames["birds"][i]
+    d.mocap_pos[env.victim_mocap] = np.asarray(scene.victims)[frames["victim_index"][i]]
+    mujoco.mj_forward(m, d)
+    np.testing.assert_allclose(frames["cam_pos"][i], d.cam_xpos[env.camera_id], atol=1e-4)
+    ref = reference.multiray_depth(m, d, d.cam_xpos[env.camera_id], d.cam_xmat[env.camera_id].reshape(3, 3),
+                                   env.camera, bodyexclude=env.drone_body)
+    err = np.abs(frames["depth_mm"][i] / 1000.0 - ref)
+    assert np.mean(err > 1.5e-3) <= 1e-3, (i, err.max())  # 1 mm + half a mm of quantisation

@@ -94,13 +94,19 @@ class Env:
   def sample_scene(self, key: jax.Array) -> SceneParams:
     return sample_scene(key, self.layout, self.cfg.scene, self.cfg.sim)
 
+  def _geom_sizes(self, scene: SceneParams) -> jnp.ndarray:
+    """Sizes of the randomised geoms: static obstacles, then birds (spheres)."""
+    birds = jnp.zeros(scene.bird_radius.shape + (3,)).at[..., 0].set(scene.bird_radius)
+    return jnp.concatenate([scene.geom_size, birds], axis=-2)
+
   def world_model(self, scene: SceneParams) -> mjx.Model:
     """The MJX model of one world: the shared model with this world's geometry."""
     ids = self.obstacle_geoms
+    sized = np.concatenate([ids, self.bird_geoms])
     return self.model.tree_replace({
         "geom_pos": self.model.geom_pos.at[ids].set(scene.geom_pos),
         "geom_quat": self.model.geom_quat.at[ids].set(scene.geom_quat),
-        "geom_size": self.model.geom_size.at[ids].set(scene.geom_size),
+        "geom_size": self.model.geom_size.at[sized].set(self._geom_sizes(scene)),
     })
 
   def model_in_axes(self):
@@ -113,14 +119,15 @@ class Env:
     ids = self.obstacle_geoms
     num = scenes.geom_pos.shape[0]
 
-    def per_world(field, values):
+    def per_world(field, values, where):
       base = jnp.broadcast_to(field, (num,) + field.shape)
-      return base.at[:, ids].set(values)
+      return base.at[:, where].set(values)
 
+    sized = np.concatenate([ids, self.bird_geoms])
     models = self.model.tree_replace({
-        "geom_pos": per_world(self.model.geom_pos, scenes.geom_pos),
-        "geom_quat": per_world(self.model.geom_quat, scenes.geom_quat),
-        "geom_size": per_world(self.model.geom_size, scenes.geom_size),
+        "geom_pos": per_world(self.model.geom_pos, scenes.geom_pos, ids),
+        "geom_quat": per_world(self.model.geom_quat, scenes.geom_quat, ids),
+        "geom_size": per_world(self.model.geom_size, self._geom_sizes(scenes), sized),
     })
     return models, self.model_in_axes()
 
@@ -130,13 +137,18 @@ class Env:
     mocap = data.mocap_pos.at[self.bird_mocap].set(birds.pos).at[self.victim_mocap].set(victim)
     return data.replace(mocap_pos=mocap)
 
+  @staticmethod
+  def _pose(model: mjx.Model, data: mjx.Data) -> mjx.Data:
+    """Geom and camera poses for the current qpos and mocap (kinematics alone skips cameras)."""
+    return mjx.camlight(model, mjx.kinematics(model, data))
+
   def reset(self, model: mjx.Model, scene: SceneParams, key: jax.Array) -> EnvState:
     """Initial state of one world: drone hovering at the start, facing a random heading."""
     data = mjx.make_data(model)
     quat = tf.quat_from_axis_angle(jnp.array([0.0, 0.0, 1.0]), scene.start_yaw)
     data = data.replace(qpos=data.qpos.at[:3].set(scene.start_pos).at[3:7].set(quat))
     birds = B.init(scene.bird_pos, scene.bird_heading, scene.bird_speed, scene.bird_radius)
-    data = mjx.kinematics(model, self._mocap(data, birds, scene.victims[0]))
+    data = self._pose(model, self._mocap(data, birds, scene.victims[0]))
     obstacles = self.obstacle_groups.gather(data.geom_xpos, data.geom_xmat, model.geom_size)
     f = jnp.array(False)
     return EnvState(data=data, yaw_ref=scene.start_yaw, birds=birds, obstacles=obstacles,
@@ -178,7 +190,7 @@ class Env:
     reached = jnp.linalg.norm(pos - self.goal(state)) < self.cfg.sim.goal_radius_m
     last = self.layout.num_victims - 1
     index = jnp.where(reached, jnp.minimum(state.victim_index + 1, last), state.victim_index)
-    data = mjx.kinematics(model, self._mocap(data, birds, state.victims[index]))
+    data = self._pose(model, self._mocap(data, birds, state.victims[index]))
     return state.replace(
         data=data, yaw_ref=yaw_ref, birds=birds, victim_index=index, key=key,
         alive=state.alive & ~hit, collided=hit & state.alive, reached=reached & state.alive,

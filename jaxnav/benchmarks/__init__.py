@@ -1,0 +1,47 @@
+"""Benchmark implementations behind `python -m jaxnav.benchmark`."""
+
+import json
+import pathlib
+import platform
+import time
+
+import jax
+
+
+def device_name() -> str:
+  d = jax.devices()[0]
+  kind = getattr(d, "device_kind", d.platform)
+  return f"{d.platform}:{kind} x{jax.device_count()} ({platform.node()})"
+
+
+def timed(fn, *args, repeats: int = 3):
+  """(compile+first call seconds, best steady-state seconds) of fn(*args)."""
+  t = time.perf_counter()
+  jax.block_until_ready(fn(*args))
+  first = time.perf_counter() - t
+  best = float("inf")
+  for _ in range(repeats):
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    best = min(best, time.perf_counter() - t)
+  return first, best
+
+
+def write_results(out: str, name: str, rows: list[dict], extra: dict | None = None) -> pathlib.Path:
+  path = pathlib.Path(out)
+  path.mkdir(parents=True, exist_ok=True)
+  target = path / f"{name}.json"
+  target.write_text(json.dumps(dict(device=device_name(), date=time.strftime("%Y-%m-%d"),
+                                    rows=rows, **(extra or {})), indent=1))
+  return target
+
+
+def print_table(rows: list[dict]) -> None:
+  if not rows:
+    return
+  keys = list(rows[0])
+  widths = [max(len(k), *(len(f"{r[k]}") for r in rows)) for k in keys]
+  print(" | ".join(k.ljust(w) for k, w in zip(keys, widths)))
+  print("-+-".join("-" * w for w in widths))
+  for r in rows:
+    print(" | ".join(f"{r[k]}".ljust(w) for k, w in zip(keys, widths)))

@@ -1,0 +1,89 @@
+"""Depth rendering throughput: jaxnav's JAX ray caster vs MuJoCo's C mj_multiRay on the same scenes."""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from jaxnav import config as jconfig
+from jaxnav.benchmarks import device_name, print_table, timed, write_results
+from jaxnav.data import rollout
+from jaxnav.render import raycast, reference
+from jaxnav.scene import mjcf
+from jaxnav.sim.env import Env
+
+
+def add_arguments(p):
+  p.add_argument("--batch", type=int, nargs="+", default=[16, 64, 256])
+  p.add_argument("--resolution", type=int, nargs="+", default=[64])
+  p.add_argument("--scenes", type=int, default=8, help="distinct scenes (worlds tile them)")
+  p.add_argument("--reference-frames", type=int, default=64, help="frames rendered by mj_multiRay")
+  p.add_argument("--threads", type=int, default=os.cpu_count())
+  p.add_argument("--out", default="runs/benchmarks")
+
+
+def _scenes(cfg, num):
+  """Environments' render inputs for `num` scenes, seen from their drones' start poses."""
+  env = Env(cfg)
+  models, states, _ = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))(jnp.arange(num))
+  gather = jax.vmap(lambda m, s: env.render_groups.gather(s.data.geom_xpos, s.data.geom_xmat, m.geom_size),
+                    in_axes=(env.model_in_axes(), 0))
+  prims = gather(models, states)
+  cam_pos = states.data.cam_xpos[:, env.camera_id]
+  cam_mat = states.data.cam_xmat[:, env.camera_id].reshape(num, 3, 3)
+  return env, prims, cam_pos, cam_mat, states
+
+
+def _reference(cfg, env, states, cam_pos, cam_mat, frames, threads):
+  """MjModel/MjData per scene (true sizes compiled in) and mj_multiRay timing over `frames`."""
+  import time
+  num = cam_pos.shape[0]
+  sample = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))
+  models, datas = [], []
+  for e in range(num):
+    scene = jax.tree.map(np.asarray, sample(jnp.int32(e)))
+    m = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(env.layout, cfg, scene))
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(states.data.qpos[e])
+    d.mocap_pos[:] = np.asarray(states.data.mocap_pos[e])
+    mujoco.mj_forward(m, d)
+    models.append(m); datas.append(d)
+  idx = np.arange(frames) % num
+  pos, mat = np.asarray(cam_pos)[idx], np.asarray(cam_mat)[idx]
+  t = time.perf_counter()
+  depth = [None] * num
+  for e in range(num):  # one model per scene: frames of scene e in one threaded call
+    sel = idx == e
+    depth[e] = reference.multiray_depth_many(models[e], datas[e], pos[sel], mat[sel], env.camera,
+                                             bodyexclude=env.drone_body, threads=threads)
+  seconds = time.perf_counter() - t
+  return frames / seconds, np.stack([d[0] for d in depth])
+
+
+def run(args):
+  rows = []
+  for res in args.resolution:
+    cfg = jconfig.defaults()
+    cfg.camera.width = cfg.camera.height = res
+    env, prims, cam_pos, cam_mat, states = _scenes(cfg, args.scenes)
+    ref_fps, ref_depth = _reference(cfg, env, states, cam_pos, cam_mat, args.reference_frames,
+                                    args.threads)
+    ours = np.asarray(jax.jit(jax.vmap(lambda p, c, m: raycast.render_depth(p, c, m, env.camera)))(
+        prims, cam_pos, cam_mat))
+    err = np.abs(ours - ref_depth)
+    for batch in args.batch:
+      idx = jnp.arange(batch) % args.scenes
+      tile = jax.tree.map(lambda x: x[idx], prims)
+      fn = jax.jit(lambda p, c, m: raycast.render_depth_batch(p, c, m, env.camera))
+      compile_s, best = timed(fn, tile, cam_pos[idx], cam_mat[idx])
+      fps = batch / best
+      rows.append(dict(resolution=f"{res}x{res}", batch=batch, objects=env.layout.num_objects,
+                       jax_fps=round(fps), mj_multiray_fps=round(ref_fps), threads=args.threads,
+                       ratio=round(fps / ref_fps, 2), compile_s=round(compile_s, 1),
+                       max_err_mm=round(1000 * float(err.max()), 2),
+                       px_over_1mm=f"{100 * float(np.mean(err > 1e-3)):.3f}%"))
+  print(f"device: {device_name()}")
+  print_table(rows)
+  print("results:", write_results(args.out, "render", rows))
