@@ -14,9 +14,10 @@ from flax import struct
 from jaxnav.render.primitives import Primitives
 
 TYPES = ('sphere', 'ellipsoid', 'capsule', 'box')  # order of `candidates`
-# Per-frame candidate budget per type, sized so that overflow is rare in the
-# forest distribution (~540 geoms over 50x50 m, 64x64, fovy 60, 12 m range).
-DEFAULT_CANDIDATES = (16, 32, 16, 24)
+# Per-frame candidate budget per type. In-view maxima measured over ~6k frames
+# of 540-geom forests (50x50 m, 64x64, fovy 60, 12 m, camera z 1-4 m) were
+# (16, 25, 22, 20): these defaults gave no overflow there.
+DEFAULT_CANDIDATES = (20, 32, 24, 24)
 _BEHIND = 1e3  # metres; camera-frame +z (behind the camera) for unused slots
 
 
@@ -131,13 +132,13 @@ def _mask(valid, value, fallback):
 # elementwise pass over the pixels per candidate: no pixels x candidates buffers.
 
 
-def _quadric_root(a, b, c):
+def _quadric_root(a, b, c, disc):
   """First non-negative root of a t^2 - 2 b t + c = 0 (inf if none), a > 0.
 
-  Near root written as c / (b + s) (no cancellation); the far root, used when
-  the origin is inside (c < 0), as (b + s) / a.
+  `disc` = b^2 - a c, computed by the caller without cancellation. The near
+  root is written as c / (b + s) (stable); the far root, used when the origin
+  is inside (c < 0), as (b + s) / a.
   """
-  disc = b * b - a * c
   s = jnp.sqrt(jnp.maximum(disc, 0.0))
   outside = c > 0
   t = jnp.where(outside, c, b + s) / jnp.where(outside, b + s, a)
@@ -146,56 +147,98 @@ def _quadric_root(a, b, c):
 
 def _sphere_params(p, radius):
   c = jnp.sum(p * p, -1) - radius * radius
-  return jnp.concatenate([p, c[:, None]], -1)                      # (K, 4)
+  return jnp.concatenate([p, jnp.stack([c, radius * radius], -1)], -1)  # (K, 5)
 
 
 def _sphere_t(px, k):
-  b = px.u * k[0] + px.v * k[1] - k[2]
-  return _quadric_root(px.dd, b, k[3])
+  p0, p1, p2, c, r2 = k
+  b = px.u * p0 + px.v * p1 - p2
+  # b^2 - a c = |d|^2 r^2 - |d x p|^2 (Lagrange), accurate near silhouettes.
+  cx = px.v * p2 + p1
+  cy = -px.u * p2 - p0
+  cz = px.u * p1 - px.v * p0
+  return _quadric_root(px.dd, b, c, px.dd * r2 - (cx * cx + cy * cy + cz * cz))
 
 
 def _ellipsoid_params(p, mat, radii):
-  # A = M diag(1/r^2) M^T in the camera frame; a = d^T A d, b = d^T A p.
-  amat = jnp.einsum('kij,kj,klj->kil', mat, 1.0 / (radii * radii), mat)
+  # Unit-sphere space x' = L^T x with L = M diag(1/r); A = L L^T in the camera frame.
+  lmat = mat / radii[:, None, :]
+  amat = jnp.einsum('kij,klj->kil', lmat, lmat)
   ap = jnp.einsum('kij,kj->ki', amat, p)
-  c = jnp.sum(p * ap, -1) - 1.0
-  return jnp.stack([amat[:, 2, 2], amat[:, 0, 0], amat[:, 1, 1], 2 * amat[:, 0, 1],
-                    -2 * amat[:, 0, 2], -2 * amat[:, 1, 2], ap[:, 0], ap[:, 1], ap[:, 2], c],
-                   -1)                                              # (K, 10)
+  pl = jnp.einsum('kji,kj->ki', lmat, p)              # p'
+  c = jnp.sum(pl * pl, -1) - 1.0
+  # d' x p' = G d with G = -[p']_x L^T.
+  zero = jnp.zeros_like(c)
+  skew = jnp.stack([jnp.stack([zero, -pl[:, 2], pl[:, 1]], -1),
+                    jnp.stack([pl[:, 2], zero, -pl[:, 0]], -1),
+                    jnp.stack([-pl[:, 1], pl[:, 0], zero], -1)], -2)
+  gmat = -jnp.einsum('kij,klj->kil', skew, lmat)
+  return jnp.concatenate([
+      jnp.stack([amat[:, 2, 2], amat[:, 0, 0], amat[:, 1, 1], 2 * amat[:, 0, 1],
+                 -2 * amat[:, 0, 2], -2 * amat[:, 1, 2]], -1),
+      ap, c[:, None], gmat.reshape(-1, 9)], -1)       # (K, 19)
 
 
 def _ellipsoid_t(px, k):
   a = k[0] + k[1] * px.uu + k[2] * px.vv + k[3] * px.uv + k[4] * px.u + k[5] * px.v
   b = px.u * k[6] + px.v * k[7] - k[8]
-  return _quadric_root(a, b, k[9])
+  g = k[10:19]
+  cx = px.u * g[0] + px.v * g[1] - g[2]
+  cy = px.u * g[3] + px.v * g[4] - g[5]
+  cz = px.u * g[6] + px.v * g[7] - g[8]
+  return _quadric_root(a, b, k[9], a - (cx * cx + cy * cy + cz * cz))
 
 
-def _capsule_params(p, axis, radius, half):
-  pw = jnp.sum(p * axis, -1)
+def _capsule_params(p, mat, radius, half):
+  # Local frame: mat columns (camera frame) are x, y and the axis w.
+  ex, ey, w = mat[:, :, 0], mat[:, :, 1], mat[:, :, 2]
+  qx, qy, pw = jnp.sum(p * ex, -1), jnp.sum(p * ey, -1), jnp.sum(p * w, -1)
   pp = jnp.sum(p * p, -1)
   r2 = radius * radius
-  return jnp.concatenate([axis, p, jnp.stack(
-      [pw, pp - pw * pw - r2, pp + half * half - r2, 2.0 * half * pw, half], -1)], -1)  # (K, 11)
+  c_cyl = qx * qx + qy * qy - r2             # < 0: camera inside the infinite cylinder
+  inside_cyl = c_cyl <= 0
+  beyond = inside_cyl & (jnp.abs(pw) > half)  # ... and past one end
+  on_segment = inside_cyl & ~beyond          # ... and inside the capsule
+  return jnp.concatenate([ex, ey, w, jnp.stack(
+      [qx, qy, pw, r2, c_cyl, pp + half * half - r2, 2.0 * half * pw, half,
+       beyond.astype(p.dtype), on_segment.astype(p.dtype)], -1)], -1)  # (K, 19)
 
 
 def _capsule_t(px, k):
-  """Infinite-cylinder entry if it lies on the segment, else the end sphere on
-  the side where the ray enters the infinite cylinder (exact outside the capsule)."""
-  pw, c_cyl, c0, c1, half = k[6], k[7], k[8], k[9], k[10]
-  du = px.u * k[0] + px.v * k[1] - k[2]
-  dp = px.u * k[3] + px.v * k[4] - k[5]
-  a = px.dd - du * du
-  b = dp - du * pw
-  disc = b * b - a * c_cyl
+  """min(cylinder root within the segment, root of the end sphere on the ray's side).
+
+  The end sphere is the one at the infinite-cylinder entry (or at the camera
+  when it is inside the infinite cylinder past an end, or at the exit when it
+  is inside the capsule); this matches mj_ray without hemisphere tests.
+  """
+  qx, qy, pw, r2, c_cyl, c0, c1, half, beyond, on_segment = k[9:19]
+  dx = px.u * k[0] + px.v * k[1] - k[2]      # ray in the capsule frame
+  dy = px.u * k[3] + px.v * k[4] - k[5]
+  du = px.u * k[6] + px.v * k[7] - k[8]      # ... along the axis
+  # Discriminants via Lagrange's identity, b^2 - a c = |d|^2 r^2 - |d x q|^2,
+  # which keeps float32 accuracy near silhouettes of distant geoms.
+  a = dx * dx + dy * dy
+  b = dx * qx + dy * qy
+  cross_z = dx * qy - dy * qx
+  disc = a * r2 - cross_z * cross_z
   s = jnp.sqrt(jnp.maximum(disc, 0.0))
   outside = c_cyl > 0
-  t_near = c_cyl / (b + s)
-  t_in = jnp.where(outside, jnp.clip(t_near, 0.0, px.t_cap), 0.0)
-  s_in = t_in * du - pw                      # axial coordinate at entry, metres
-  cyl_ok = outside & (disc >= 0) & (t_near > 0) & (jnp.abs(s_in) <= half)
-  sign = jnp.where(s_in >= 0, 1.0, -1.0)
-  t_end = _quadric_root(px.dd, dp + sign * (half * du), c0 + sign * c1)
-  return jnp.where(cyl_ok, t_near, t_end)
+  t_cyl = jnp.where(outside, c_cyl, b + s) / jnp.where(outside, b + s, a)
+  s_cyl = t_cyl * du - pw                    # axial coordinate at the root, metres
+  cyl = jnp.where((disc >= 0) & (t_cyl > 0) & (jnp.abs(s_cyl) <= half), t_cyl, jnp.inf)
+  t_sel = jnp.where(beyond > 0, 0.0, jnp.clip(t_cyl, 0.0, px.t_cap))
+  sign = jnp.where(t_sel * du - pw >= 0, 1.0, -1.0)
+  pz = pw + sign * half                      # end-sphere centre: (qx, qy, pz) locally
+  b_s = b + du * pz
+  c_s = c0 + sign * c1
+  cross_x = dy * pz - du * qy
+  cross_y = du * qx - dx * pz
+  disc_s = px.dd * r2 - (cross_x * cross_x + cross_y * cross_y + cross_z * cross_z)
+  s_s = jnp.sqrt(jnp.maximum(disc_s, 0.0))
+  far = (on_segment > 0) | (c_s <= 0)        # camera inside: exit root
+  t_end = jnp.where(far, b_s + s_s, c_s) / jnp.where(far, px.dd, b_s + s_s)
+  end = jnp.where((disc_s >= 0) & (t_end > 0), t_end, jnp.inf)
+  return jnp.minimum(cyl, end)
 
 
 def _box_params(p, mat, half):
@@ -231,7 +274,7 @@ class _Pixels:
   t_cap: float = struct.field(pytree_node=False, default=1e4)
 
 
-_UNROLL = 4  # candidates per fused loop step; 2-4 is fastest on CPU
+_UNROLL = 2  # candidates per fused loop step (CPU: 2-4 fastest; 2 compiles faster)
 
 
 def _min_over(kernel, px, params, acc):
@@ -241,6 +284,8 @@ def _min_over(kernel, px, params, acc):
   one fused pass over the pixels, which XLA:CPU splits across cores.
   """
   n_cand, n_par = params.shape
+  if n_cand == 0:
+    return acc
 
   def body(k, acc):
     row = jax.lax.dynamic_index_in_dim(params, k, 0, keepdims=False)
@@ -296,7 +341,7 @@ def _render(prims: Primitives, cam_pos, cam_mat, spec: CameraSpec):
     h = c(prims.capsule_half_length)
     idx, ok, overflow[2] = _select(p, r + h, k_c, spec)
     params = _capsule_params(_mask(ok, p[idx], behind),
-                             _mask(ok, rot_to_cam(prims.capsule_mat[idx])[:, :, 2], eye[0]),
+                             _mask(ok, rot_to_cam(prims.capsule_mat[idx]), eye[:, [1, 2, 0]]),
                              _mask(ok, r[idx], 1.0), _mask(ok, h[idx], 0.0))
     depth = _min_over(_capsule_t, px, params, depth)
   if prims.box_pos.shape[0]:
@@ -346,11 +391,22 @@ def render_depth_batch(prims_batched: Primitives, cam_pos: jax.Array, cam_mat: j
   """
   if chunk_size is not None and chunk_size <= 0:
     raise ValueError(f'chunk_size must be a positive int or None, got {chunk_size!r}')
-  fn = lambda args: _render(*args, spec)
-  args = (prims_batched, cam_pos, cam_mat)
+  fn = jax.vmap(lambda prims, pos, mat: _render(prims, pos, mat, spec))
   batch = cam_pos.shape[0]
   if chunk_size is None or chunk_size >= batch:
-    depth, overflow = jax.vmap(fn)(args)
+    depth, overflow = fn(prims_batched, cam_pos, cam_mat)
   else:
-    depth, overflow = jax.lax.map(fn, args, batch_size=chunk_size)
+    # Pad to whole chunks (repeating world 0) so the renderer is compiled once.
+    n_chunks = -(-batch // chunk_size)
+    pad = n_chunks * chunk_size - batch
+
+    def to_chunks(x):
+      x = jnp.asarray(x)
+      x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad,) + x.shape[1:])]) if pad else x
+      return x.reshape((n_chunks, chunk_size) + x.shape[1:])
+
+    chunks = jax.tree.map(to_chunks, (prims_batched, cam_pos, cam_mat))
+    depth, overflow = jax.lax.map(lambda args: fn(*args), chunks)
+    depth = depth.reshape((-1,) + depth.shape[2:])[:batch]
+    overflow = overflow.reshape((-1,) + overflow.shape[2:])[:batch]
   return (depth, overflow) if return_overflow else depth
