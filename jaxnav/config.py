@@ -64,7 +64,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.scene.bird_turn_rate_dps = 90.0      # std of the random-walk heading rate
   c.scene.bird_height_m = (1.0, 6.0)
   c.scene.bird_crossing_fraction = 0.4   # birds launched across the drone's path
-  c.scene.victim_distance_m = (18.0, 30.0)   # start-to-victim, beyond camera range
+  c.scene.victim_distance_m = (14.0, 22.0)   # start-to-victim, beyond camera range
   c.scene.victims_per_episode = 4        # a reached victim is replaced by the next
   c.scene.keepout_m = 2.0                # free radius around the start and every victim
 
@@ -79,7 +79,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.sim.collision_radius_m = 0.25        # sphere around the drone for clearance tests
   c.sim.start_height_m = (1.8, 3.0)
   c.sim.goal_height_m = 2.0              # the expert flies to this height above a victim
-  c.sim.goal_radius_m = 1.5              # reached when this close to that point
+  c.sim.goal_radius_m = 2.0              # reached when this close to that point
   c.sim.max_tilt_deg = 30.0
   c.sim.vel_gain = 4.0                   # 1/s, velocity loop
   c.sim.att_freq_hz = 3.0                # attitude loop natural frequency (critically damped)
@@ -113,9 +113,9 @@ def defaults() -> ml_collections.ConfigDict:
 
   # --- what is stored ---
   c.data = ml_collections.ConfigDict()
-  c.data.num_episodes = 45               # 45 x 130 = 5,850 frames, the paper's dataset size
-  c.data.steps_per_episode = 130
-  c.data.worlds_per_batch = 45           # worlds stepped in parallel (one shard per batch)
+  c.data.num_episodes = 30               # 30 x 195 = 5,850 frames, the paper's dataset size
+  c.data.steps_per_episode = 195         # 19.5 s of flight
+  c.data.worlds_per_batch = 30           # worlds stepped in parallel (one shard per batch)
   c.data.split_fractions = (0.7, 0.2, 0.1)   # train / val / test, by episode
   c.data.min_episode_frames = 10         # shorter episodes (early crash) are dropped
 

@@ -11,7 +11,7 @@ Two stages, both privileged (all obstacles, birds with their velocities, the vic
 
      progress_weight * (distance to the sub-goal removed) / (max_speed * horizon)
    + heading_weight * max_t cos(bearing of the sub-goal)
-   - clearance_weight * mean((1 - clearance / safe_distance)_+^2)
+   - clearance_weight * max_t((1 - clearance / safe_distance)_+^2)
    - collision_penalty * [any clearance < 0]
    - blind_motion_weight * (|vy| + max(-vx, 0)) / max_speed
 
@@ -114,7 +114,7 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   to_target = target[None, None, :2] - pos[..., :2]
   bearing = jnp.arctan2(to_target[..., 1], to_target[..., 0]) - yaw
   heading = jnp.max(jnp.cos(bearing), axis=1)
-  safety = jnp.mean(jnp.square(jnp.maximum(1.0 - clear / ecfg.safe_distance_m, 0.0)), axis=1)
+  safety = jnp.max(jnp.square(jnp.maximum(1.0 - clear / ecfg.safe_distance_m, 0.0)), axis=1)
   crash = jnp.any(clear < 0.0, axis=1)
   blind = jnp.asarray((np.abs(table[:, 1]) + np.maximum(-table[:, 0], 0.0)) / max_speed)
   return (ecfg.progress_weight * progress + ecfg.heading_weight * heading
