@@ -63,6 +63,22 @@ def weighted_cross_entropy(logits, labels, weights):
   return jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1e-12)
 
 
+def unrolled_logits(module, depth, victim, train: bool = False):
+  """`DroneActionNet.__call__` with the ConvLSTM steps unrolled in Python (same params, same math).
+
+  Used through `model.apply(..., method=unrolled_logits)`: XLA:CPU runs the gradient of a
+  convolution inside a `scan` ~30x slower than unrolled (13.7 s vs 1.1 s per step at
+  B=32, T=10 on 2 cores), and T is small and static.
+  """
+  b, t = depth.shape[:2]
+  feats = module.encode(depth.reshape((b * t,) + depth.shape[2:]))
+  feats = feats.reshape((b, t) + feats.shape[1:])
+  carry = module.initial_carry(feats[:, 0])
+  for i in range(t):
+    carry, h = module.lstm_step(carry, feats[:, i])
+  return module.readout(h, victim, train)
+
+
 def model_inputs(batch, max_range_m: float):
   """uint16 depth (B, T, H, W) mm -> float (B, T, H, W, 1) in [0, 1]; the victim as is."""
   return models.normalize_depth(batch["depth_mm"], max_range_m)[..., None], batch["victim"]
@@ -78,7 +94,7 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
 
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, train=True,
-                         rngs={"dropout": dropout_key})
+                         rngs={"dropout": dropout_key}, method=unrolled_logits)
     return weighted_cross_entropy(logits, batch["label"], class_weights), logits
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -108,7 +124,7 @@ def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True):
 
   def logits_of(params, batch):
     depth, victim = model_inputs(batch, max_range_m)
-    return model.apply({"params": params}, depth, victim, train=False)
+    return model.apply({"params": params}, depth, victim, train=False, method=unrolled_logits)
 
   if indexed:
     return jax.jit(lambda params, data, idx: logits_of(params, windows.gather(data, idx, seq_len)))

@@ -1,0 +1,168 @@
+"""Sweeps: a grid of config overrides, one training run per point, one results table.
+
+A sweep file defines `get_sweep()` returning either a list of runs, each a dict
+{dotted.key: value}, or a grid {dotted.key: [values]} (every combination). Runs whose
+data sections are identical share one dataset in DIR/datasets/<hash>.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import importlib.util
+import itertools
+import json
+import math
+import os
+import pathlib
+import re
+
+import ml_collections
+
+from jaxnav import config as jconfig
+from jaxnav.data import dataset
+from jaxnav.data.generate import data_config_json, generate
+from jaxnav.training import loop, validate_all
+
+COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
+           "final/val_macro_f1", "best/val_accuracy", "best/val_macro_f1", "best/epoch")
+
+
+def load_sweep(path) -> list[dict]:
+  """The runs of a sweep file: a list of {dotted.key: value} dicts."""
+  path = pathlib.Path(path)
+  if not path.is_file():
+    raise jconfig.ConfigError(f"sweep file '{path}' does not exist")
+  spec = importlib.util.spec_from_file_location(f"_jaxnav_sweep_{path.stem}", path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  if not hasattr(module, "get_sweep"):
+    raise jconfig.ConfigError(f"sweep file '{path}' has no get_sweep() function")
+  return expand(module.get_sweep())
+
+
+def expand(spec) -> list[dict]:
+  """A list of override dicts as is; a grid {key: [values]} as the product of its values."""
+  if isinstance(spec, dict):
+    keys = list(spec)
+    for k in keys:
+      if not isinstance(spec[k], (list, tuple)):
+        raise jconfig.ConfigError(f"sweep grid entry '{k}' must be a list of values")
+    return [dict(zip(keys, values)) for values in itertools.product(*(spec[k] for k in keys))]
+  if isinstance(spec, (list, tuple)) and all(isinstance(r, dict) for r in spec) and spec:
+    return [dict(r) for r in spec]
+  raise jconfig.ConfigError("get_sweep() must return a non-empty list of {dotted.key: value} "
+                            "dicts or a grid {dotted.key: [values]}")
+
+
+def apply_overrides(cfg: ml_collections.ConfigDict, overrides: dict) -> ml_collections.ConfigDict:
+  """A copy of cfg with each dotted key set; unknown keys and wrong types raise ConfigError."""
+  out = ml_collections.ConfigDict(cfg.to_dict())
+  for key, value in overrides.items():
+    *parents, leaf = key.split(".")
+    node = out
+    for p in parents:
+      if p not in node or not isinstance(node[p], ml_collections.ConfigDict):
+        raise jconfig.ConfigError(f"sweep override '{key}': no config section '{p}'")
+      node = node[p]
+    if leaf not in node:
+      raise jconfig.ConfigError(f"sweep override '{key}': unknown config field")
+    try:
+      node[leaf] = value
+    except (TypeError, ValueError) as e:
+      raise jconfig.ConfigError(f"sweep override '{key}={value!r}': {e}") from e
+  return out
+
+
+def run_name(index: int, overrides: dict) -> str:
+  parts = [f"{k.split('.')[-1]}={v}" for k, v in overrides.items()]
+  name = re.sub(r"[^A-Za-z0-9_.=,+-]", "", ",".join(parts))[:80]
+  return f"{index:02d}_{name}" if name else f"{index:02d}"
+
+
+def dataset_key(cfg) -> str:
+  return hashlib.sha256(data_config_json(cfg).encode()).hexdigest()[:12]
+
+
+def _link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
+  link = run_dir / "dataset"
+  run_dir.mkdir(parents=True, exist_ok=True)
+  target = os.path.relpath(data_dir, run_dir)
+  if link.is_symlink() and os.readlink(link) == target:
+    return
+  if link.exists() or link.is_symlink():
+    raise jconfig.ConfigError(f"'{link}' exists and is not the sweep's shared dataset {data_dir}; "
+                              "use a new --workdir")
+  link.symlink_to(target, target_is_directory=True)
+
+
+def summarize(history: list[dict]) -> dict:
+  """Final and best (by val/macro_f1) metrics of a run's metrics.jsonl lines."""
+  if not history:
+    return {}
+  final = history[-1]
+  best = max(history, key=lambda m: m["val/macro_f1"] if math.isfinite(m["val/macro_f1"]) else -1)
+  return {"epochs": final["epoch"], "final/train_accuracy": final["train/accuracy"],
+          "final/val_accuracy": final["val/accuracy"], "final/val_macro_f1": final["val/macro_f1"],
+          "best/val_accuracy": max(m["val/accuracy"] for m in history),
+          "best/val_macro_f1": best["val/macro_f1"], "best/epoch": best["epoch"]}
+
+
+def _fmt(v) -> str:
+  return f"{v:.4f}" if isinstance(v, float) else str(v)
+
+
+def write_tables(rows: list[dict], workdir: pathlib.Path, title: str) -> None:
+  with (workdir / "results.csv").open("w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=COLUMNS)
+    w.writeheader()
+    for r in rows:
+      w.writerow({c: r.get(c, "") for c in COLUMNS})
+  lines = [f"# {title}", "", "best/val_accuracy is the highest over epochs; best/* otherwise "
+           "refers to the epoch with the highest val/macro_f1.", "",
+           "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+  for r in rows:
+    lines.append("| " + " | ".join(_fmt(r.get(c, "")) for c in COLUMNS) + " |")
+  (workdir / "results.md").write_text("\n".join(lines) + "\n")
+
+
+def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
+              progress: bool = True) -> list[dict]:
+  """Trains every run of the sweep in DIR/runs/<name> (resuming finished or killed ones).
+
+  Returns:
+    One row per run (the columns of DIR/results.csv / results.md).
+  """
+  workdir = pathlib.Path(workdir)
+  cfgs = [apply_overrides(base_cfg, o) for o in runs]
+  for o, c in zip(runs, cfgs):   # every point checked before any compute
+    try:
+      validate_all(c)
+    except jconfig.ConfigError as e:
+      raise jconfig.ConfigError(f"sweep run {o}: {e}") from e
+  workdir.mkdir(parents=True, exist_ok=True)
+  (workdir / "sweep.json").write_text(json.dumps(
+      {"title": title, "runs": [{"name": run_name(i, o), "overrides": o}
+                                for i, o in enumerate(runs)]}, indent=1, default=str))
+  rows = []
+  for i, (overrides, cfg) in enumerate(zip(runs, cfgs)):
+    name = run_name(i, overrides)
+    if progress:
+      print(f"=== sweep run {i + 1}/{len(runs)}: {name}")
+    data_dir = workdir / "datasets" / dataset_key(cfg)
+    if not (data_dir / dataset.MANIFEST).is_file():
+      generate(cfg, data_dir, progress=progress)
+    run_dir = workdir / "runs" / name
+    _link_dataset(run_dir, data_dir)
+    row = {"run": name, "overrides": " ".join(f"{k}={v}" for k, v in overrides.items())}
+    try:
+      loop.train(cfg, run_dir, progress=progress)
+      row["status"] = "done"
+    except loop.TrainingDiverged as e:
+      row["status"] = f"diverged: {e}".split(";")[0]
+    row.update(summarize(loop._read_metrics(run_dir / loop.METRICS_FILE)))  # pylint: disable=protected-access
+    rows.append(row)
+    write_tables(rows, workdir, title)
+  if progress:
+    print((workdir / "results.md").read_text())
+  return rows
