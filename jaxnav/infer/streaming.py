@@ -1,0 +1,118 @@
+"""Per-frame inference (Algorithm 2 as a stream): a ring buffer of the last T inputs, one pure step.
+
+Two modes share one state layout and give the same logits:
+  'stream'  the buffer holds CNN feature maps; each new frame costs one `encode` pass, then
+            the ConvLSTM (`classify`) runs over the T cached maps in time order.
+  'window'  the paper's procedure: the buffer holds raw frames and the whole T-frame window
+            is recomputed (`model.__call__`) every frame.
+
+Before T frames have arrived the window is padded with the FIRST frame of the stream
+(frames 0, 0, ..., 0, 1, .., i), the same as feeding a stream that started with T-1 copies
+of its first frame; those outputs are flagged by `state.count < T` (see `is_padded`).
+
+Every step is batched over B independent streams (leading batch dim); `count` is per stream
+so `reset` can restart one stream without touching the others.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import flax
+import jax
+import jax.numpy as jnp
+
+MODES = ('stream', 'window')
+
+
+@flax.struct.dataclass
+class StreamState:
+  buffer: jax.Array   # (B, T, ...) features ('stream') or frames ('window'); slot = count % T
+  count: jax.Array    # (B,) int32 frames seen so far
+
+
+def _item_shape(model, params, mode: str, height: int, width: int):
+  if mode == 'window':
+    return (height, width, 1), jnp.float32
+  out = jax.eval_shape(lambda p, x: model.apply({'params': p}, x, method=model.encode),
+                       params, jax.ShapeDtypeStruct((1, height, width, 1), jnp.float32))
+  return out.shape[1:], out.dtype
+
+
+def init_state(model, params, mode: str, seq_len: int, height: int, width: int,
+               batch: int = 1) -> StreamState:
+  """An empty state for `batch` streams of (height, width) depth frames and a T = seq_len window."""
+  if mode not in MODES:
+    raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+  shape, dtype = _item_shape(model, params, mode, height, width)
+  return StreamState(buffer=jnp.zeros((batch, seq_len) + tuple(shape), dtype),
+                     count=jnp.zeros((batch,), jnp.int32))
+
+
+def reset(state: StreamState, which: jax.Array) -> StreamState:
+  """Restarts the streams where `which` (B,) bool is True (their next frame pads the window)."""
+  return state.replace(count=jnp.where(which, 0, state.count))
+
+
+def is_padded(state: StreamState) -> jax.Array:
+  """(B,) bool: the last output used padding (fewer than T real frames so far)."""
+  return state.count < state.buffer.shape[1]
+
+
+def _push(state: StreamState, item: jax.Array) -> StreamState:
+  """Writes item (B, ...) at slot count % T; the first item of a stream fills every slot."""
+  t = state.buffer.shape[1]
+  slot = jax.nn.one_hot(state.count % t, t, dtype=jnp.bool_)            # (B, T)
+  first = (state.count == 0)[:, None]
+  mask = (slot | first).reshape(slot.shape + (1,) * (item.ndim - 1))
+  buffer = jnp.where(mask, item[:, None].astype(state.buffer.dtype), state.buffer)
+  return StreamState(buffer=buffer, count=state.count + 1)
+
+
+def ordered(state: StreamState) -> jax.Array:
+  """The buffer in time order (oldest first): (B, T, ...)."""
+  t = state.buffer.shape[1]
+  idx = (state.count[:, None] + jnp.arange(t)[None]) % t                # oldest slot = count % T
+  return jnp.take_along_axis(
+      state.buffer, idx.reshape(idx.shape + (1,) * (state.buffer.ndim - 2)), axis=1)
+
+
+def _step(model, mode, params, state, frame, victim):
+  variables = {'params': params}
+  single = frame.ndim == 3
+  if single:
+    frame, victim = frame[None], victim[None]
+  if mode == 'stream':
+    feat = model.apply(variables, frame, method=model.encode)           # (B, h, w, C)
+    state = _push(state, feat)
+    logits = model.apply(variables, ordered(state), victim, method=model.classify)
+  else:
+    state = _push(state, frame)
+    logits = model.apply(variables, ordered(state), victim)
+  return state, (logits[0] if single else logits)
+
+
+def make_step(model, mode: str = 'stream'):
+  """A pure step(params, state, frame, victim) -> (state, logits).
+
+  Args:
+    model: a `DroneActionNet`.
+    mode: 'stream' (cached features) or 'window' (recompute the T-frame window).
+
+  Returns:
+    step: frame (H, W, 1) or (B, H, W, 1) normalised depth in [0, 1] (`normalize_depth`),
+    victim (4,) or (B, 4) metres -> logits (K,) or (B, K) float32. Not jitted: wrap it in
+    `jax.jit` (`donate_argnums=1` to reuse the buffer). Without a batch dim the state must
+    have been made with batch=1.
+  """
+  if mode not in MODES:
+    raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+  return functools.partial(_step, model, mode)
+
+
+def run_sequence(step, params, state: StreamState, frames: jax.Array, victims: jax.Array):
+  """Scans `step` over frames (N, B, H, W, 1) / victims (N, B, 4): (state, logits (N, B, K))."""
+  def body(s, xs):
+    s, logits = step(params, s, *xs)
+    return s, logits
+  return jax.lax.scan(body, state, (frames, victims))

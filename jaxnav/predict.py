@@ -1,0 +1,181 @@
+"""Frame-wise action predictions for a folder of depth frames (seed paper, Algorithm 2).
+
+  python -m jaxnav.predict --workdir=runs/default --frames=FOLDER --out=OUT \
+      [--victims=FOLDER/victims.csv] [--labels=FOLDER/labels.csv] [--which=best] [--overwrite]
+
+Every frame gets a prediction from the streaming step (the same logits as the paper's
+T-frame sliding window); the first T-1 frames use a window padded with the first frame and
+are flagged `padded=1` in predictions.csv (Algorithm 2 starts at frame T-1). Writes
+predictions.csv, annotated/*.png, grid.png, distribution.png and, with --labels, metrics.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import pathlib
+import shutil
+import sys
+import warnings
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import models
+from jaxnav.infer import frames as jframes
+from jaxnav.infer import streaming
+from jaxnav.training import checkpoint
+from jaxnav.training import metrics
+
+ANNOTATED_PX = 256       # annotated frames are upscaled (nearest) to this height for legible text
+GRID_MAX = 16
+
+
+def predict_frames(model, params, seq_len: int, depth01: np.ndarray, victims: np.ndarray):
+  """Logits (N, K) for frames (N, H, W) in [0, 1] and victims (N, 4), one stream."""
+  n, h, w = depth01.shape
+  step = streaming.make_step(model, "stream")
+  state = streaming.init_state(model, params, "stream", seq_len, h, w, batch=1)
+  run = jax.jit(lambda p, s, f, v: streaming.run_sequence(step, p, s, f, v)[1])
+  logits = run(params, state, jnp.asarray(depth01)[:, None, ..., None],
+               jnp.asarray(victims, jnp.float32)[:, None])
+  return np.asarray(logits[:, 0])
+
+
+def colorize(depth01: np.ndarray) -> np.ndarray:
+  """BGR uint8 image of depth in [0, 1]: near = warm, far/no return = dark."""
+  img = cv2.applyColorMap(((1.0 - depth01) * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
+  scale = max(1, ANNOTATED_PX // depth01.shape[0])
+  return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+def annotate(depth01, text_lines) -> np.ndarray:
+  img = colorize(depth01)
+  for k, (text, color) in enumerate(text_lines):
+    y = 18 + 18 * k
+    cv2.putText(img, text, (4, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(img, text, (4, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)
+  return img
+
+
+def prepare_out(out, overwrite: bool) -> pathlib.Path:
+  out = pathlib.Path(out)
+  if out.exists() and any(out.iterdir()):
+    if not overwrite:
+      raise FileExistsError(f"--out '{out}' exists and is not empty; pass --overwrite or choose "
+                            f"another folder")
+    shutil.rmtree(out)
+  (out / "annotated").mkdir(parents=True, exist_ok=True)
+  return out
+
+
+def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
+                   which: str = "best", overwrite: bool = False) -> dict:
+  """Runs Algorithm 2 on a frames folder and writes its outputs; returns a summary dict."""
+  model, params, cfg, names = checkpoint.load_model(workdir, which)
+  h, w, t = cfg.camera.height, cfg.camera.width, cfg.train.seq_len
+  depth_mm, files = jframes.read_frames(frames_dir, h, w)
+  n = len(files)
+  if victims_csv is None:
+    warnings.warn("no --victims: using a zero victim vector for every frame")
+    victims = np.zeros((n, 4), np.float32)
+  else:
+    victims = jframes.read_victims(victims_csv, n)
+  labels = None if labels_csv is None else jframes.read_labels(labels_csv, n, names)
+  out = prepare_out(out, overwrite)
+
+  depth01 = models.normalize_depth(depth_mm, cfg.camera.max_range_m)
+  logits = predict_frames(model, params, t, depth01, victims)
+  probs = np.asarray(jax.nn.softmax(logits, axis=-1))
+  pred = probs.argmax(-1)
+  padded = np.arange(n) < t - 1
+
+  with open(out / "predictions.csv", "w", newline="") as f:
+    wr = csv.writer(f)
+    wr.writerow(["frame", "file", "action", "label", "padded"] + [f"p_{a}" for a in names]
+                + (["true_action"] if labels is not None else []))
+    for i in range(n):
+      wr.writerow([i, files[i].name, names[pred[i]], int(pred[i]), int(padded[i])]
+                  + [f"{p:.6f}" for p in probs[i]]
+                  + ([names[labels[i]]] if labels is not None else []))
+
+  tiles = []
+  for i in range(n):
+    lines = [(f"{i}: {names[pred[i]]} {probs[i, pred[i]]:.2f}" + (" (pad)" if padded[i] else ""),
+              (255, 255, 255))]
+    if labels is not None:
+      ok = labels[i] == pred[i]
+      lines.append((f"true: {names[labels[i]]}", (80, 220, 80) if ok else (80, 80, 255)))
+    img = annotate(depth01[i], lines)
+    cv2.imwrite(str(out / "annotated" / f"{files[i].stem}.png"), img)
+    tiles.append(img)
+  _grid(tiles, out / "grid.png")
+  _distribution(pred, names, out / "distribution.png", labels)
+
+  summary = dict(num_frames=n, seq_len=t, padded_frames=int(padded.sum()),
+                 counts={a: int((pred == k).sum()) for k, a in enumerate(names)})
+  if labels is not None:
+    valid = ~padded
+    summary.update(
+        all_frames=metrics.classification_report(labels, pred, names),
+        full_windows=metrics.classification_report(labels[valid], pred[valid], names))
+    summary["accuracy"] = summary["full_windows"]["accuracy"]
+    summary["macro_f1"] = summary["full_windows"]["macro_f1"]
+    (out / "metrics.json").write_text(json.dumps(summary, indent=1))
+  return summary
+
+
+def _grid(tiles, path, cols: int = 4):
+  idx = np.linspace(0, len(tiles) - 1, min(GRID_MAX, len(tiles))).round().astype(int)
+  sel = [tiles[i] for i in idx]
+  while len(sel) % cols and len(sel) > cols:
+    sel.append(np.zeros_like(sel[0]))
+  rows = [np.concatenate(sel[r:r + cols], axis=1) for r in range(0, len(sel), cols)]
+  cv2.imwrite(str(path), np.concatenate(rows, axis=0))
+
+
+def _distribution(pred, names, path, labels=None):
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  x = np.arange(len(names))
+  fig, ax = plt.subplots(figsize=(8, 3.5))
+  ax.bar(x - (0.2 if labels is not None else 0), np.bincount(pred, minlength=len(names)),
+         width=0.4 if labels is not None else 0.8, label="predicted")
+  if labels is not None:
+    ax.bar(x + 0.2, np.bincount(labels, minlength=len(names)), width=0.4, label="ground truth")
+    ax.legend()
+  ax.set_xticks(x, names, rotation=30, ha="right")
+  ax.set_ylabel("frames")
+  ax.set_title("Predicted action distribution")
+  fig.tight_layout()
+  fig.savefig(path, dpi=120)
+  plt.close(fig)
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(prog="python -m jaxnav.predict", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--workdir", required=True)
+  p.add_argument("--frames", required=True, help="folder of depth frames")
+  p.add_argument("--out", required=True)
+  p.add_argument("--victims", default=None, help="CSV, one (dx, dy, dz, dist) m row per frame")
+  p.add_argument("--labels", default=None, help="CSV of ground-truth labels: accuracy, macro-F1")
+  p.add_argument("--which", default="best", choices=checkpoint.WHICH)
+  p.add_argument("--overwrite", action="store_true")
+  a = p.parse_args(argv)
+  try:
+    s = predict_folder(a.workdir, a.frames, a.out, a.victims, a.labels, a.which, a.overwrite)
+  except (jframes.FramesError, checkpoint.CheckpointError, FileExistsError) as e:
+    sys.exit(f"error: {e}")
+  print(f"{s['num_frames']} frames ({s['padded_frames']} padded) -> {a.out}")
+  print("counts: " + ", ".join(f"{k}={v}" for k, v in s["counts"].items()))
+  if "accuracy" in s:
+    print(f"accuracy {s['accuracy']:.4f}  macro-F1 {s['macro_f1']:.4f} (full windows)")
+
+
+if __name__ == "__main__":
+  main()

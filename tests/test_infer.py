@@ -1,0 +1,231 @@
+"""Inference: streaming step == windowed model, frames folders, predict CLI, jax.export."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import tiny_config
+from jaxnav import config as jconfig
+from jaxnav import export as jexport
+from jaxnav import models
+from jaxnav import predict
+from jaxnav.infer import frames as jframes
+from jaxnav.infer import streaming
+from jaxnav.training import checkpoint
+from jaxnav.training import state as tstate
+
+T, H, W = 4, 32, 32
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+  cfg = tiny_config()
+  model = models.build_model(cfg.model)
+  params = tstate.init_params(model, T, H, W, seed=0)
+  return model, params
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory, tiny_model):
+  """A workdir with a 'best' checkpoint of the tiny model, written with the Checkpointer."""
+  cfg = tiny_config()
+  cfg.train.seq_len, cfg.camera.height, cfg.camera.width = T, H, W
+  wd = tmp_path_factory.mktemp("run")
+  checkpoint.write_run_files(wd, cfg, jconfig.action_names(cfg))
+  ck = checkpoint.Checkpointer(wd)
+  ck.save_best(tiny_model[1], dict(step=1, epoch=1))
+  ck.close()
+  return wd
+
+
+def _window(frames, i):
+  """The T-frame window ending at i, padded with frame 0: indices max(0, j)."""
+  return frames[jnp.array([max(0, j) for j in range(i - T + 1, i + 1)])]
+
+
+def test_stream_and_window_equal_recomputed_window(tiny_model):
+  model, params = tiny_model
+  n, b = 7, 2
+  frames = jax.random.uniform(jax.random.key(1), (n, b, H, W, 1))
+  victims = jax.random.normal(jax.random.key(2), (n, b, 4)) * 5.0
+  for mode in streaming.MODES:
+    state = streaming.init_state(model, params, mode, T, H, W, batch=b)
+    step = streaming.make_step(model, mode)
+    state, logits = jax.jit(lambda s, f, v: streaming.run_sequence(step, params, s, f, v))(
+        state, frames, victims)
+    assert logits.shape == (n, b, 9)
+    for i in range(n):
+      ref = model.apply({"params": params}, jnp.swapaxes(_window(frames, i), 0, 1), victims[i])
+      np.testing.assert_allclose(logits[i], ref, atol=1e-5, err_msg=f"{mode} frame {i}")
+    assert int(state.count[0]) == n
+
+
+def test_pad_with_first_frame_and_reset(tiny_model):
+  model, params = tiny_model
+  step = jax.jit(streaming.make_step(model, "stream"))
+  f0 = jax.random.uniform(jax.random.key(3), (H, W, 1))
+  f1 = jax.random.uniform(jax.random.key(4), (H, W, 1))
+  v = jnp.array([1.0, 2.0, 0.5, 2.3])
+  state = streaming.init_state(model, params, "stream", T, H, W, batch=1)
+  state, out0 = step(params, state, f0, v)            # unbatched frame, batch-1 state
+  assert out0.shape == (9,) and bool(streaming.is_padded(state)[0])
+  ref0 = model.apply({"params": params}, jnp.broadcast_to(f0, (1, T, H, W, 1)), v[None])[0]
+  np.testing.assert_allclose(out0, ref0, atol=1e-5)
+  state, out1 = step(params, state, f1, v)
+  ref1 = model.apply({"params": params}, jnp.stack([f0] * (T - 1) + [f1])[None], v[None])[0]
+  np.testing.assert_allclose(out1, ref1, atol=1e-5)
+  state = streaming.reset(state, jnp.array([True]))
+  state, out = step(params, state, f1, v)             # restart: f1 fills the whole window
+  ref = model.apply({"params": params}, jnp.broadcast_to(f1, (1, T, H, W, 1)), v[None])[0]
+  np.testing.assert_allclose(out, ref, atol=1e-5)
+
+
+# ---------------------------------------------------------------- frames folders
+
+def _depth_mm(seed, shape=(16, 20)):
+  return np.random.default_rng(seed).integers(0, 9000, shape).astype(np.uint16)
+
+
+def test_frames_reader_formats_order_and_nearest_resize(tmp_path):
+  a, b, c = _depth_mm(0), _depth_mm(1), _depth_mm(2)
+  cv2.imwrite(str(tmp_path / "f10.png"), c)
+  cv2.imwrite(str(tmp_path / "f2.png"), b)
+  np.save(tmp_path / "f1.npy", a)
+  (tmp_path / "notes.txt").write_text("skipped")
+  out, files = jframes.read_frames(tmp_path, 16, 20)
+  assert [f.name for f in files] == ["f1.npy", "f2.png", "f10.png"]   # natural order
+  np.testing.assert_array_equal(out, np.stack([a, b, c]))
+
+  d = tmp_path / "float"
+  d.mkdir()
+  m = a.astype(np.float32) / 1000.0
+  m[0, 0], m[0, 1], m[0, 2] = np.nan, np.inf, -1.0
+  cv2.imwrite(str(d / "0.tiff"), m)
+  np.save(d / "1.npy", m)
+  out, _ = jframes.read_frames(d, 32, 40)                             # 2x nearest upsample
+  want = a.copy()
+  want[0, :3] = 0
+  for k in range(2):
+    np.testing.assert_array_equal(out[k][::2, ::2], want)
+    assert set(np.unique(out[k])) <= set(np.unique(want))             # no blended depths
+
+
+@pytest.mark.parametrize("case", ["mixed", "rgb", "8bit", "empty", "other", "victims"])
+def test_frames_reader_refuses_bad_input(tmp_path, case):
+  cv2.imwrite(str(tmp_path / "a.png"), _depth_mm(0))
+  bad = {"mixed": "b.png", "rgb": "b.png", "8bit": "b.png", "other": "b.jpg",
+         "empty": None, "victims": "victims.csv"}[case]
+  if case == "mixed":
+    cv2.imwrite(str(tmp_path / bad), _depth_mm(1, (8, 8)))
+  elif case == "rgb":
+    cv2.imwrite(str(tmp_path / bad), np.zeros((16, 20, 3), np.uint16))
+  elif case == "8bit":
+    cv2.imwrite(str(tmp_path / bad), np.zeros((16, 20), np.uint8))
+  elif case == "other":
+    cv2.imwrite(str(tmp_path / bad), np.zeros((16, 20), np.uint8))
+  elif case == "empty":
+    (tmp_path / "a.png").unlink()
+    bad = tmp_path.name
+  with pytest.raises(jframes.FramesError, match=bad):
+    if case == "victims":
+      (tmp_path / bad).write_text("frame,dx,dy,dz,d\n0,1,2,3,4\n1,1,2,3,4\n")
+      jframes.read_victims(tmp_path / bad, 1)
+    else:
+      jframes.read_frames(tmp_path, 16, 20)
+
+
+# ---------------------------------------------------------------- simulator folder + predict
+
+@pytest.fixture(scope="module")
+def sample_folder(tiny_dataset, tmp_path_factory):
+  from jaxnav.data import dataset
+  data = dataset.load_split(tiny_dataset, "test")
+  ep = int(data["episode"][0])
+  out = jframes.write_sample_folder(tiny_dataset, "test", ep, tmp_path_factory.mktemp("sample"))
+  sel = np.flatnonzero(data["episode"] == ep)
+  sel = sel[np.argsort(data["step"][sel], kind="stable")]
+  return out, data["depth_mm"][sel], data["label"][sel]
+
+
+def test_simulator_frames_round_trip_exactly(sample_folder):
+  folder, depth, labels = sample_folder
+  depth = depth.reshape(depth.shape[:3])
+  out, files = jframes.read_frames(folder, *depth.shape[1:])
+  assert len(files) == len(depth)
+  np.testing.assert_array_equal(out, depth)
+  np.testing.assert_array_equal(
+      jframes.read_labels(folder / "labels.csv", len(depth), jconfig.action_names(tiny_config())),
+      labels)
+  assert jframes.read_victims(folder / "victims.csv", len(depth)).shape == (len(depth), 4)
+
+
+def test_predict_end_to_end(workdir, sample_folder, tmp_path):
+  folder = sample_folder[0]
+  out = tmp_path / "pred"
+  predict.main([f"--workdir={workdir}", f"--frames={folder}", f"--out={out}",
+                f"--victims={folder / 'victims.csv'}", f"--labels={folder / 'labels.csv'}"])
+  n = len(sample_folder[1])
+  rows = (out / "predictions.csv").read_text().strip().splitlines()
+  assert len(rows) == n + 1
+  assert sum(r.split(",")[4] == "1" for r in rows[1:]) == T - 1        # padded flags
+  assert len(list((out / "annotated").glob("*.png"))) == n
+  for f in ("grid.png", "distribution.png", "metrics.json"):
+    assert (out / f).is_file(), f
+  m = json.loads((out / "metrics.json").read_text())
+  assert 0.0 <= m["accuracy"] <= 1.0
+  with pytest.raises(SystemExit, match="not empty"):
+    predict.main([f"--workdir={workdir}", f"--frames={folder}", f"--out={out}"])
+
+
+# ---------------------------------------------------------------- export
+
+_CHILD = r"""
+import sys, json, numpy as np, jax
+d = sys.argv[1]
+s = jax.export.deserialize(bytearray(open(d + '/stream_step.jaxexport', 'rb').read()))
+w = jax.export.deserialize(bytearray(open(d + '/window.jaxexport', 'rb').read()))
+meta = json.load(open(d + '/export.json'))
+x = np.load(d + '/inputs.npz')
+buf = np.zeros(meta['stream_inputs']['buffer'], np.float32); cnt = np.zeros((1,), np.int32)
+outs = []
+for i in range(x['frames'].shape[0]):
+  buf, cnt, lg = s.call(buf, cnt, x['frames'][i], x['victim'])
+  outs.append(np.asarray(lg))
+np.savez(d + '/child.npz', stream=np.stack(outs), window=np.asarray(w.call(x['window'], x['victim'])))
+assert not [m for m in sys.modules if m == 'jaxnav' or m.startswith('jaxnav.')]
+"""
+
+
+def test_export_runs_without_jaxnav(workdir, tiny_model, tmp_path):
+  pytest.importorskip("flatbuffers", reason="jax.export serialization needs flatbuffers")
+  model, params = tiny_model
+  out = jexport.export_workdir(workdir, tmp_path / "exp")
+  frames = np.asarray(jax.random.uniform(jax.random.key(5), (6, 1, H, W, 1)))
+  victim = np.array([[1.0, -2.0, 0.3, 2.3]], np.float32)
+  window = frames[-T:, 0][None]
+  np.savez(out / "inputs.npz", frames=frames, victim=victim, window=window)
+  subprocess.run([sys.executable, "-c", _CHILD, str(out)], check=True, cwd=tmp_path)
+  child = np.load(out / "child.npz")
+  step = jax.jit(streaming.make_step(model, "stream"))
+  state = streaming.init_state(model, params, "stream", T, H, W, batch=1)
+  for i in range(len(frames)):
+    state, lg = step(params, state, frames[i], victim)
+    np.testing.assert_allclose(child["stream"][i], lg, atol=1e-5)
+  np.testing.assert_allclose(child["window"], model.apply({"params": params}, window, victim),
+                             atol=1e-5)
+  np.testing.assert_allclose(child["window"], child["stream"][-1], atol=1e-5)
+  assert json.loads((out / "export.json").read_text())["action_names"][0]
+
+  (out / jexport.WINDOW_FILE).write_bytes(b"garbage")
+  with pytest.raises(jexport.ExportError, match="not a valid"):
+    jexport.load_exported(out)
+  with pytest.raises(jexport.ExportError, match="missing"):
+    jexport.load_exported(tmp_path / "nowhere")
+  with pytest.raises(checkpoint.CheckpointError):
+    jexport.export_workdir(tmp_path / "no_run", tmp_path / "exp2")
