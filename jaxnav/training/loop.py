@@ -104,7 +104,8 @@ def train(cfg, workdir, progress: bool = True) -> dict:
     progress: tqdm bars and printed summaries.
 
   Returns:
-    {'epoch', 'step', 'final': last epoch's metrics, 'best': best epoch's metrics}.
+    {'epoch', 'step', 'final': last epoch's metrics, 'best': best epoch's metrics,
+     'state': the final TrainState}.
   """
   validate_all(cfg)
   workdir = pathlib.Path(workdir)
@@ -161,7 +162,7 @@ def train(cfg, workdir, progress: bool = True) -> dict:
   if start >= t.epochs:
     ckpt.close()
     return dict(epoch=start, step=int(meta["step"]), final=history[-1] if history else None,
-                best=meta.get("best"))
+                best=meta.get("best"), state=state)
 
   step_fn = tstate.make_train_step(model, tx, max_range_m, t.seq_len,
                                    weights if t.class_balance == "weights" else None,
@@ -226,4 +227,4 @@ def train(cfg, workdir, progress: bool = True) -> dict:
       ckpt.save_latest(state, meta)
       saved_step = step
   ckpt.close()
-  return dict(epoch=t.epochs, step=step, final=last, best=meta["best"])
+  return dict(epoch=t.epochs, step=step, final=last, best=meta["best"], state=state)

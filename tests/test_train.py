@@ -1,0 +1,252 @@
+"""Training: windows, labels, the jitted step, checkpoints, resume, NaN handling, CLI overrides."""
+
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import tiny_config
+from jaxnav import config as jconfig
+from jaxnav import models
+from jaxnav.data import dataset
+from jaxnav.training import checkpoint, loop, validate_all, windows
+from jaxnav.training import state as tstate
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def workdir_with(tmp: pathlib.Path, data_dir: pathlib.Path) -> pathlib.Path:
+  """A fresh workdir whose dataset is the session's tiny dataset (no regeneration)."""
+  tmp.mkdir(parents=True, exist_ok=True)
+  (tmp / "dataset").symlink_to(data_dir, target_is_directory=True)
+  return tmp
+
+
+def tiny(**train):
+  cfg = tiny_config()
+  cfg.train.update(train)
+  return cfg
+
+
+# ------------------------------------------------------------------ config
+
+
+@pytest.mark.parametrize("field,value", [("seq_len", 0), ("batch_size", 2.5), ("learning_rate", -1.0),
+                                         ("class_balance", "oversample"), ("label_noise", 1.5),
+                                         ("label_noise_mode", "flip")])
+def test_validate_train_config_names_the_field(field, value):
+  cfg = tiny_config()
+  with cfg.ignore_type():
+    cfg.train[field] = value
+  with pytest.raises(jconfig.ConfigError, match=f"train.{field}"):
+    validate_all(cfg)
+
+
+# ------------------------------------------------------------------ windows and labels
+
+
+def fake_frames(lengths=(5, 3, 6), hw=4):
+  ep = np.concatenate([np.full(n, e) for e, n in enumerate(lengths)]).astype(np.int32)
+  step = np.concatenate([np.arange(n) for n in lengths]).astype(np.int32)
+  n = ep.shape[0]
+  depth = (np.arange(n, dtype=np.uint16)[:, None, None] * np.ones((1, hw, hw), np.uint16))
+  return dict(depth_mm=depth, victim=np.arange(4 * n, dtype=np.float32).reshape(n, 4),
+              label=(np.arange(n) % 3).astype(np.int32), episode=ep, step=step)
+
+
+def test_gather_builds_consecutive_windows_of_one_episode():
+  frames = fake_frames()
+  s = windows.Split(frames, seq_len=3, on_device=False)
+  # episode 0: frames 0-4 -> ends 2,3,4; episode 1: 5-7 -> end 7; episode 2: 8-13 -> ends 10..13
+  np.testing.assert_array_equal(s.ends, [2, 3, 4, 7, 10, 11, 12, 13])
+  b = windows.gather(s.data, s.ends, 3)
+  assert b["depth_mm"].shape == (8, 3, 4, 4) and b["depth_mm"].dtype == np.uint16
+  np.testing.assert_array_equal(b["depth_mm"][:, :, 0, 0], s.ends[:, None] + np.arange(-2, 1))
+  np.testing.assert_array_equal(b["label"], frames["label"][s.ends])
+  np.testing.assert_array_equal(b["victim"], frames["victim"][s.ends])
+  dev = windows.Split(frames, seq_len=3, on_device=True)
+  bj = jax.jit(lambda d, i: windows.gather(d, i, 3))(dev.data, jnp.asarray(s.ends))
+  for k in b:
+    np.testing.assert_array_equal(np.asarray(bj[k]), b[k])
+
+
+def test_epoch_order_is_a_pure_function_of_seed_and_epoch():
+  s = windows.Split(fake_frames((40, 30, 50)), seq_len=4, on_device=False)
+  a = windows.epoch_batches(s, 8, epoch=3, seed=1)
+  np.testing.assert_array_equal(a, windows.epoch_batches(s, 8, epoch=3, seed=1))
+  assert a.shape == (s.num_windows // 8, 8)
+  assert len(np.unique(a)) == a.size and set(a.ravel()) <= set(s.ends)
+  assert not np.array_equal(a, windows.epoch_batches(s, 8, epoch=4, seed=1))
+  assert not np.array_equal(a, windows.epoch_batches(s, 8, epoch=3, seed=2))
+  # balanced sampling: a 1-in-10 class is drawn about as often as the others
+  labels = np.where(np.arange(120) % 10 == 0, 1, 0).astype(np.int32)
+  s2 = windows.Split(dict(fake_frames((40, 30, 50)), label=labels), seq_len=1, on_device=False)
+  draws = windows.epoch_batches(s2, 10, epoch=1, seed=0, balance="sampling")
+  frac = np.mean(labels[draws] == 1)
+  assert 0.35 < frac < 0.65, frac
+  idx, mask = windows.eval_batches(s, 16)
+  assert idx.shape[1] == 16 and mask.sum() == s.num_windows
+  np.testing.assert_array_equal(idx.ravel()[mask.ravel()], s.ends)
+
+
+def test_label_noise_is_deterministic_and_targets_the_victim():
+  cfg = jconfig.defaults()
+  names = jconfig.action_names(cfg)
+  table = loop.action_table(cfg, names)
+  victims = np.array([[10, 0, 0, 10], [0, 5, 0, 5], [0, -5, 0, 5], [0, 0, 3, 3], [0, 0, -3, 3],
+                      [-8, 0, 0, 8]], np.float32)
+  got = [names[i] for i in windows.target_motion_labels(victims, table)]
+  assert got == ["forward", "left", "right", "up", "down", "backward"]
+
+  rng = np.random.default_rng(0)
+  labels = rng.integers(0, len(names), 2000).astype(np.int32)
+  vic = rng.normal(size=(2000, 4)).astype(np.float32)
+  a = windows.noisy_labels(labels, vic, table, 0.3, "random", seed=5)
+  np.testing.assert_array_equal(a, windows.noisy_labels(labels, vic, table, 0.3, "random", seed=5))
+  changed = np.mean(a != labels)
+  assert 0.25 < changed < 0.35, changed          # 'random' always picks another action
+  tm = windows.noisy_labels(labels, vic, table, 1.0, "target_motion", seed=5)
+  np.testing.assert_array_equal(tm, windows.target_motion_labels(vic, table))
+  np.testing.assert_array_equal(windows.noisy_labels(labels, vic, table, 0.0, "random", 5), labels)
+
+
+def test_class_weights_are_inverse_frequency():
+  w = windows.class_weights(np.array([0, 0, 0, 1, 2, 2], np.int32), 4)
+  np.testing.assert_allclose(w, [6 / 9, 6 / 3, 6 / 6, 0.0], rtol=1e-6)
+
+
+# ------------------------------------------------------------------ the step
+
+
+def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
+  cfg = tiny_config()
+  frames = dataset.load_split(tiny_dataset, "train")
+  s = windows.Split(frames, cfg.train.seq_len)
+  cfg.model.num_actions = len(dataset.manifest(tiny_dataset)["action_names"])
+  model = models.build_model(cfg.model)
+  tx = tstate.make_optimizer(3e-3)
+  state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
+  weights = windows.class_weights(s.labels[s.ends], cfg.model.num_actions)
+  step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len, weights)
+  idx = jnp.asarray(s.ends[:16])
+  losses = []
+  for _ in range(25):
+    state, out = step(state, s.data, idx)
+    losses.append(float(out["loss"]))
+  assert out["loss"].shape == () and out["accuracy"].shape == ()
+  assert int(state.step) == 25 and state.rng.dtype == jnp.uint32
+  assert np.all(np.isfinite(losses)) and losses[-1] < 0.7 * losses[0], losses
+  predict = tstate.make_predict(model, cfg.camera.max_range_m, cfg.train.seq_len)
+  logits = tstate.predict_split(predict, state.params, s, batch_size=16)
+  assert logits.shape == (s.num_windows, cfg.model.num_actions)
+  # the unrolled ConvLSTM used for training is DroneActionNet.__call__
+  batch = windows.gather(s.data, idx, cfg.train.seq_len)
+  depth, victim = tstate.model_inputs(batch, cfg.camera.max_range_m)
+  ref = model.apply({"params": state.params}, depth, victim)
+  np.testing.assert_allclose(np.asarray(ref), logits[:16], atol=1e-5)
+
+
+# ------------------------------------------------------------------ whole runs
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_dataset, tmp_path_factory):
+  """Run A: 2 epochs in one go. Run B: 1 epoch, then resumed (a new train() call) to 2."""
+  root = tmp_path_factory.mktemp("runs")
+  wd_a = workdir_with(root / "a", tiny_dataset)
+  res_a = loop.train(tiny(epochs=2), wd_a, progress=False)
+  wd_b = workdir_with(root / "b", tiny_dataset)
+  res_b1 = loop.train(tiny(epochs=1), wd_b, progress=False)
+  res_b = loop.train(tiny(epochs=2), wd_b, progress=False)
+  return dict(root=root, a=wd_a, b=wd_b, res_a=res_a, res_b1=res_b1, res_b=res_b)
+
+
+def assert_trees_equal(a, b):
+  la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+  assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+  for x, y in zip(la, lb):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def strip_timing(m):
+  return {k: v for k, v in m.items() if not k.startswith("time/") and "per_s" not in k}
+
+
+def test_resume_equals_uninterrupted(runs):
+  assert runs["res_b1"]["step"] * 2 == runs["res_a"]["step"] == runs["res_b"]["step"]
+  assert_trees_equal(runs["res_a"]["state"], runs["res_b"]["state"])
+  _, pa, _, _ = checkpoint.load_model(runs["a"], "latest")
+  _, pb, _, _ = checkpoint.load_model(runs["b"], "latest")
+  assert_trees_equal(pa, pb)
+  ma = [strip_timing(m) for m in loop._read_metrics(runs["a"] / loop.METRICS_FILE)]
+  mb = [strip_timing(m) for m in loop._read_metrics(runs["b"] / loop.METRICS_FILE)]
+  assert ma == mb and [m["epoch"] for m in ma] == [1, 2]
+  assert {"train/loss", "train/accuracy", "val/accuracy", "val/macro_f1"} <= set(ma[0])
+
+
+def test_checkpoint_round_trip_reproduces_logits(runs, tiny_dataset):
+  model, params, cfg, names = checkpoint.load_model(runs["a"], "latest")
+  assert names == dataset.manifest(tiny_dataset)["action_names"]
+  assert cfg.model.num_actions == len(names) and cfg.train.seq_len == 4
+  assert_trees_equal(params, runs["res_a"]["state"].params)
+  s = windows.Split(dataset.load_split(tiny_dataset, "val"), cfg.train.seq_len)
+  predict = tstate.make_predict(model, cfg.camera.max_range_m, cfg.train.seq_len)
+  got = tstate.predict_split(predict, params, s, 64)
+  want = tstate.predict_split(predict, runs["res_a"]["state"].params, s, 64)
+  np.testing.assert_array_equal(got, want)
+  # best = the epoch with the highest val/macro_f1 (the first one on ties)
+  hist = loop._read_metrics(runs["a"] / loop.METRICS_FILE)
+  best = max(hist, key=lambda m: m["val/macro_f1"])
+  assert checkpoint.load_meta(runs["a"], "best")["epoch"] == best["epoch"]
+  checkpoint.load_model(runs["a"], "best")
+
+
+def test_a_finished_run_is_not_retrained_and_other_configs_are_refused(runs):
+  again = loop.train(tiny(epochs=2), runs["a"], progress=False)
+  assert again["step"] == runs["res_a"]["step"]
+  with pytest.raises(checkpoint.CheckpointError, match="train.learning_rate"):
+    loop.train(tiny(epochs=2, learning_rate=0.5), runs["a"], progress=False)
+
+
+def test_nan_loss_raises_naming_the_step_and_keeps_the_checkpoint(runs, monkeypatch):
+  wd = runs["root"] / "nan"
+  shutil.copytree(runs["a"], wd, symlinks=True)
+  monkeypatch.setattr(tstate, "weighted_cross_entropy",
+                      lambda logits, labels, w: jnp.nan * jnp.sum(logits))
+  done = runs["res_a"]["step"]
+  with pytest.raises(loop.TrainingDiverged, match=f"at step {done + 1} "):
+    loop.train(tiny(epochs=3), wd, progress=False)
+  meta = checkpoint.load_meta(wd, "latest")
+  assert meta["step"] == done and meta["epoch"] == 2
+  _, params, _, _ = checkpoint.load_model(wd, "latest")
+  assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(params))
+
+
+# ------------------------------------------------------------------ the command line
+
+
+def run_train_cli(*args, cwd):
+  env = dict(os.environ, PYTHONPATH=str(REPO))
+  return subprocess.run([sys.executable, "-m", "jaxnav.train", *args], cwd=cwd, env=env,
+                        capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("override,message", [
+    ("--config.train.lr=0.1", "lr"),                       # unknown key
+    ("--config.train.epochs=abc", "train.epochs"),          # wrong type
+    ("--config.train.class_balance=oversample", "train.class_balance"),   # bad value
+])
+def test_bad_overrides_fail_before_any_compute(tmp_path, override, message):
+  wd = tmp_path / "wd"
+  r = run_train_cli(f"--config={REPO / 'configs' / 'default.py'}", f"--workdir={wd}", override,
+                    cwd=tmp_path)
+  assert r.returncode != 0
+  assert message in r.stderr and "Traceback" not in r.stderr, r.stderr
+  assert not wd.exists()
