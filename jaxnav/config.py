@@ -91,7 +91,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.camera.height = 64
   c.camera.fovy_deg = 60.0
   c.camera.max_range_m = 12.0            # no return beyond this (stored as 0 mm)
-  c.camera.candidates = (32, 64, 32, 64)  # culled geoms kept per frame: sphere, ellipsoid, capsule, box
+  c.camera.candidates = (20, 32, 24, 24)  # culled geoms kept per frame: sphere, ellipsoid, capsule, box
+                                         # (max in view over 3,208 frames: 16, 25, 22, 14)
 
   # --- what it should do: privileged scripted expert ---
   c.expert = ml_collections.ConfigDict()
