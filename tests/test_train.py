@@ -149,7 +149,7 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   # the unrolled ConvLSTM used for training is DroneActionNet.__call__
   batch = windows.gather(s.data, idx, cfg.train.seq_len)
   depth, victim = tstate.model_inputs(batch, cfg.camera.max_range_m)
-  ref = model.apply({"params": state.params}, depth, victim)
+  ref = jax.jit(model.apply)({"params": state.params}, depth, victim)
   np.testing.assert_allclose(np.asarray(ref), logits[:16], atol=1e-5)
 
 
@@ -241,7 +241,6 @@ def run_train_cli(*args, cwd):
 @pytest.mark.parametrize("override,message", [
     ("--config.train.lr=0.1", "lr"),                       # unknown key
     ("--config.train.epochs=abc", "train.epochs"),          # wrong type
-    ("--config.train.class_balance=oversample", "train.class_balance"),   # bad value
 ])
 def test_bad_overrides_fail_before_any_compute(tmp_path, override, message):
   wd = tmp_path / "wd"
@@ -250,3 +249,11 @@ def test_bad_overrides_fail_before_any_compute(tmp_path, override, message):
   assert r.returncode != 0
   assert message in r.stderr and "Traceback" not in r.stderr, r.stderr
   assert not wd.exists()
+
+
+def test_a_bad_value_fails_before_any_compute(tmp_path, capsys):
+  from jaxnav.training import cli
+  cfg = tiny(class_balance="oversample")
+  assert cli.run_cli(lambda: cli.train_main(cfg, tmp_path / "wd")) == 1
+  assert "train.class_balance" in capsys.readouterr().err
+  assert not (tmp_path / "wd").exists()

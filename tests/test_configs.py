@@ -1,0 +1,77 @@
+"""Config files and sweeps: every config loads and validates; a 2-run sweep writes its table."""
+
+import csv
+import pathlib
+
+import pytest
+
+from conftest import tiny_config
+from jaxnav import config as jconfig
+from jaxnav.data.generate import split_of_episodes
+from jaxnav.training import sweep, validate_all
+
+CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.mark.parametrize("name", ["default", "paper", "gpu"])
+def test_config_files_load_and_validate(name):
+  path = CONFIGS / f"{name}.py"
+  cfg = jconfig.load_config_file(path)
+  validate_all(cfg)
+  text = path.read_text()
+  assert f"--config=configs/{name}.py" in text, "the docstring gives the command that uses it"
+
+
+def test_paper_config_matches_the_paper():
+  cfg = jconfig.load_config_file(CONFIGS / "paper.py")
+  splits = split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)
+  frames = {k: len(v) * cfg.data.steps_per_episode for k, v in splits.items()}
+  half = cfg.data.steps_per_episode / 2                # the closest whole number of episodes
+  assert abs(frames["train"] - 4540) <= half and abs(frames["val"] - 1310) <= half
+  assert frames["test"] > 0
+  assert (cfg.model.backbone, cfg.train.seq_len, cfg.train.batch_size) == ("mobilenet_v3_small", 10, 32)
+  assert (cfg.train.learning_rate, cfg.train.epochs) == (1e-4, 80)
+
+
+@pytest.mark.parametrize("name,count", [("ablation", 4), ("seq_len", 4), ("label_noise", 5)])
+def test_sweep_files_apply_to_every_config(name, count):
+  runs = sweep.load_sweep(CONFIGS / "sweeps" / f"{name}.py")
+  assert len(runs) == count
+  assert f"--sweep=configs/sweeps/{name}.py" in (CONFIGS / "sweeps" / f"{name}.py").read_text()
+  for base in ("default", "paper", "gpu"):
+    cfg = jconfig.load_config_file(CONFIGS / f"{base}.py")
+    for overrides in runs:
+      validate_all(sweep.apply_overrides(cfg, overrides))
+
+
+def test_sweep_overrides_are_checked():
+  assert sweep.expand({"a.b": [1, 2], "c.d": ["x"]}) == [{"a.b": 1, "c.d": "x"}, {"a.b": 2, "c.d": "x"}]
+  cfg = tiny_config()
+  with pytest.raises(jconfig.ConfigError, match="train.lr"):
+    sweep.apply_overrides(cfg, {"train.lr": 0.1})
+  with pytest.raises(jconfig.ConfigError, match="train.epochs"):
+    sweep.apply_overrides(cfg, {"train.epochs": "many"})
+  with pytest.raises(jconfig.ConfigError, match="label_noise_mode"):
+    sweep.run_sweep(cfg, [{"train.label_noise_mode": "flip"}], "/nonexistent/never-created")
+
+
+def test_sweep_of_two_tiny_runs_writes_the_table(tiny_dataset, tmp_path):
+  cfg = tiny_config()
+  cfg.train.epochs = 1
+  runs = [{"train.label_noise": 0.0}, {"train.label_noise": 0.5, "train.seq_len": 2}]
+  shared = tmp_path / "datasets" / sweep.dataset_key(cfg)     # both runs: the same data sections
+  shared.parent.mkdir(parents=True)
+  shared.symlink_to(tiny_dataset, target_is_directory=True)
+  rows = sweep.run_sweep(cfg, runs, tmp_path, title="tiny", progress=False)
+  assert [r["status"] for r in rows] == ["done", "done"]
+  with (tmp_path / "results.csv").open() as f:
+    table = list(csv.DictReader(f))
+  assert [r["run"] for r in table] == ["00_label_noise=0.0", "01_label_noise=0.5,seq_len=2"]
+  for r in table:
+    assert 0.0 <= float(r["final/val_accuracy"]) <= 1.0 and float(r["best/val_macro_f1"]) >= 0
+  md = (tmp_path / "results.md").read_text()
+  assert "| 01_label_noise=0.5,seq_len=2 |" in md and "best/val_macro_f1" in md
+  for r in rows:
+    run_dir = tmp_path / "runs" / r["run"]
+    assert (run_dir / "dataset").resolve() == tiny_dataset.resolve()
+    assert (run_dir / "checkpoints" / "best").is_dir()

@@ -1,0 +1,66 @@
+"""Evaluation: NumPy metrics against hand-computed cases; evaluate writes its JSON and figures."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import tiny_config
+from jaxnav.training import checkpoint, cli, evaluation, loop, metrics
+
+
+def test_confusion_accuracy_and_per_class_by_hand():
+  y = [0, 0, 0, 1, 1, 2]
+  p = [0, 0, 1, 1, 2, 2]
+  cm = metrics.confusion_matrix(y, p, 4)
+  np.testing.assert_array_equal(cm, [[2, 1, 0, 0], [0, 1, 1, 0], [0, 0, 1, 0], [0, 0, 0, 0]])
+  assert metrics.accuracy(y, p) == pytest.approx(4 / 6)
+  pc = metrics.per_class(cm)
+  np.testing.assert_allclose(pc["precision"], [1.0, 0.5, 0.5, 0.0])
+  np.testing.assert_allclose(pc["recall"], [2 / 3, 0.5, 1.0, 0.0])
+  f1 = [0.8, 0.5, 2 / 3]                       # 2PR/(P+R) per class; class 3 absent
+  np.testing.assert_allclose(pc["f1"][:3], f1)
+  assert metrics.macro_f1(cm) == pytest.approx(np.mean(f1))
+
+
+def test_macro_f1_counts_missed_and_spurious_classes_as_zero():
+  # class 1 is seen but never predicted, class 2 predicted but never seen: both F1 = 0
+  cm = metrics.confusion_matrix([0, 0, 1], [0, 2, 0], 3)
+  # class 0: P = 1/2, R = 1/2 -> F1 = 1/2
+  assert metrics.macro_f1(cm) == pytest.approx((0.5 + 0 + 0) / 3)
+  assert metrics.macro_f1(metrics.confusion_matrix([1, 1], [1, 1], 5)) == 1.0
+
+
+def test_classification_report_and_table():
+  r = metrics.classification_report([0, 1, 1], [0, 1, 0], ["hover", "forward"])
+  assert r["num_samples"] == 3 and r["confusion"] == [[1, 0], [1, 1]]
+  assert r["per_class"]["forward"] == dict(precision=1.0, recall=0.5, f1=pytest.approx(2 / 3),
+                                           support=2, predicted=1)
+  text = metrics.format_report(r)
+  assert "forward" in text and "macro-F1" in text
+
+
+def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
+  wd = tmp_path / "run"
+  wd.mkdir()
+  (wd / "dataset").symlink_to(tiny_dataset, target_is_directory=True)
+  cfg = tiny_config()
+  cfg.train.epochs = 2
+  loop.train(cfg, wd, progress=False)
+  report = evaluation.evaluate(wd, "test", num_examples=3)
+  out = json.loads((wd / "eval" / "test.json").read_text())
+  assert out["split"] == "test" and out["checkpoint"] == "best"
+  assert set(out) >= {"accuracy", "macro_f1", "per_class", "confusion", "action_names"}
+  assert out["num_samples"] == report["num_samples"] > 0
+  assert np.asarray(out["confusion"]).sum() == out["num_samples"]
+  for name in ("accuracy_curves", "f1_curve", "confusion_test", "examples_test", "timeline_test"):
+    png = wd / "eval" / f"{name}.png"
+    assert png.is_file() and png.read_bytes()[:4] == b"\x89PNG", name
+  pred = np.load(wd / "eval" / "test_predictions.npz")
+  assert pred["pred"].shape == pred["label"].shape == (out["num_samples"],)
+  assert "macro-F1" in capsys.readouterr().out
+  # no checkpoint -> one clear error line through the CLI wrapper
+  assert cli.run_cli(lambda: evaluation.evaluate(tmp_path / "nothing", "test")) == 1
+  assert "no trained model" in capsys.readouterr().err
+  with pytest.raises(checkpoint.CheckpointError):
+    checkpoint.load_model(tmp_path / "nothing")
