@@ -44,7 +44,10 @@ def _reference(cfg, env, states, cam_pos, cam_mat, frames, threads):
   models, datas = [], []
   for e in range(num):
     scene = jax.tree.map(np.asarray, sample(jnp.int32(e)))
-    m = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(env.layout, cfg, scene))
+    # Default contact flags: without them MuJoCo builds no BVH and mj_multiRay runs ~4x slower,
+    # which would flatter the comparison. Rays do not depend on these flags.
+    xml = mjcf.build_mjcf(env.layout, cfg, scene).replace('<geom contype="0" conaffinity="0"/>', "<geom/>")
+    m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(states.data.qpos[e])
     d.mocap_pos[:] = np.asarray(states.data.mocap_pos[e])
