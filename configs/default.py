@@ -1,5 +1,6 @@
-"""The CPU default: a 30-episode dataset of 100 steps, a small CNN + ConvLSTM-32 on T = 5
-frames; generate + train + evaluate take about ten minutes on two cores.
+"""The CPU default: the paper-sized dataset of the data defaults (30 episodes x 195 steps =
+5,850 frames), a small CNN + ConvLSTM-32 on T = 5 frames; generate + train + evaluate take
+about ten minutes on two cores.
 
   python -m jaxnav.train --config=configs/default.py --workdir=runs/default
   python -m jaxnav.evaluate --workdir=runs/default --split=test
@@ -10,9 +11,6 @@ from jaxnav import config as jconfig
 
 def get_config():
   c = jconfig.defaults()
-  c.data.num_episodes = 30                    # 21 / 6 / 3 episodes, 3,000 frames
-  c.data.steps_per_episode = 100
-  c.data.worlds_per_batch = 15
   c.model.backbone = "small_cnn"
   c.model.width = 0.5
   c.model.convlstm_features = 32

@@ -1,6 +1,5 @@
 """Training: windows, labels, the jitted step, checkpoints, resume, NaN handling, CLI overrides."""
 
-import json
 import os
 import pathlib
 import shutil
@@ -185,8 +184,8 @@ def test_resume_equals_uninterrupted(runs):
   _, pa, _, _ = checkpoint.load_model(runs["a"], "latest")
   _, pb, _, _ = checkpoint.load_model(runs["b"], "latest")
   assert_trees_equal(pa, pb)
-  ma = [strip_timing(m) for m in loop._read_metrics(runs["a"] / loop.METRICS_FILE)]
-  mb = [strip_timing(m) for m in loop._read_metrics(runs["b"] / loop.METRICS_FILE)]
+  ma = [strip_timing(m) for m in loop.read_metrics(runs["a"] / loop.METRICS_FILE)]
+  mb = [strip_timing(m) for m in loop.read_metrics(runs["b"] / loop.METRICS_FILE)]
   assert ma == mb and [m["epoch"] for m in ma] == [1, 2]
   assert {"train/loss", "train/accuracy", "val/accuracy", "val/macro_f1"} <= set(ma[0])
 
@@ -202,7 +201,7 @@ def test_checkpoint_round_trip_reproduces_logits(runs, tiny_dataset):
   want = tstate.predict_split(predict, runs["res_a"]["state"].params, s, 64)
   np.testing.assert_array_equal(got, want)
   # best = the epoch with the highest val/macro_f1 (the first one on ties)
-  hist = loop._read_metrics(runs["a"] / loop.METRICS_FILE)
+  hist = loop.read_metrics(runs["a"] / loop.METRICS_FILE)
   best = max(hist, key=lambda m: m["val/macro_f1"])
   assert checkpoint.load_meta(runs["a"], "best")["epoch"] == best["epoch"]
   checkpoint.load_model(runs["a"], "best")

@@ -68,7 +68,7 @@ def pick_examples(y: np.ndarray, pred: np.ndarray, count: int) -> np.ndarray:
 def write_figures(workdir, out, s: windows.Split, y, pred, names, report, max_range_m, split,
                   num_examples) -> list[pathlib.Path]:
   paths = []
-  history = loop._read_metrics(pathlib.Path(workdir) / loop.METRICS_FILE)  # pylint: disable=protected-access
+  history = loop.read_metrics(pathlib.Path(workdir) / loop.METRICS_FILE)
   if history:
     paths.append(plots.accuracy_curves(history, out / "accuracy_curves.png"))
     paths.append(plots.f1_curve(history, out / "f1_curve.png"))

@@ -7,7 +7,6 @@ import math
 import pathlib
 import time
 
-import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
@@ -78,7 +77,8 @@ def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_c
   return logits, cm, metrics.accuracy(y, pred), metrics.macro_f1(cm), ce
 
 
-def _read_metrics(path: pathlib.Path) -> list[dict]:
+def read_metrics(path: pathlib.Path) -> list[dict]:
+  """The epochs of a metrics.jsonl file (empty when it does not exist)."""
   if not path.is_file():
     return []
   return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
@@ -92,6 +92,53 @@ def _print_histogram(info: dict) -> None:
   for i, n in enumerate(names):
     row = "  ".join(f"{info['label_histogram'][c][n]:11d}" for c in cols)
     print(f"{n:<{w}}  {row}  {info['class_weights'][i]:12.3f}")
+
+
+def run_info(cfg, names, train_split, val_split, weights) -> dict:
+  """What train_info.json records: window counts, label histograms, class weights."""
+  t, k = cfg.train, len(names)
+  hist = {"train": windows.histogram(train_split.true_labels[train_split.ends], names),
+          "val": windows.histogram(val_split.true_labels[val_split.ends], names)}
+  if t.label_noise > 0:
+    hist["train_noisy"] = windows.histogram(train_split.labels[train_split.ends], names)
+  return dict(action_names=names, class_balance=t.class_balance,
+              class_weights=weights.tolist() if t.class_balance == "weights" else [1.0] * k,
+              windows=dict(train=train_split.num_windows, val=val_split.num_windows),
+              data_on_device=dict(train=train_split.on_device, val=val_split.on_device),
+              label_histogram=hist)
+
+
+def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first_step: int,
+                bar) -> tuple[tstate.TrainState, float, float]:
+  """Runs the epoch's batches; returns (state, mean loss, mean accuracy).
+
+  The metrics of step s are read while step s+1 runs, so the host never stalls the device;
+  a non-finite loss raises TrainingDiverged naming its step (1-based, counted over the run).
+  """
+  sums = np.zeros(2)
+  t0 = time.time()
+  pending = None
+
+  def consume(out, at_step):
+    loss, acc = float(out["loss"]), float(out["accuracy"])
+    if not math.isfinite(loss):
+      raise TrainingDiverged(f"loss is {loss} at step {at_step}")
+    sums[:] += (loss, acc)
+    return loss, acc
+
+  for b in range(batches.shape[0]):
+    if split.on_device:
+      state, out = step_fn(state, split.data, jnp.asarray(batches[b]))
+    else:
+      state, out = step_fn(state, split.host_batch(batches[b]))
+    if pending is not None:
+      loss, acc = consume(*pending)
+      bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.3f}",
+                      steps_per_s=f"{bar.n / max(time.time() - t0, 1e-9):.1f}")
+    bar.update(1)
+    pending = (out, first_step + b + 1)
+  consume(*pending)
+  return state, sums[0] / batches.shape[0], sums[1] / batches.shape[0]
 
 
 def train(cfg, workdir, progress: bool = True) -> dict:
@@ -116,27 +163,16 @@ def train(cfg, workdir, progress: bool = True) -> dict:
   cfg = with_dataset(cfg, man)
   checkpoint.write_run_files(workdir, cfg, names)
   t = cfg.train
-  k = len(names)
   max_range_m = float(man["camera"]["max_range_m"])
 
   splits = load_splits(cfg, data_dir, names)
   train_split, val_split = splits["train"], splits["val"]
   for name, s in splits.items():
     if s.num_windows == 0:
-      raise ValueError(f"the {name} split has no {t.seq_len}-frame windows; lower train.seq_len")
-  train_labels = train_split.labels[train_split.ends]
-  weights = windows.class_weights(train_labels, k)
-  info = dict(
-      action_names=names, num_params=None, class_balance=t.class_balance,
-      class_weights=weights.tolist() if t.class_balance == "weights" else [1.0] * k,
-      windows=dict(train=train_split.num_windows, val=val_split.num_windows),
-      data_on_device=dict(train=train_split.on_device, val=val_split.on_device),
-      label_histogram={
-          "train": windows.histogram(train_split.true_labels[train_split.ends], names),
-          "train_noisy": windows.histogram(train_labels, names),
-          "val": windows.histogram(val_split.true_labels[val_split.ends], names)})
-  if t.label_noise == 0:
-    del info["label_histogram"]["train_noisy"]
+      raise jconfig.ConfigError(f"the {name} split has no {t.seq_len}-frame windows; "
+                                "lower train.seq_len")
+  weights = windows.class_weights(train_split.labels[train_split.ends], len(names))
+  info = run_info(cfg, names, train_split, val_split, weights)
 
   model = models.build_model(cfg.model)
   tx = tstate.make_optimizer(t.learning_rate)
@@ -151,18 +187,13 @@ def train(cfg, workdir, progress: bool = True) -> dict:
     state, meta = restored
   start = int(meta["epoch"])
   metrics_path = workdir / METRICS_FILE
-  history = [m for m in _read_metrics(metrics_path) if m["epoch"] <= start]
+  history = [m for m in read_metrics(metrics_path) if m["epoch"] <= start]
   metrics_path.write_text("".join(json.dumps(m) + "\n" for m in history))
-
   if progress:
     print(f"{info['num_params']:,} parameters; {train_split.num_windows} train / "
           f"{val_split.num_windows} val windows of {t.seq_len} frames; "
           f"{'resuming after epoch ' + str(start) if start else 'from scratch'}")
     _print_histogram(info)
-  if start >= t.epochs:
-    ckpt.close()
-    return dict(epoch=start, step=int(meta["step"]), final=history[-1] if history else None,
-                best=meta.get("best"), state=state)
 
   step_fn = tstate.make_train_step(model, tx, max_range_m, t.seq_len,
                                    weights if t.class_balance == "weights" else None,
@@ -170,61 +201,43 @@ def train(cfg, workdir, progress: bool = True) -> dict:
   predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
   best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
   step = saved_step = int(meta["step"])
-  last = None
-  for epoch in range(start + 1, t.epochs + 1):
-    batches = windows.epoch_batches(train_split, t.batch_size, epoch, t.seed, t.class_balance)
-    t0 = time.time()
-    sums = np.zeros(2)
-    bar = tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
-               leave=False, unit="step")
-    pending = None
-
-    def consume(out, at_step):
-      loss, acc = float(out["loss"]), float(out["accuracy"])
-      if not math.isfinite(loss):
-        bar.close()
-        ckpt.close()
-        raise TrainingDiverged(
-            f"loss is {loss} at step {at_step} (epoch {epoch}); stopping. The last good "
-            f"checkpoint (step {saved_step}) is kept in {checkpoint.ckpt_dir(workdir)}")
-      sums[:] += (loss, acc)
-      return loss, acc
-
-    for b in range(batches.shape[0]):
-      if train_split.on_device:
-        state, out = step_fn(state, train_split.data, jnp.asarray(batches[b]))
-      else:
-        state, out = step_fn(state, train_split.host_batch(batches[b]))
-      step += 1
-      if pending is not None:   # read the previous step's metrics while this one runs
-        loss, acc = consume(*pending)
-        bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.3f}",
-                        steps_per_s=f"{bar.n / max(time.time() - t0, 1e-9):.1f}")
-      bar.update(1)
-      pending = (out, step)
-    consume(*pending)
-    bar.close()
-    train_s = time.time() - t0
-    _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
-                                                     t.eval_batch_size, k)
-    n = batches.shape[0]
-    last = {"epoch": epoch, "step": step, "train/loss": sums[0] / n, "train/accuracy": sums[1] / n,
-            "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,
-            "train/steps_per_s": n / max(train_s, 1e-9), "time/epoch_s": time.time() - t0}
-    with metrics_path.open("a") as f:
-      f.write(json.dumps(last) + "\n")
-    if progress:
-      tqdm.write(f"epoch {epoch:3d}  step {step:6d}  train/loss {last['train/loss']:.4f}  "
-                 f"train/accuracy {last['train/accuracy']:.3f}  val/accuracy {val_acc:.3f}  "
-                 f"val/macro_f1 {val_f1:.3f}  ({last['train/steps_per_s']:.1f} steps/s)")
-    score = val_f1 if math.isfinite(val_f1) else -math.inf
-    if score > best_f1 or meta.get("best") is None:
-      best_f1 = score
-      meta = dict(meta, best_epoch=epoch, best=last)
-      ckpt.save_best(state.params, dict(epoch=epoch, step=step, metrics=last))
-    meta = dict(meta, epoch=epoch, step=step)
-    if epoch % t.checkpoint_every_epochs == 0 or epoch == t.epochs:
-      ckpt.save_latest(state, meta)
-      saved_step = step
-  ckpt.close()
-  return dict(epoch=t.epochs, step=step, final=last, best=meta["best"], state=state)
+  last = history[-1] if history else None
+  try:
+    for epoch in range(start + 1, t.epochs + 1):
+      batches = windows.epoch_batches(train_split, t.batch_size, epoch, t.seed, t.class_balance)
+      t0 = time.time()
+      with tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
+                leave=False, unit="step") as bar:
+        try:
+          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar)
+        except TrainingDiverged as e:
+          raise TrainingDiverged(f"{e} (epoch {epoch}); stopping. The last good checkpoint "
+                                 f"(step {saved_step}) is kept in {checkpoint.ckpt_dir(workdir)}"
+                                 ) from None
+      step += batches.shape[0]
+      train_s = time.time() - t0
+      _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
+                                                       t.eval_batch_size, len(names))
+      last = {"epoch": epoch, "step": step, "train/loss": loss, "train/accuracy": acc,
+              "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,
+              "train/steps_per_s": batches.shape[0] / max(train_s, 1e-9),
+              "time/epoch_s": time.time() - t0}
+      with metrics_path.open("a") as f:
+        f.write(json.dumps(last) + "\n")
+      if progress:
+        tqdm.write(f"epoch {epoch:3d}  step {step:6d}  train/loss {loss:.4f}  "
+                   f"train/accuracy {acc:.3f}  val/accuracy {val_acc:.3f}  "
+                   f"val/macro_f1 {val_f1:.3f}  ({last['train/steps_per_s']:.1f} steps/s)")
+      score = val_f1 if math.isfinite(val_f1) else -math.inf
+      if score > best_f1 or meta.get("best") is None:
+        best_f1 = score
+        meta = dict(meta, best_epoch=epoch, best=last)
+        ckpt.save_best(state.params, dict(epoch=epoch, step=step, metrics=last))
+      meta = dict(meta, epoch=epoch, step=step)
+      if epoch % t.checkpoint_every_epochs == 0 or epoch == t.epochs:
+        ckpt.save_latest(state, meta)
+        saved_step = step
+  finally:
+    ckpt.close()
+  return dict(epoch=max(start, t.epochs), step=step, final=last, best=meta.get("best"),
+              state=state)

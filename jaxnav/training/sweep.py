@@ -160,7 +160,7 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
       row["status"] = "done"
     except loop.TrainingDiverged as e:
       row["status"] = f"diverged: {e}".split(";")[0]
-    row.update(summarize(loop._read_metrics(run_dir / loop.METRICS_FILE)))  # pylint: disable=protected-access
+    row.update(summarize(loop.read_metrics(run_dir / loop.METRICS_FILE)))
     rows.append(row)
     write_tables(rows, workdir, title)
   if progress:
