@@ -28,7 +28,7 @@ def _action(vx=0.0, vy=0.0, vz=0.0, yaw=0.0) -> ml_collections.ConfigDict:
       dict(vx_mps=float(vx), vy_mps=float(vy), vz_mps=float(vz), yaw_rate_dps=float(yaw)))
 
 
-def default_actions(speed_mps: float = 2.5, climb_mps: float = 1.0,
+def default_actions(speed_mps: float = 3.0, climb_mps: float = 1.0,
                     yaw_dps: float = 60.0) -> ml_collections.ConfigDict:
   """The paper's 9 actions as body-frame velocity and yaw-rate commands (in order)."""
   return ml_collections.ConfigDict(dict(
@@ -60,11 +60,11 @@ def defaults() -> ml_collections.ConfigDict:
   c.scene.num_foliage = 100              # ellipsoids at trunk height (hanging branches)
   c.scene.num_birds = 20                 # mocap spheres with random smooth paths
   c.scene.tilted_tree_fraction = 0.25    # of standing trees, tilted 10-35 deg
-  c.scene.bird_speed_mps = (2.0, 6.0)    # U(min, max)
+  c.scene.bird_speed_mps = (1.5, 4.5)    # U(min, max)
   c.scene.bird_turn_rate_dps = 90.0      # std of the random-walk heading rate
   c.scene.bird_height_m = (1.0, 6.0)
   c.scene.bird_crossing_fraction = 0.4   # birds launched across the drone's path
-  c.scene.victim_distance_m = (14.0, 22.0)   # start-to-victim, beyond camera range
+  c.scene.victim_distance_m = (13.0, 20.0)   # start-to-victim, beyond the 12 m camera range
   c.scene.victims_per_episode = 4        # a reached victim is replaced by the next
   c.scene.keepout_m = 2.0                # free radius around the start and every victim
 
@@ -100,10 +100,13 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.directions = 16               # headings fanned out to find the sub-goal
   c.expert.lookahead_m = 8.0             # how far each heading is marched
   c.expert.lookahead_samples = 10
-  c.expert.free_margin_m = 0.4           # a heading is blocked where clearance drops below this
+  c.expert.free_margin_m = 0.5           # a heading is blocked where clearance drops below this
   c.expert.rollout_dt_s = 0.1
   c.expert.response_time_s = 0.3         # first-order lag assumed for the velocity response
   c.expert.safe_distance_m = 1.0         # clearance below this is penalised
+  c.expert.safety_time_s = 0.6           # the penalty fades as exp(-t / this): the expert replans
+  c.expert.crash_horizon_s = 0.8         # predicted contacts count as crashes up to here (~stopping time)
+  c.expert.bird_margin_m = 0.6           # birds look this much bigger to the expert (unpredictable)
   c.expert.progress_weight = 1.0
   c.expert.heading_weight = 3.0
   c.expert.clearance_weight = 4.0
@@ -217,7 +220,7 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
   for f in ("scene.area_m", "sim.physics_dt_s", "sim.control_dt_s", "sim.mass_kg",
             "sim.arm_length_m", "sim.max_rotor_thrust_n", "sim.collision_radius_m",
             "sim.goal_radius_m", "sim.vel_gain", "sim.att_freq_hz", "camera.max_range_m",
-            "expert.horizon_s", "expert.lookahead_m", "expert.free_margin_m", "expert.rollout_dt_s", "expert.response_time_s",
+            "expert.horizon_s", "expert.lookahead_m", "expert.safety_time_s", "expert.crash_horizon_s", "expert.free_margin_m", "expert.bird_margin_m", "expert.rollout_dt_s", "expert.response_time_s",
             "expert.safe_distance_m"):
     need(f, num(f) > 0 and math.isfinite(num(f)), "must be a positive number")
   for f in ("scene.bird_speed_mps", "scene.bird_height_m", "scene.victim_distance_m",

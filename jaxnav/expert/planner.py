@@ -11,8 +11,8 @@ Two stages, both privileged (all obstacles, birds with their velocities, the vic
 
      progress_weight * (distance to the sub-goal removed) / (max_speed * horizon)
    + heading_weight * max_t cos(bearing of the sub-goal)
-   - clearance_weight * max_t((1 - clearance / safe_distance)_+^2)
-   - collision_penalty * [any clearance < 0]
+   - clearance_weight * max_t(exp(-t / safety_time) (1 - clearance / safe_distance)_+^2)
+   - collision_penalty * [any clearance < 0 before crash_horizon]
    - blind_motion_weight * (|vy| + max(-vx, 0)) / max_speed
 
 The label of a frame is the argmax (first index on ties) from that exact state, so
@@ -56,6 +56,7 @@ def _clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) 
   if birds.pos.shape[0]:
     future = birds.pos[None] + times.reshape(-1, 1, 1) * birds.velocity[None]   # (N, B, 3)
     gap = jnp.min(jnp.linalg.norm(flat[:, None] - future, axis=-1) - birds.radius, axis=-1)
+    gap = gap - env.cfg.expert.bird_margin_m
     static = jnp.minimum(static, gap)
   return (static - env.cfg.sim.collision_radius_m).reshape(points.shape[:-1])
 
@@ -114,8 +115,9 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   to_target = target[None, None, :2] - pos[..., :2]
   bearing = jnp.arctan2(to_target[..., 1], to_target[..., 0]) - yaw
   heading = jnp.max(jnp.cos(bearing), axis=1)
-  safety = jnp.max(jnp.square(jnp.maximum(1.0 - clear / ecfg.safe_distance_m, 0.0)), axis=1)
-  crash = jnp.any(clear < 0.0, axis=1)
+  fade = jnp.exp(-t / ecfg.safety_time_s)
+  safety = jnp.max(fade * jnp.square(jnp.maximum(1.0 - clear / ecfg.safe_distance_m, 0.0)), axis=1)
+  crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
   blind = jnp.asarray((np.abs(table[:, 1]) + np.maximum(-table[:, 0], 0.0)) / max_speed)
   return (ecfg.progress_weight * progress + ecfg.heading_weight * heading
           - ecfg.clearance_weight * safety - ecfg.collision_penalty * crash

@@ -29,6 +29,7 @@ class ControlParams:
   att_kd: float = struct.field(pytree_node=False)    # 1/s
   max_tilt: float = struct.field(pytree_node=False)  # rad
   max_thrust: float = struct.field(pytree_node=False)
+  yaw_coeff: float = struct.field(pytree_node=False)   # rotor drag torque per newton, m
   mixer: np.ndarray = struct.field(pytree_node=False)
 
   @classmethod
@@ -36,7 +37,8 @@ class ControlParams:
     wn = 2 * math.pi * sim_cfg.att_freq_hz
     return cls(mass=sim_cfg.mass_kg, inertia=quadrotor.INERTIA, vel_gain=sim_cfg.vel_gain,
                att_kp=wn * wn, att_kd=2 * wn, max_tilt=math.radians(sim_cfg.max_tilt_deg),
-               max_thrust=sim_cfg.max_rotor_thrust_n, mixer=quadrotor.mixer(sim_cfg))
+               max_thrust=sim_cfg.max_rotor_thrust_n, yaw_coeff=sim_cfg.yaw_torque_per_thrust_m,
+               mixer=quadrotor.mixer(sim_cfg))
 
 
 def _vee(m):
@@ -71,5 +73,11 @@ def rotor_thrusts(p: ControlParams, quat, lin_vel, ang_vel_body, yaw_ref, comman
   inertia = jnp.asarray(p.inertia)
   torque = inertia * (-p.att_kp * e_rot - p.att_kd * e_rate)
   thrust = jnp.dot(force, rot[:, 2])
+  # Yaw authority is small (drag torque ~ 0.016 N m per N): cap the yaw torque to 80% of the
+  # rotors' headroom around the collective thrust, so yaw never steals lift or roll/pitch.
+  base = thrust / 4
+  headroom = jnp.maximum(jnp.minimum(base, p.max_thrust - base), 0.0)
+  yaw_max = 0.8 * 4 * p.yaw_coeff * headroom
+  torque = torque.at[2].set(jnp.clip(torque[2], -yaw_max, yaw_max))
   rotors = jnp.asarray(p.mixer, jnp.float32) @ jnp.concatenate([thrust[None], torque])
   return jnp.clip(rotors, 0.0, p.max_thrust)
