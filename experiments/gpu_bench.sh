@@ -6,7 +6,8 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-runs/gpu}; mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/card.txt"
-for what in "${@:-render generate latency}"; do
+[ $# -gt 0 ] || set -- render generate latency
+for what in "$@"; do
   case $what in
     render) python -m jaxnav.benchmark render --batch 1024 4096 16384 --scenes 16 --reference-frames 256 --out "$OUT" 2>&1 | grep -v warp | tee "$OUT/render.log" ;;
     generate) python -m jaxnav.benchmark generate --worlds 1024 4096 --steps 10 --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/generate.log" ;;
