@@ -141,6 +141,7 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
     losses.append(float(out["loss"]))
   assert out["loss"].shape == () and out["accuracy"].shape == ()
   assert int(state.step) == 25 and state.rng.dtype == jnp.uint32
+  assert step._cache_size() == 1                 # traced and compiled once for the whole loop
   assert np.all(np.isfinite(losses)) and losses[-1] < 0.7 * losses[0], losses
   predict = tstate.make_predict(model, cfg.camera.max_range_m, cfg.train.seq_len)
   logits = tstate.predict_split(predict, state.params, s, batch_size=16)

@@ -136,6 +136,12 @@ class Checkpointer:
     return (tstate.TrainState(params=out["params"], opt_state=t["opt_state"], step=t["step"],
                               rng=t["rng"]), out["meta"])
 
+  def drop_best_after(self, step: int) -> None:
+    """Forgets a best checkpoint newer than the resumed one (its epoch is redone identically)."""
+    for s in self.best.all_steps():
+      if s > step:
+        self.best.delete(s)
+
   def close(self) -> None:
     self.latest.close()
     self.best.close()

@@ -185,6 +185,7 @@ def train(cfg, workdir, progress: bool = True) -> dict:
   meta = dict(epoch=0, step=0, best_epoch=0, best=None)
   if restored is not None:
     state, meta = restored
+  ckpt.drop_best_after(int(meta["step"]))
   start = int(meta["epoch"])
   metrics_path = workdir / METRICS_FILE
   history = [m for m in read_metrics(metrics_path) if m["epoch"] <= start]
