@@ -112,6 +112,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.clearance_weight = 4.0
   c.expert.collision_penalty = 50.0
   c.expert.blind_motion_weight = 0.3     # cost of moving where the camera does not look
+  c.expert.switch_bonus = 0.3            # hysteresis: bonus for keeping the action flown last
   c.expert.nearest = (16, 24, 16, 16)    # obstacles considered per step: sphere, ellipsoid, capsule, box
   c.expert.action_noise_prob = 0.1       # fly a random other action, label the expert's
 

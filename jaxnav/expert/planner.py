@@ -14,7 +14,11 @@ Two stages, both privileged (all obstacles, birds with their velocities, the vic
    - clearance_weight * max_t(exp(-t / safety_time) (1 - clearance / safe_distance)_+^2)
    - collision_penalty * [any clearance < 0 before crash_horizon]
    - blind_motion_weight * (|vy| + max(-vx, 0)) / max_speed
+   + switch_bonus * [action == the action flown last step]
 
+The last term is a pilot's hysteresis: without it the argmax chatters between
+"forward" and "yaw" at every decision threshold. The action flown last is visible in
+the frame sequence (the motion), so the labels stay learnable from what the drone sees.
 The label of a frame is the argmax (first index on ties) from that exact state, so
 labels are a deterministic function of the drone's own state and scene.
 """
@@ -119,9 +123,10 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   safety = jnp.max(fade * jnp.square(jnp.maximum(1.0 - clear / ecfg.safe_distance_m, 0.0)), axis=1)
   crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
   blind = jnp.asarray((np.abs(table[:, 1]) + np.maximum(-table[:, 0], 0.0)) / max_speed)
+  repeat = jnp.arange(num_a) == state.prev_action
   return (ecfg.progress_weight * progress + ecfg.heading_weight * heading
           - ecfg.clearance_weight * safety - ecfg.collision_penalty * crash
-          - ecfg.blind_motion_weight * blind)
+          - ecfg.blind_motion_weight * blind + ecfg.switch_bonus * repeat)
 
 
 def act(env: Env, state: EnvState) -> jnp.ndarray:

@@ -46,6 +46,7 @@ class EnvState:
   reached: jnp.ndarray        # () bool, a victim was reached during the last step
   num_reached: jnp.ndarray    # () int32
   step: jnp.ndarray           # () int32 control steps taken
+  prev_action: jnp.ndarray    # () int32 action flown in the last step (-1 before the first)
 
 
 class Observation(NamedTuple):
@@ -153,7 +154,8 @@ class Env:
     f = jnp.array(False)
     return EnvState(data=data, yaw_ref=scene.start_yaw, birds=birds, obstacles=obstacles,
                     victims=scene.victims, victim_index=jnp.int32(0), key=key, alive=jnp.array(True),
-                    collided=f, reached=f, num_reached=jnp.int32(0), step=jnp.int32(0))
+                    collided=f, reached=f, num_reached=jnp.int32(0), step=jnp.int32(0),
+                    prev_action=jnp.int32(-1))
 
   def goal(self, state: EnvState) -> jnp.ndarray:
     """The point above the current victim that the drone must reach."""
@@ -195,7 +197,7 @@ class Env:
         data=data, yaw_ref=yaw_ref, birds=birds, victim_index=index, key=key,
         alive=state.alive & ~hit, collided=hit & state.alive, reached=reached & state.alive,
         num_reached=state.num_reached + (reached & state.alive).astype(jnp.int32),
-        step=state.step + 1)
+        step=state.step + 1, prev_action=jnp.asarray(action, jnp.int32))
 
   # ------------------------------------------------------------ observation
 
