@@ -112,6 +112,9 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.clearance_weight = 4.0
   c.expert.collision_penalty = 50.0
   c.expert.blind_motion_weight = 0.3     # cost of moving where the camera does not look
+  c.expert.perception = "privileged"     # "privileged": every obstacle and bird; "camera": only
+                                         # those in the camera frustum or within proximity_m
+  c.expert.proximity_m = 1.0             # always-known bubble around the drone ("camera" mode)
   c.expert.switch_bonus = 0.3            # hysteresis: bonus for keeping the action flown last
   c.expert.nearest = (16, 24, 16, 16)    # obstacles considered per step: sphere, ellipsoid, capsule, box
   c.expert.action_noise_prob = 0.1       # fly a random other action, label the expert's
@@ -253,6 +256,8 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
   hover_thrust = num("sim.mass_kg") * 9.81 / 4
   need("sim.max_rotor_thrust_n", num("sim.max_rotor_thrust_n") > 1.2 * hover_thrust,
        f"must exceed 1.2 x hover thrust per rotor ({1.2 * hover_thrust:.2f} N) to fly")
+  need("expert.perception", flat.get("expert.perception") in ("privileged", "camera"),
+       'must be "privileged" or "camera"')
   errors.extend(_check_actions(cfg.sim.actions))
   if "model" in cfg:
     from jaxnav.models import validate_model_config  # pylint: disable=import-outside-toplevel

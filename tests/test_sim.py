@@ -89,3 +89,21 @@ def test_nearest_keeps_the_closest():
   near = collision.nearest(p, jnp.zeros(3), (2, 0, 0, 0))
   got = sorted(np.asarray(near.sphere_pos[:, 0]).tolist())
   assert got == [1.0, 5.0]  # the big sphere at 5 m reaches to 0.5 m
+
+
+def test_camera_perception_hides_what_the_camera_cannot_see():
+  from jaxnav.data import rollout
+  from jaxnav.expert import planner
+  from jaxnav.sim.env import Env
+  cfg = tiny_config()
+  cfg.expert.perception = "camera"
+  env = Env(cfg)
+  _, _, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
+  pos = state.data.qpos[:3]
+  fwd = state.data.cam_xmat[env.camera_id].reshape(3, 3)[:, 2] * -1.0   # optical axis
+  side = jnp.cross(fwd, jnp.array([0.0, 0.0, 1.0]))
+  centres = jnp.stack([pos + 5 * fwd, pos - 5 * fwd, pos + 5 * side, pos + 0.3 * side])
+  p = _prims(sphere_pos=centres, sphere_radius=jnp.full((4,), 0.2))
+  seen, _ = planner._perceived(env, state, p)
+  moved = np.asarray(jnp.linalg.norm(seen.sphere_pos - centres, axis=-1) > 1.0)
+  assert moved.tolist() == [False, True, True, False]  # ahead and in the proximity bubble stay

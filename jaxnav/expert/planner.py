@@ -97,6 +97,40 @@ def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
   return jnp.concatenate([xy, goal[2:]])
 
 
+def _perceived(env: Env, state: EnvState, prims):
+  """With expert.perception == "camera": what the camera frustum (or the proximity bubble)
+  holds, exact geometry but nothing behind or beside the drone; other primitives and birds
+  are moved out of the way. "privileged": everything."""
+  ecfg = env.cfg.expert
+  if ecfg.perception == "privileged":
+    return prims, state.birds
+  cam_pos = state.data.cam_xpos[env.camera_id]
+  cam_mat = state.data.cam_xmat[env.camera_id].reshape(3, 3)
+  tan_y = np.tan(np.radians(env.camera.fovy_deg) / 2)
+  tan_x = tan_y * env.camera.width / env.camera.height
+  sec_x, sec_y = np.sqrt(1 + tan_x ** 2), np.sqrt(1 + tan_y ** 2)
+
+  def known(pos, radius):
+    v = (pos - cam_pos) @ cam_mat                    # camera frame, looking along -z
+    depth = -v[..., 2]
+    dist = jnp.linalg.norm(pos - state.data.qpos[:3], axis=-1)
+    in_view = ((depth + radius > 0) & (jnp.linalg.norm(v, axis=-1) - radius < env.camera.max_range_m)
+               & (jnp.abs(v[..., 0]) - radius * sec_x <= depth * tan_x)
+               & (jnp.abs(v[..., 1]) - radius * sec_y <= depth * tan_y))
+    return in_view | (dist - radius < ecfg.proximity_m)
+
+  def hide(pos, radius):
+    return jnp.where(known(pos, radius)[..., None], pos, pos + 1e5)
+
+  rb = collision.bounding_radius(prims)
+  prims = prims.replace(sphere_pos=hide(prims.sphere_pos, rb["sphere"]),
+                        ellipsoid_pos=hide(prims.ellipsoid_pos, rb["ellipsoid"]),
+                        capsule_pos=hide(prims.capsule_pos, rb["capsule"]),
+                        box_pos=hide(prims.box_pos, rb["box"]))
+  birds = state.birds.replace(pos=hide(state.birds.pos, state.birds.radius))
+  return prims, birds
+
+
 def _near(env: Env, state: EnvState):
   return collision.nearest(state.obstacles, state.data.qpos[:3], tuple(env.cfg.expert.nearest))
 
@@ -104,7 +138,8 @@ def _near(env: Env, state: EnvState):
 def scores(env: Env, state: EnvState) -> jnp.ndarray:
   """(A,) score of every action from this state (higher is better)."""
   ecfg = env.cfg.expert
-  prims = _near(env, state)
+  prims, birds = _perceived(env, state, _near(env, state))
+  state = state.replace(birds=birds)
   target = subgoal(env, state, prims)
   pos, yaw = rollouts(env, state)
   num_a, k, _ = pos.shape
