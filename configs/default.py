@@ -20,4 +20,7 @@ def get_config():
   c.train.batch_size = 32
   c.train.learning_rate = 1e-3
   c.train.epochs = 10
+  # Inverse-frequency weights (up to 21x for "up") kept this small model from fitting at all
+  # (train accuracy ~0.45 after 12 epochs vs 0.76 with plain CE; experiments/results.md).
+  c.train.class_balance = "none"
   return c
