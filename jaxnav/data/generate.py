@@ -96,12 +96,11 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
   """Generates (or resumes) the dataset of cfg in out_dir; returns the manifest."""
   jconfig.validate(cfg)
   out = pathlib.Path(out_dir)
-  if (out / MANIFEST).is_file() and prepare_dir(out, cfg):
+  if prepare_dir(out, cfg) and (out / MANIFEST).is_file():  # same config, already complete
     man = read_json(out / MANIFEST)
     if export_scenes:
       export_scene_files(cfg, out, export_scenes)
     return man
-  prepare_dir(out, cfg)
   env = Env(cfg)
   dcfg = cfg.data
   splits = split_of_episodes(dcfg.num_episodes, dcfg.split_fractions)

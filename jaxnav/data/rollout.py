@@ -16,12 +16,6 @@ from jaxnav.expert import planner
 from jaxnav.render import raycast
 from jaxnav.sim.env import Env, EnvState
 
-# Per-frame fields of the dataset (see README "Dataset format").
-FRAME_FIELDS = ("depth_mm", "victim", "pos", "quat", "vel", "ang_vel", "cam_pos", "cam_mat",
-                "birds", "label", "executed", "collision", "reached", "victim_index", "alive",
-                "step")
-
-
 def episode_keys(seed: int, episode: jnp.ndarray):
   """(scene, bird noise, action noise) keys of one episode."""
   key = jax.random.fold_in(jax.random.PRNGKey(seed), episode)
