@@ -10,7 +10,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/card.
 for what in "$@"; do
   case $what in
     render) python -m jaxnav.benchmark render --batch 1024 4096 16384 --scenes 16 --reference-frames 256 --out "$OUT" 2>&1 | grep -v warp | tee "$OUT/render.log" ;;
-    generate) python -m jaxnav.benchmark generate --worlds 1024 4096 --steps 10 --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/generate.log" ;;
+    generate) python -m jaxnav.benchmark generate --worlds 1024 4096 --steps 10 --no-paper-dataset --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/generate.log" ;;
     latency) python -m jaxnav.benchmark latency --config=configs/default.py --frames 2000 --out "$OUT" 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/latency.log" ;;
   esac
 done
