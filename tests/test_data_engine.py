@@ -1,7 +1,5 @@
 """Data engine: config errors, scene structure, determinism, splits, replay, resume, damaged files."""
 
-import json
-import pathlib
 import shutil
 
 import jax
@@ -75,7 +73,7 @@ def test_exported_scene_opens_in_mujoco_and_matches(tiny_dataset):
   m = mujoco.MjModel.from_xml_path(str(path))
   from jaxnav.sim.env import Env
   env = Env(cfg)
-  scene = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))(jnp.int32(0))
+  scene = rollout.scene_sampler(env, cfg.seed)(jnp.int32(0))
   np.testing.assert_allclose(m.geom_pos[env.obstacle_geoms], np.asarray(scene.geom_pos), atol=1e-6)
   np.testing.assert_allclose(m.geom_size[env.obstacle_geoms], np.asarray(scene.geom_size), atol=1e-6)
   d = mujoco.MjData(m)
@@ -221,7 +219,7 @@ def test_stored_frames_match_mujoco_ray_caster(tiny_dataset):
   env = Env(cfg)
   m = mujoco.MjModel.from_xml_path(str(tiny_dataset / "scenes" / "episode_00000.xml"))
   d = mujoco.MjData(m)
-  scene = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))(jnp.int32(0))
+  scene = rollout.scene_sampler(env, cfg.seed)(jnp.int32(0))
   frames = dataset.load_split(tiny_dataset, "train")
   for i in np.where(frames["episode"] == 0)[0][::5]:
     d.qpos[:3], d.qpos[3:7] = frames["pos"][i], frames["quat"][i]

@@ -40,7 +40,7 @@ def _reference(cfg, env, states, cam_pos, cam_mat, frames, threads):
   """MjModel/MjData per scene (true sizes compiled in) and mj_multiRay timing over `frames`."""
   import time
   num = cam_pos.shape[0]
-  sample = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))
+  sample = rollout.scene_sampler(env, cfg.seed)
   models, datas = [], []
   for e in range(num):
     scene = jax.tree.map(np.asarray, sample(jnp.int32(e)))

@@ -154,11 +154,11 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
   write_json(out / MANIFEST, man)
   try:
     from jaxnav.data import overview
-    overview.plot_overview(cfg, out, out / "overview.png")
+    overview.plot_overview(cfg, out, out / "overview.png", env=env)
   except DataError:
     pass
   if export_scenes:
-    export_scene_files(cfg, out, export_scenes)
+    export_scene_files(cfg, out, export_scenes, env)
   if progress:
     print(f"wrote {man['num_frames']} frames of {man['num_episodes']} episodes to {out} "
           f"in {seconds:.1f} s; expert reached a victim without collision in "
@@ -200,13 +200,13 @@ def _manifest(cfg, env: Env, out: pathlib.Path, shards, splits, dropped) -> dict
       shards=sorted(shards, key=lambda s: s["file"]))
 
 
-def export_scene_files(cfg, out: pathlib.Path, count: int) -> list[pathlib.Path]:
+def export_scene_files(cfg, out: pathlib.Path, count: int, env: Env | None = None) -> list[pathlib.Path]:
   """Standalone MJCF files of the first `count` episodes' scenes (open them in MuJoCo's viewer)."""
   from jaxnav.scene import mjcf
-  env = Env(cfg)
+  env = env or Env(cfg)
   folder = out / "scenes"
   folder.mkdir(exist_ok=True)
-  sample = jax.jit(lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))
+  sample = rollout.scene_sampler(env, cfg.seed)
   paths = []
   for e in range(min(count, cfg.data.num_episodes)):
     scene = jax.tree.map(np.asarray, sample(jnp.int32(e)))

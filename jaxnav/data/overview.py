@@ -19,15 +19,14 @@ from jaxnav.sim.env import Env  # noqa: E402
 
 
 def plot_overview(cfg, dataset_dir: pathlib.Path, out_png: pathlib.Path, episode: int | None = None,
-                  num_frames: int = 8) -> pathlib.Path:
+                  num_frames: int = 8, env: Env | None = None) -> pathlib.Path:
   man = manifest(dataset_dir)
   split = next(s for s in ("train", "val", "test") if man["splits"][s])
   frames = load_split(dataset_dir, split)
   episode = man["splits"][split][0] if episode is None else episode
   sel = frames["episode"] == episode
-  env = Env(cfg)
-  scene = jax.tree.map(np.asarray, jax.jit(
-      lambda e: env.sample_scene(rollout.episode_keys(cfg.seed, e)[0]))(jnp.int32(episode)))
+  env = env or Env(cfg)
+  scene = jax.tree.map(np.asarray, rollout.scene_sampler(env, cfg.seed)(jnp.int32(episode)))
 
   fig = plt.figure(figsize=(14, 8.5))
   grid = fig.add_gridspec(2, num_frames, height_ratios=[4, 1])

@@ -22,6 +22,11 @@ def episode_keys(seed: int, episode: jnp.ndarray):
   return jax.random.split(key, 3)
 
 
+def scene_sampler(env: Env, seed: int):
+  """jit(episode id) -> that episode's SceneParams, the same scene `init_world` builds."""
+  return jax.jit(lambda episode: env.sample_scene(episode_keys(seed, episode)[0]))
+
+
 def init_world(env: Env, seed: int, episode: jnp.ndarray):
   """Scene, MJX model and initial state of one episode."""
   k_scene, k_birds, k_noise = episode_keys(seed, episode)
