@@ -39,17 +39,21 @@ def _conv(features, kernel, stride, norm, dtype, name, groups=1):
   )
 
 
-class SmallCNN(nn.Module):
-  """Plain strided 3x3 conv stack, fast on a CPU.
-
-  Stride 8: 16-32-64 channels (x width), each conv stride 2; stride 16 adds a fourth
-  stride-2 conv at 64; then one stride-1 3x3 conv at the last width. ReLU after norm.
-  """
+class _Backbone(nn.Module):
+  """Fields every backbone takes: channel multiplier, output stride (8 or 16), norm, compute dtype."""
 
   width: float = 1.0
   feature_stride: int = 8
   norm: str = 'group'
   dtype: Any = jnp.float32
+
+
+class SmallCNN(_Backbone):
+  """Plain strided 3x3 conv stack, fast on a CPU.
+
+  Stride 8: 16-32-64 channels (x width), each conv stride 2; stride 16 adds a fourth
+  stride-2 conv at 64; then one stride-1 3x3 conv at the last width. ReLU after norm.
+  """
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
@@ -127,17 +131,12 @@ MOBILENET_V3_SMALL = (
 _TAP_ROWS = {8: 3, 16: 8}  # number of bneck rows to run for each output stride
 
 
-class MobileNetV3Small(nn.Module):
+class MobileNetV3Small(_Backbone):
   """MobileNetV3-Small for 1-channel depth, tapped at output stride 8 (24 ch) or 16 (48 ch), x width.
 
   Stem 3x3/2 conv (16, hard-swish) then the bneck rows above up to the tap; the
   /32 rows and the 1x1 576 conv + pooling classifier of the original are dropped.
   """
-
-  width: float = 1.0
-  feature_stride: int = 8
-  norm: str = 'group'
-  dtype: Any = jnp.float32
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
