@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency} [options]`.
+"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency,train} [options]`.
 
 Each prints a table and writes JSON (and a PNG where useful) to --out. Timings are
 taken after warm-up with block_until_ready; compile time is reported apart.
@@ -12,6 +12,7 @@ COMMANDS = {
     "render": "jaxnav.benchmarks.render",      # depth frames/s vs MuJoCo's C mj_multiRay
     "generate": "jaxnav.benchmarks.generate",  # labelled frames/s, paper-sized dataset wall time
     "latency": "jaxnav.benchmarks.latency",    # per-frame inference latency (streaming vs window)
+    "train": "jaxnav.benchmarks.train",        # training sequences/s of the jitted step
 }
 
 
