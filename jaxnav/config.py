@@ -65,6 +65,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.scene.bird_height_m = (1.0, 6.0)
   c.scene.bird_crossing_fraction = 0.4   # birds launched across the drone's path
   c.scene.victim_distance_m = (13.0, 20.0)   # start-to-victim, beyond the 12 m camera range
+  c.scene.victim_height_m = (0.0, 3.0)   # U(min, max) above ground: victims on debris heaps
   c.scene.victims_per_episode = 4        # a reached victim is replaced by the next
   c.scene.keepout_m = 2.0                # free radius around the start and every victim
 
@@ -96,6 +97,19 @@ def defaults() -> ml_collections.ConfigDict:
 
   # --- what it should do: privileged scripted expert ---
   c.expert = ml_collections.ConfigDict()
+  c.expert.policy = "pilot"              # "pilot": one manoeuvre at a time (jaxnav/expert/pilot.py);
+                                         # "planner": sub-goal search + scored rollouts
+  c.expert.turn_enter_deg = 20.0         # pilot: yaw toward the victim beyond this bearing ...
+  c.expert.turn_exit_deg = 4.0           # ... until it is below this
+  c.expert.climb_enter_m = 0.5           # pilot: climb/descend beyond this height error ...
+  c.expert.climb_exit_m = 0.15           # ... until it is below this
+  c.expert.pilot_perception = "camera"   # pilot: what its tube and gap tests see ("camera": the
+                                         # frustum + proximity bubble; safety stays privileged)
+  c.expert.tube_length_m = 3.0           # pilot: fly forward while this much straight ahead is open
+  c.expert.gap_search_m = 5.0            # pilot: how far to each side to look for a gap
+  c.expert.gap_step_m = 0.25
+  c.expert.backoff_m = 1.2              # pilot: back off when the scenery ahead is this close
+  c.expert.gap_slack_m = 1.0             # keep strafing the same way unless the other gap is this much nearer
   c.expert.horizon_s = 1.5               # each scored action is held this long
   c.expert.directions = 16               # headings fanned out to find the sub-goal
   c.expert.lookahead_m = 8.0             # how far each heading is marched
@@ -225,10 +239,12 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
             "sim.arm_length_m", "sim.max_rotor_thrust_n", "sim.collision_radius_m",
             "sim.goal_radius_m", "sim.vel_gain", "sim.att_freq_hz", "camera.max_range_m",
             "expert.horizon_s", "expert.lookahead_m", "expert.safety_time_s", "expert.crash_horizon_s", "expert.free_margin_m", "expert.bird_margin_m", "expert.rollout_dt_s", "expert.response_time_s",
-            "expert.safe_distance_m"):
+            "expert.safe_distance_m", "expert.turn_enter_deg", "expert.turn_exit_deg",
+            "expert.climb_enter_m", "expert.climb_exit_m", "expert.gap_search_m",
+            "expert.gap_step_m", "expert.backoff_m", "expert.tube_length_m"):
     need(f, num(f) > 0 and math.isfinite(num(f)), "must be a positive number")
   for f in ("scene.bird_speed_mps", "scene.bird_height_m", "scene.victim_distance_m",
-            "sim.start_height_m"):
+            "sim.start_height_m", "scene.victim_height_m"):
     need(f, _range_ok(flat[f]) and flat[f][0] >= 0, "must be a (min, max) pair with 0 <= min <= max")
   for f in ("scene.tilted_tree_fraction", "scene.bird_crossing_fraction",
             "expert.action_noise_prob"):
@@ -258,6 +274,14 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
        f"must exceed 1.2 x hover thrust per rotor ({1.2 * hover_thrust:.2f} N) to fly")
   need("expert.perception", flat.get("expert.perception") in ("privileged", "camera"),
        'must be "privileged" or "camera"')
+  need("expert.pilot_perception", flat.get("expert.pilot_perception") in ("privileged", "camera"),
+       'must be "privileged" or "camera"')
+  need("expert.gap_slack_m", num("expert.gap_slack_m") >= 0, "must be a number >= 0")
+  need("expert.policy", flat.get("expert.policy") in ("pilot", "planner"),
+       'must be "pilot" or "planner"')
+  for enter, leave in (("turn_enter_deg", "turn_exit_deg"), ("climb_enter_m", "climb_exit_m")):
+    need(f"expert.{leave}", num(f"expert.{leave}") <= num(f"expert.{enter}"),
+         f"must be <= expert.{enter} (the hysteresis band)")
   errors.extend(_check_actions(cfg.sim.actions))
   if "model" in cfg:
     from jaxnav.models import validate_model_config  # pylint: disable=import-outside-toplevel

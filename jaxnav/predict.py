@@ -35,7 +35,12 @@ GRID_MAX = 16
 
 
 def predict_frames(model, params, seq_len: int, depth01: np.ndarray, victims: np.ndarray):
-  """Logits (N, K) for frames (N, H, W) in [0, 1] and victims (N, 4), one stream."""
+  """Logits (N, K) for frames (N, H, W) in [0, 1] and victims (N, 4), one stream.
+
+  A recorded sequence does not say which action was flown between frames, so the model's
+  previous-action input gets its own previous prediction (-1 at the first frame), as it
+  would when it flies the drone.
+  """
   n, h, w = depth01.shape
   step = streaming.make_step(model, "stream")
   state = streaming.init_state(model, params, "stream", seq_len, h, w, batch=1)

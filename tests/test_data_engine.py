@@ -104,7 +104,7 @@ def test_dataset_fields_and_ranges(tiny_dataset):
   assert (train["depth_mm"] == 0).any() and (train["depth_mm"] > 0).any()
   for k in ("victim", "pos", "quat", "vel", "cam_pos", "cam_mat", "birds", "intrinsics"):
     assert np.all(np.isfinite(train[k])), k
-  # victim vector = body-frame drone->victim, last entry its length (eq. 1)
+  # victim vector = heading-frame drone->victim, last entry its length (eq. 1)
   np.testing.assert_allclose(np.linalg.norm(train["victim"][:, :3], axis=-1), train["victim"][:, 3],
                              rtol=1e-5)
   assert sum(man["label_counts"].values()) == man["num_frames"]

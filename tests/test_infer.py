@@ -54,16 +54,25 @@ def test_stream_and_window_equal_recomputed_window(tiny_model):
   n, b = 7, 2
   frames = jax.random.uniform(jax.random.key(1), (n, b, H, W, 1))
   victims = jax.random.normal(jax.random.key(2), (n, b, 4)) * 5.0
+  prev = jax.random.randint(jax.random.key(3), (n, b), -1, 9)
   for mode in streaming.MODES:
-    state = streaming.init_state(model, params, mode, T, H, W, batch=b)
     step = streaming.make_step(model, mode)
-    state, logits = jax.jit(lambda s, f, v: streaming.run_sequence(step, params, s, f, v))(
-        state, frames, victims)
+    run = jax.jit(lambda s, f, v, p: streaming.run_sequence(step, params, s, f, v, p))
+    state = streaming.init_state(model, params, mode, T, H, W, batch=b)
+    state, logits = run(state, frames, victims, prev)
     assert logits.shape == (n, b, 9)
     for i in range(n):
-      ref = model.apply({"params": params}, jnp.swapaxes(_window(frames, i), 0, 1), victims[i])
+      ref = model.apply({"params": params}, jnp.swapaxes(_window(frames, i), 0, 1), victims[i],
+                        prev[i])
       np.testing.assert_allclose(logits[i], ref, atol=1e-5, err_msg=f"{mode} frame {i}")
     assert int(state.count[0]) == n
+    # without given actions the stream flies its own argmax: frame i sees argmax(logits[i-1])
+    state = streaming.init_state(model, params, mode, T, H, W, batch=b)
+    _, fed = run(state, frames, victims, None)
+    own = jnp.concatenate([jnp.full((1, b), -1), jnp.argmax(fed[:-1], -1)])
+    _, again = run(streaming.init_state(model, params, mode, T, H, W, batch=b), frames, victims,
+                   own.astype(jnp.int32))
+    np.testing.assert_allclose(fed, again, atol=1e-5, err_msg=mode)
 
 
 def test_pad_with_first_frame_and_reset(tiny_model):
@@ -195,9 +204,10 @@ x = np.load(d + '/inputs.npz')
 buf = np.zeros(meta['stream_inputs']['buffer'], np.float32); cnt = np.zeros((1,), np.int32)
 outs = []
 for i in range(x['frames'].shape[0]):
-  buf, cnt, lg = s.call(buf, cnt, x['frames'][i], x['victim'])
+  buf, cnt, lg = s.call(buf, cnt, x['frames'][i], x['victim'], x['prev'])
   outs.append(np.asarray(lg))
-np.savez(d + '/child.npz', stream=np.stack(outs), window=np.asarray(w.call(x['window'], x['victim'])))
+np.savez(d + '/child.npz', stream=np.stack(outs),
+         window=np.asarray(w.call(x['window'], x['victim'], x['prev'])))
 assert not [m for m in sys.modules if m == 'jaxnav' or m.startswith('jaxnav.')]
 """
 
@@ -209,16 +219,17 @@ def test_export_runs_without_jaxnav(workdir, tiny_model, tmp_path):
   frames = np.asarray(jax.random.uniform(jax.random.key(5), (6, 1, H, W, 1)))
   victim = np.array([[1.0, -2.0, 0.3, 2.3]], np.float32)
   window = frames[-T:, 0][None]
-  np.savez(out / "inputs.npz", frames=frames, victim=victim, window=window)
+  prev = np.array([4], np.int32)
+  np.savez(out / "inputs.npz", frames=frames, victim=victim, window=window, prev=prev)
   subprocess.run([sys.executable, "-c", _CHILD, str(out)], check=True, cwd=tmp_path)
   child = np.load(out / "child.npz")
   step = jax.jit(streaming.make_step(model, "stream"))
   state = streaming.init_state(model, params, "stream", T, H, W, batch=1)
   for i in range(len(frames)):
-    state, lg = step(params, state, frames[i], victim)
+    state, lg = step(params, state, frames[i], victim, prev)
     np.testing.assert_allclose(child["stream"][i], lg, atol=1e-5)
-  np.testing.assert_allclose(child["window"], model.apply({"params": params}, window, victim),
-                             atol=1e-5)
+  np.testing.assert_allclose(child["window"],
+                             model.apply({"params": params}, window, victim, prev), atol=1e-5)
   np.testing.assert_allclose(child["window"], child["stream"][-1], atol=1e-5)
   assert json.loads((out / "export.json").read_text())["action_names"][0]
 

@@ -57,7 +57,8 @@ def fake_frames(lengths=(5, 3, 6), hw=4):
   n = ep.shape[0]
   depth = (np.arange(n, dtype=np.uint16)[:, None, None] * np.ones((1, hw, hw), np.uint16))
   return dict(depth_mm=depth, victim=np.arange(4 * n, dtype=np.float32).reshape(n, 4),
-              label=(np.arange(n) % 3).astype(np.int32), episode=ep, step=step)
+              label=(np.arange(n) % 3).astype(np.int32), executed=(np.arange(n) % 5).astype(np.int32),
+              episode=ep, step=step)
 
 
 def test_gather_builds_consecutive_windows_of_one_episode():
@@ -70,6 +71,9 @@ def test_gather_builds_consecutive_windows_of_one_episode():
   np.testing.assert_array_equal(b["depth_mm"][:, :, 0, 0], s.ends[:, None] + np.arange(-2, 1))
   np.testing.assert_array_equal(b["label"], frames["label"][s.ends])
   np.testing.assert_array_equal(b["victim"], frames["victim"][s.ends])
+  # the action flown into the window's last frame: the previous frame's executed action
+  np.testing.assert_array_equal(b["prev_action"], frames["executed"][s.ends - 1])
+  np.testing.assert_array_equal(windows.previous_actions(frames)[[0, 5, 8]], [-1, -1, -1])
   dev = windows.Split(frames, seq_len=3, on_device=True)
   bj = jax.jit(lambda d, i: windows.gather(d, i, 3))(dev.data, jnp.asarray(s.ends))
   for k in b:
@@ -148,8 +152,9 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   assert logits.shape == (s.num_windows, cfg.model.num_actions)
   # the unrolled ConvLSTM used for training is DroneActionNet.__call__
   batch = windows.gather(s.data, idx, cfg.train.seq_len)
-  depth, victim = tstate.model_inputs(batch, cfg.camera.max_range_m)
-  ref = jax.jit(model.apply)({"params": state.params}, depth, victim)
+  depth, victim, prev = tstate.model_inputs(batch, cfg.camera.max_range_m)
+  assert (np.asarray(prev) >= 0).any()
+  ref = jax.jit(model.apply)({"params": state.params}, depth, victim, prev)
   np.testing.assert_allclose(np.asarray(ref), logits[:16], atol=1e-5)
 
 

@@ -52,33 +52,34 @@ def _setup(model, params, mode, t, h, w, batch):
   state = streaming.init_state(model, params, mode, t, h, w, batch=batch)
   frame = jax.random.uniform(jax.random.key(1), (batch, h, w, 1))
   victim = jnp.tile(jnp.array([[3.0, 1.0, 0.5, 3.2]]), (batch, 1))
+  prev = jnp.ones((batch,), jnp.int32)             # the action flown since the last frame
   t0 = time.perf_counter()
-  state, logits = step(params, state, frame, victim)
+  state, logits = step(params, state, frame, victim, prev)
   jax.block_until_ready(logits)
-  return step, state, frame, victim, time.perf_counter() - t0
+  return step, state, frame, victim, prev, time.perf_counter() - t0
 
 
 def per_frame_ms(model, params, mode, t, h, w, frames, warmup):
-  step, state, frame, victim, compile_s = _setup(model, params, mode, t, h, w, 1)
+  step, state, frame, victim, prev, compile_s = _setup(model, params, mode, t, h, w, 1)
   for _ in range(warmup):
-    state, logits = step(params, state, frame, victim)
+    state, logits = step(params, state, frame, victim, prev)
   jax.block_until_ready(logits)
   ms = np.empty(frames)
   for i in range(frames):
     t0 = time.perf_counter()
-    state, logits = step(params, state, frame, victim)
+    state, logits = step(params, state, frame, victim, prev)
     logits.block_until_ready()
     ms[i] = (time.perf_counter() - t0) * 1e3
   return ms, compile_s
 
 
 def throughput(model, params, mode, t, h, w, batch, min_seconds):
-  step, state, frame, victim, compile_s = _setup(model, params, mode, t, h, w, batch)
-  state, logits = step(params, state, frame, victim)
+  step, state, frame, victim, prev, compile_s = _setup(model, params, mode, t, h, w, batch)
+  state, logits = step(params, state, frame, victim, prev)
   jax.block_until_ready(logits)
   n, t0 = 0, time.perf_counter()
   while n < 3 or time.perf_counter() - t0 < min_seconds:
-    state, logits = step(params, state, frame, victim)
+    state, logits = step(params, state, frame, victim, prev)
     jax.block_until_ready(logits)
     n += 1
   dt = (time.perf_counter() - t0) / n

@@ -38,6 +38,8 @@ def synthetic_split(cfg, frames: int, seed: int = 0) -> dict[str, jax.Array]:
   h, w = cfg.camera.height, cfg.camera.width
   return dict(depth_mm=jax.device_put(rng.integers(0, 12000, (frames, h, w), dtype=np.uint16)),
               victim=jax.device_put(rng.normal(size=(frames, 4)).astype(np.float32)),
+              prev_action=jax.device_put(
+                  rng.integers(-1, cfg.model.num_actions, frames).astype(np.int32)),
               label=jax.device_put(rng.integers(0, cfg.model.num_actions, frames).astype(np.int32)))
 
 

@@ -12,7 +12,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from jaxnav.expert import planner
+from jaxnav import expert
 from jaxnav.render import raycast
 from jaxnav.sim.env import Env, EnvState
 
@@ -53,14 +53,14 @@ def record(env: Env, model, state: EnvState) -> tuple[dict, jnp.ndarray]:
       pos=data.qpos[:3], quat=data.qpos[3:7], vel=data.qvel[:3], ang_vel=data.qvel[3:6],
       cam_pos=obs.cam_pos, cam_mat=obs.cam_mat.reshape(9), birds=state.birds.pos,
       victim_index=state.victim_index, alive=state.alive, step=state.step)
-  return frame, planner.act(env, state)
+  return frame, expert.act(env, state)
 
 
 def _control_step(env: Env, model, carry, _):
   state, key = carry
   frame, label = record(env, model, state)
   key, sub = jax.random.split(key)
-  executed = planner.perturb(sub, label, env.actions.shape[0], env.cfg.expert.action_noise_prob)
+  executed = expert.perturb(sub, label, env.actions.shape[0], env.cfg.expert.action_noise_prob)
   nxt = env.step(model, state, executed)
   frame.update(label=label, executed=executed, collision=nxt.collided, reached=nxt.reached)
   return (nxt, key), frame

@@ -1,0 +1,27 @@
+"""Scripted experts that label every frame with the action the drone then flies.
+
+`expert.policy` picks one: "pilot" (one manoeuvre at a time, intent explainable from the
+camera and the victim vector; the default) or "planner" (sub-goal search around the drone
+plus scored rollouts). Both are privileged for safety and deterministic.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav.expert import pilot, planner
+
+POLICIES = {"pilot": pilot.scores, "planner": planner.scores}
+
+
+def act(env, state) -> jnp.ndarray:
+  """The expert's action (int32) from this state: the argmax of its scores (first on ties)."""
+  return jnp.argmax(POLICIES[env.cfg.expert.policy](env, state)).astype(jnp.int32)
+
+
+def perturb(key: jax.Array, label: jnp.ndarray, num_actions: int, prob: float) -> jnp.ndarray:
+  """With probability `prob` a uniformly random *other* action, else the label."""
+  k1, k2 = jax.random.split(key)
+  other = (label + jax.random.randint(k2, (), 1, num_actions)) % num_actions
+  return jnp.where(jax.random.uniform(k1) < prob, other, label).astype(jnp.int32)

@@ -97,12 +97,12 @@ def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
   return jnp.concatenate([xy, goal[2:]])
 
 
-def _perceived(env: Env, state: EnvState, prims):
-  """With expert.perception == "camera": what the camera frustum (or the proximity bubble)
-  holds, exact geometry but nothing behind or beside the drone; other primitives and birds
-  are moved out of the way. "privileged": everything."""
+def _perceived(env: Env, state: EnvState, prims, perception: str | None = None):
+  """With perception (default expert.perception) "camera": what the camera frustum (or the
+  proximity bubble) holds, exact geometry but nothing behind or beside the drone; other
+  primitives and birds are moved out of the way. "privileged": everything."""
   ecfg = env.cfg.expert
-  if ecfg.perception == "privileged":
+  if (perception or ecfg.perception) == "privileged":
     return prims, state.birds
   cam_pos = state.data.cam_xpos[env.camera_id]
   cam_mat = state.data.cam_xmat[env.camera_id].reshape(3, 3)
@@ -162,15 +162,3 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   return (ecfg.progress_weight * progress + ecfg.heading_weight * heading
           - ecfg.clearance_weight * safety - ecfg.collision_penalty * crash
           - ecfg.blind_motion_weight * blind + ecfg.switch_bonus * repeat)
-
-
-def act(env: Env, state: EnvState) -> jnp.ndarray:
-  """The expert's action (int32) from this state."""
-  return jnp.argmax(scores(env, state)).astype(jnp.int32)
-
-
-def perturb(key: jax.Array, label: jnp.ndarray, num_actions: int, prob: float) -> jnp.ndarray:
-  """With probability `prob` a uniformly random *other* action, else the label."""
-  k1, k2 = jax.random.split(key)
-  other = (label + jax.random.randint(k2, (), 1, num_actions)) % num_actions
-  return jnp.where(jax.random.uniform(k1) < prob, other, label).astype(jnp.int32)

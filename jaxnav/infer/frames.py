@@ -10,7 +10,7 @@ halfway between foreground and background. Files named *.csv, *.json, *.txt, *.m
 files are skipped (side files such as victims.csv); any other file is refused, as are mixed
 sizes, 3-channel and 8-bit images, and an empty folder. Errors name the file.
 
-Side files (optional): victims.csv, one row per frame, `frame,dx_m,dy_m,dz_m,dist_m` (body
+Side files (optional): victims.csv, one row per frame, `frame,dx_m,dy_m,dz_m,dist_m` (heading
 frame, metres; the frame column and header are optional); labels.csv, `frame,label[,action]`
 (label id, or action name in the last column).
 """

@@ -77,18 +77,19 @@ def ordered(state: StreamState) -> jax.Array:
       state.buffer, idx.reshape(idx.shape + (1,) * (state.buffer.ndim - 2)), axis=1)
 
 
-def _step(model, mode, params, state, frame, victim):
+def _step(model, mode, params, state, frame, victim, prev_action=None):
   variables = {'params': params}
   single = frame.ndim == 3
   if single:
     frame, victim = frame[None], victim[None]
+    prev_action = None if prev_action is None else jnp.reshape(prev_action, (1,))
   if mode == 'stream':
     feat = model.apply(variables, frame, method=model.encode)           # (B, h, w, C)
     state = _push(state, feat)
-    logits = model.apply(variables, ordered(state), victim, method=model.classify)
+    logits = model.apply(variables, ordered(state), victim, prev_action, method=model.classify)
   else:
     state = _push(state, frame)
-    logits = model.apply(variables, ordered(state), victim)
+    logits = model.apply(variables, ordered(state), victim, prev_action)
   return state, (logits[0] if single else logits)
 
 
@@ -101,7 +102,8 @@ def make_step(model, mode: str = 'stream'):
 
   Returns:
     step: frame (H, W, 1) or (B, H, W, 1) normalised depth in [0, 1] (`normalize_depth`),
-    victim (4,) or (B, 4) metres -> logits (K,) or (B, K) float32. Not jitted: wrap it in
+    victim (4,) or (B, 4) metres, optional prev_action () or (B,) int32 (the action flown
+    since the last frame; -1 or None: unknown) -> logits (K,) or (B, K) float32. Not jitted: wrap it in
     `jax.jit` (`donate_argnums=1` to reuse the buffer). Without a batch dim the state must
     have been made with batch=1.
   """
@@ -110,9 +112,23 @@ def make_step(model, mode: str = 'stream'):
   return functools.partial(_step, model, mode)
 
 
-def run_sequence(step, params, state: StreamState, frames: jax.Array, victims: jax.Array):
-  """Scans `step` over frames (N, B, H, W, 1) / victims (N, B, 4): (state, logits (N, B, K))."""
-  def body(s, xs):
-    s, logits = step(params, s, *xs)
-    return s, logits
-  return jax.lax.scan(body, state, (frames, victims))
+def run_sequence(step, params, state: StreamState, frames: jax.Array, victims: jax.Array,
+                 prev_actions: jax.Array | None = None):
+  """Scans `step` over frames (N, B, H, W, 1) / victims (N, B, 4): (state, logits (N, B, K)).
+
+  prev_actions (N, B) int32: the action flown before each frame. None: the policy flies
+  what it predicts, so each frame gets the argmax of the previous frame's logits (-1 first),
+  as in closed loop.
+  """
+  if prev_actions is not None:
+    def given(s, xs):
+      return step(params, s, *xs)
+    return jax.lax.scan(given, state, (frames, victims, prev_actions))
+
+  def fed_back(carry, xs):
+    s, prev = carry
+    s, logits = step(params, s, *xs, prev)
+    return (s, jnp.argmax(logits, -1).astype(jnp.int32)), logits
+  start = jnp.full(victims.shape[1:2], -1, jnp.int32)
+  (state, _), logits = jax.lax.scan(fed_back, (state, start), (frames, victims))
+  return state, logits

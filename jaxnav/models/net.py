@@ -11,7 +11,7 @@ import numpy as np
 from jaxnav.models import backbones
 from jaxnav.models import convlstm
 
-# The victim vector (dx, dy, dz, distance) in metres, body frame, is divided by this
+# The victim vector (dx, dy, dz, distance) in metres, heading frame, is divided by this
 # inside the model, so a victim 20 m away has unit distance.
 VICTIM_SCALE_M = 20.0
 
@@ -31,6 +31,7 @@ def default_model_config() -> ml_collections.ConfigDict:
       peepholes=False,             # Shi et al. peepholes; tie params to the feature-map size
       forget_bias=1.0,             # added to the forget-gate pre-activation
       victim_embed_dim=32,
+      prev_action_embed_dim=16,    # embedding of the action flown last (0: not an input)
       head_hidden=128,
       dropout=0.1,                 # on the fused vector and the head's hidden layer, train only
       dtype='float32',             # compute dtype: 'float32' | 'bfloat16'; params stay float32
@@ -58,6 +59,9 @@ def validate_model_config(cfg) -> None:
     raise ValueError(f"model.dtype={cfg['dtype']!r}: expected one of {sorted(DTYPES)}")
   if not cfg['width'] > 0:
     raise ValueError(f"model.width={cfg['width']!r}: must be > 0")
+  v = cfg['prev_action_embed_dim']
+  if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+    raise ValueError(f'model.prev_action_embed_dim={v!r}: must be an int >= 0 (0: no input)')
   for field in ('convlstm_features', 'convlstm_kernel', 'victim_embed_dim', 'head_hidden',
                 'num_actions'):
     v = cfg[field]
@@ -72,8 +76,15 @@ def validate_model_config(cfg) -> None:
 class DroneActionNet(nn.Module):
   """CNN + ConvLSTM action classifier (seed paper, Sec. II.B). Fields mirror `default_model_config()`.
 
-  `__call__(depth, victim)` is exactly `classify(encode(frames), victim)`, so a streaming
-  engine can cache `encode` outputs per frame and call `classify` on the window.
+  `__call__(depth, victim, prev_action)` is exactly `classify(encode(frames), victim,
+  prev_action)`, so a streaming engine can cache `encode` outputs per frame and call
+  `classify` on the window.
+
+  prev_action (B,) int32 is the action the drone flew during the last control step (-1:
+  none or unknown, e.g. the first frame). The expert's manoeuvres persist (turn until
+  aligned, strafe to the gap chosen), so what was flown last tells which side of a
+  hysteresis band the drone is on; a real drone knows its own last command. With
+  `prev_action_embed_dim = 0` the input is ignored (the paper's model).
   """
 
   backbone: str = 'small_cnn'
@@ -85,6 +96,7 @@ class DroneActionNet(nn.Module):
   peepholes: bool = False
   forget_bias: float = 1.0
   victim_embed_dim: int = 32
+  prev_action_embed_dim: int = 16
   head_hidden: int = 128
   dropout: float = 0.1
   dtype: str = 'float32'
@@ -103,6 +115,9 @@ class DroneActionNet(nn.Module):
         features=self.convlstm_features, kernel_size=self.convlstm_kernel,
         peepholes=self.peepholes, forget_bias=self.forget_bias, dtype=cdtype)
     self.victim_embed = nn.Dense(self.victim_embed_dim, dtype=cdtype)
+    if self.prev_action_embed_dim:
+      self.prev_action_embed = nn.Embed(self.num_actions + 1, self.prev_action_embed_dim,
+                                        dtype=cdtype)                   # row 0: none
     self.head_fc = nn.Dense(self.head_hidden, dtype=cdtype)
     self.head_out = nn.Dense(self.num_actions, dtype=cdtype)
     self.drop = nn.Dropout(self.dropout)
@@ -119,30 +134,39 @@ class DroneActionNet(nn.Module):
     """One ConvLSTM step on features (B, h, w, C) -> (carry', h' (B, h, w, F))."""
     return self.convlstm.step(carry, features_t)
 
-  def readout(self, h_last: jax.Array, victim: jax.Array, train: bool = False) -> jax.Array:
-    """Last hidden state (B, h, w, F) + victim (B, 4) metres -> logits (B, num_actions) float32."""
+  def readout(self, h_last: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
+              train: bool = False) -> jax.Array:
+    """Last hidden state (B, h, w, F) + victim (B, 4) metres + prev_action (B,) -> logits (B, K)."""
     pooled = jnp.mean(h_last, axis=(1, 2))
     emb = self.victim_embed(victim.astype(jnp.float32) / VICTIM_SCALE_M)
-    x = jnp.concatenate([pooled.astype(emb.dtype), emb], axis=-1)
+    parts = [pooled.astype(emb.dtype), emb]
+    if self.prev_action_embed_dim:
+      if prev_action is None:
+        prev_action = jnp.full(victim.shape[:1], -1, jnp.int32)
+      index = jnp.clip(jnp.asarray(prev_action, jnp.int32) + 1, 0, self.num_actions)
+      parts.append(self.prev_action_embed(index).astype(emb.dtype))
+    x = jnp.concatenate(parts, axis=-1)
     x = self.drop(x, deterministic=not train)
     x = nn.relu(self.head_fc(x))
     x = self.drop(x, deterministic=not train)
     return self.head_out(x).astype(jnp.float32)
 
-  def classify(self, features: jax.Array, victim: jax.Array, train: bool = False) -> jax.Array:
-    """Cached features (B, T, h, w, C) + victim (B, 4) -> logits (B, num_actions) float32."""
+  def classify(self, features: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
+               train: bool = False) -> jax.Array:
+    """Cached features (B, T, h, w, C) + victim (B, 4) + prev_action (B,) -> logits (B, K) float32."""
     _, hs = self.convlstm(features)
-    return self.readout(hs[:, -1], victim, train)
+    return self.readout(hs[:, -1], victim, prev_action, train)
 
-  def __call__(self, depth: jax.Array, victim: jax.Array, train: bool = False) -> jax.Array:
-    """Depth (B, T, H, W, 1) in [0, 1] + victim (B, 4) -> logits (B, num_actions) float32.
+  def __call__(self, depth: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
+               train: bool = False) -> jax.Array:
+    """Depth (B, T, H, W, 1) in [0, 1] + victim (B, 4) + prev_action (B,) -> logits (B, K) float32.
 
     Dropout (train=True, dropout > 0) needs `rngs={'dropout': key}`.
     """
     b, t = depth.shape[:2]
     feats = self.encode(depth.reshape((b * t,) + depth.shape[2:]))
     feats = feats.reshape((b, t) + feats.shape[1:])
-    return self.classify(feats, victim, train)
+    return self.classify(feats, victim, prev_action, train)
 
 
 def build_model(cfg) -> DroneActionNet:

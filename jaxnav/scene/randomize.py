@@ -19,7 +19,7 @@ class SceneParams:
   geom_size: jnp.ndarray      # (S, 3) MuJoCo size convention per type
   start_pos: jnp.ndarray      # (3,) drone start
   start_yaw: jnp.ndarray      # () rad
-  victims: jnp.ndarray        # (V, 3) victim positions on the ground, visited in order
+  victims: jnp.ndarray        # (V, 3) victim positions (on the ground or on debris), visited in order
   bird_pos: jnp.ndarray       # (B, 3) initial bird positions
   bird_heading: jnp.ndarray   # (B,) rad
   bird_speed: jnp.ndarray     # (B,) m/s
@@ -101,7 +101,8 @@ def sample_scene(key: jax.Array, layout: SceneLayout, scene_cfg, sim_cfg) -> Sce
     prev = _pick_inside(u, prev, scene_cfg.victim_distance_m, half - 2.0)
     victims.append(prev)
   victims_xy = jnp.stack(victims)
-  victims = jnp.concatenate([victims_xy, jnp.full((layout.num_victims, 1), VICTIM_RADIUS_M)], -1)
+  heights = u((layout.num_victims, 1), *scene_cfg.victim_height_m)
+  victims = jnp.concatenate([victims_xy, VICTIM_RADIUS_M + heights], -1)
   keep = jnp.concatenate([start_xy[None], victims_xy], 0)
 
   pos, quat, size = [], [], []

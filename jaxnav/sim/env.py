@@ -51,7 +51,7 @@ class EnvState:
 
 class Observation(NamedTuple):
   depth_m: jnp.ndarray        # (H, W) z-depth, 0 = no return
-  victim: jnp.ndarray         # (4,) body-frame vector to the victim (m) and its distance
+  victim: jnp.ndarray         # (4,) heading-frame vector to the victim (m) and its distance
   cam_pos: jnp.ndarray        # (3,)
   cam_mat: jnp.ndarray        # (3, 3) camera-to-world
 
@@ -202,10 +202,15 @@ class Env:
   # ------------------------------------------------------------ observation
 
   def victim_vector(self, state: EnvState) -> jnp.ndarray:
-    """Eq. 1 of the paper plus direction: body-frame drone->victim vector and distance."""
-    rot = tf.quat_to_mat(state.data.qpos[3:7])
+    """Eq. 1 of the paper plus direction: the drone->victim vector and its length.
+
+    The vector is in the heading frame (x forward, y left, z up; yaw only, levelled by
+    gravity, as an IMU-aided radar reports it), not the tilted body frame: at 15 m a 13
+    degree pitch, which every acceleration causes, moves a body-frame dz by 3.4 m.
+    """
+    yaw = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
     delta = state.victims[state.victim_index] - state.data.qpos[:3]
-    return jnp.concatenate([rot.T @ delta, jnp.linalg.norm(delta)[None]])
+    return jnp.concatenate([tf.rot_z(yaw).T @ delta, jnp.linalg.norm(delta)[None]])
 
   def observe(self, model: mjx.Model, state: EnvState) -> Observation:
     data = state.data

@@ -63,7 +63,7 @@ def weighted_cross_entropy(logits, labels, weights):
   return jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1e-12)
 
 
-def unrolled_logits(module, depth, victim, train: bool = False):
+def unrolled_logits(module, depth, victim, prev_action=None, train: bool = False):
   """`DroneActionNet.__call__` with the ConvLSTM steps unrolled in Python (same params, same math).
 
   Used through `model.apply(..., method=unrolled_logits)`: XLA:CPU runs the gradient of a
@@ -76,24 +76,25 @@ def unrolled_logits(module, depth, victim, train: bool = False):
   carry = module.initial_carry(feats[:, 0])
   for i in range(t):
     carry, h = module.lstm_step(carry, feats[:, i])
-  return module.readout(h, victim, train)
+  return module.readout(h, victim, prev_action, train)
 
 
 def model_inputs(batch, max_range_m: float):
-  """uint16 depth (B, T, H, W) mm -> float (B, T, H, W, 1) in [0, 1]; the victim as is."""
-  return models.normalize_depth(batch["depth_mm"], max_range_m)[..., None], batch["victim"]
+  """uint16 depth (B, T, H, W) mm -> float (B, T, H, W, 1) in [0, 1]; victim and prev_action as is."""
+  return (models.normalize_depth(batch["depth_mm"], max_range_m)[..., None], batch["victim"],
+          batch["prev_action"])
 
 
 def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None):
-  """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), label (B,)}.
+  """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,), label (B,)}.
 
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
   rng, dropout_key = jax.random.split(jax.random.wrap_key_data(state.rng, impl=KEY_IMPL))
-  depth, victim = model_inputs(batch, max_range_m)
+  depth, victim, prev_action = model_inputs(batch, max_range_m)
 
   def loss_fn(params):
-    logits = model.apply({"params": params}, depth, victim, train=True,
+    logits = model.apply({"params": params}, depth, victim, prev_action, train=True,
                          rngs={"dropout": dropout_key}, method=unrolled_logits)
     return weighted_cross_entropy(logits, batch["label"], class_weights), logits
 
@@ -123,8 +124,9 @@ def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True):
   """Jitted logits: predict(params, data, idx) (device split) or predict(params, batch)."""
 
   def logits_of(params, batch):
-    depth, victim = model_inputs(batch, max_range_m)
-    return model.apply({"params": params}, depth, victim, train=False, method=unrolled_logits)
+    depth, victim, prev_action = model_inputs(batch, max_range_m)
+    return model.apply({"params": params}, depth, victim, prev_action, train=False,
+                       method=unrolled_logits)
 
   if indexed:
     return jax.jit(lambda params, data, idx: logits_of(params, windows.gather(data, idx, seq_len)))

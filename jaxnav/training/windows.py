@@ -35,6 +35,7 @@ class Split:
     xp = jax.device_put if on_device else np.asarray
     self.data = dict(depth_mm=xp(np.asarray(frames["depth_mm"], np.uint16)),
                      victim=xp(np.asarray(frames["victim"], np.float32)),
+                     prev_action=xp(previous_actions(frames)),
                      label=xp(self.labels))
     self.host_depth = frames["depth_mm"]
 
@@ -45,18 +46,31 @@ class Split:
   def host_batch(self, idx: np.ndarray) -> dict[str, np.ndarray]:
     """The gathered batch on the host (for a split too large for the device)."""
     return gather(dict(depth_mm=self.host_depth, victim=self.data["victim"],
-                       label=self.data["label"]), idx, self.seq_len)
+                       prev_action=self.data["prev_action"], label=self.data["label"]),
+                  idx, self.seq_len)
+
+
+def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
+  """(N,) int32 the action executed at the frame before each frame of its episode (-1 at an
+  episode's first stored frame): what the drone flew into this frame with."""
+  executed = np.asarray(frames["executed"], np.int32)
+  ep, step = frames["episode"], frames["step"]
+  prev = np.full(executed.shape, -1, np.int32)
+  follows = (ep[1:] == ep[:-1]) & (step[1:] == step[:-1] + 1)
+  prev[1:] = np.where(follows, executed[:-1], -1)
+  return prev
 
 
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
-  """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16, victim (B, 4) and label (B,) of frame i.
+  """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16, and victim (B, 4), prev_action (B,)
+  and label (B,) of frame i.
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
   xp = np if isinstance(data["depth_mm"], np.ndarray) else jnp
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
   return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][idx],
-              label=data["label"][idx])
+              prev_action=data["prev_action"][idx], label=data["label"][idx])
 
 
 def split_bytes(frames: dict[str, np.ndarray]) -> int:
@@ -69,7 +83,7 @@ def split_bytes(frames: dict[str, np.ndarray]) -> int:
 def target_motion_labels(victim: np.ndarray, action_table: np.ndarray) -> np.ndarray:
   """The paper's faulty labelling: the action that moves straight toward the victim.
 
-  Looks only at the body-frame victim vector (dx, dy, dz), ignoring obstacles: each action
+  Looks only at the heading-frame victim vector (dx, dy, dz), ignoring obstacles: each action
   scores the cosine between its commanded velocity and the victim direction; pure yaw
   actions score half the sine of the victim's bearing toward their side; hover scores 0.
   Returns (N,) int32 action ids.

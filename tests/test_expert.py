@@ -1,0 +1,77 @@
+"""The pilot expert on hand-built situations: each manoeuvre where it must happen."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import tiny_config
+from jaxnav import config as jconfig
+from jaxnav import expert
+from jaxnav.data import rollout
+from jaxnav.render.primitives import Primitives
+from jaxnav.sim import transforms as tf
+from jaxnav.sim.env import Env
+
+
+def _spheres(pos, radius):
+  e3 = jnp.zeros((0, 3))
+  pos = jnp.asarray(pos, jnp.float32).reshape(-1, 3)
+  return Primitives(pos, jnp.full((pos.shape[0],), radius, jnp.float32), e3, jnp.zeros((0, 3, 3)),
+                    e3, e3, jnp.zeros((0, 3, 3)), jnp.zeros(0), jnp.zeros(0), e3,
+                    jnp.zeros((0, 3, 3)), e3, jnp.float32(0.0))
+
+
+@pytest.fixture(scope="module")
+def pilot():
+  cfg = tiny_config()
+  cfg.expert.policy = "pilot"
+  env = Env(cfg)
+  _, model, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
+  names = jconfig.action_names(cfg)
+
+  @jax.jit
+  def act(obstacles, victim, bird, prev_action):
+    """The pilot's action for a drone at (0, 0, 2) facing +x, hovering."""
+    q = tf.quat_from_axis_angle(jnp.array([0.0, 0.0, 1.0]), 0.0)
+    data = state.data.replace(qpos=state.data.qpos.at[:3].set(jnp.array([0.0, 0.0, 2.0]))
+                              .at[3:7].set(q), qvel=jnp.zeros_like(state.data.qvel))
+    data = env._pose(model, data)
+    n = state.birds.pos.shape[0]
+    birds = state.birds.replace(pos=jnp.broadcast_to(bird[:3], (n, 3)),
+                                heading=jnp.full((n,), jnp.arctan2(bird[4], bird[3])),
+                                speed=jnp.full((n,), jnp.linalg.norm(bird[3:5])),
+                                climb=jnp.full((n,), bird[5]), radius=jnp.full((n,), 0.2))
+    s = state.replace(data=data, yaw_ref=jnp.float32(0.0), obstacles=obstacles, birds=birds,
+                      victims=jnp.broadcast_to(victim, state.victims.shape),
+                      victim_index=jnp.int32(0), prev_action=jnp.int32(prev_action))
+    return expert.act(env, s)
+
+  far = _spheres([[500.0, 500.0, 2.0]], 0.3)
+  no_bird = jnp.array([900.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+  return lambda obstacles=far, victim=(15.0, 0.0, 0.0), bird=no_bird, prev=-1: names[int(
+      act(obstacles, jnp.asarray(victim, jnp.float32), jnp.asarray(bird, jnp.float32), prev))]
+
+
+def test_pilot_turns_climbs_and_cruises(pilot):
+  assert pilot() == "forward"                                   # victim ahead, 2 m below: at height
+  assert pilot(victim=(0.0, 15.0, 0.0)) == "yaw_left"
+  assert pilot(victim=(10.0, -5.0, 0.0)) == "yaw_right"          # 27 deg > turn_enter_deg
+  assert pilot(victim=(15.0, -2.0, 0.0)) == "forward"            # 7.6 deg: inside the band ...
+  assert pilot(victim=(15.0, -2.0, 0.0), prev=8) == "yaw_right"  # ... unless already turning
+  assert pilot(victim=(15.0, 0.0, 1.5)) == "up"                  # inspection height 3.5 m
+  assert pilot(victim=(15.0, 0.0, -1.0)) == "down"
+
+
+def test_pilot_avoids_scenery_and_birds(pilot):
+  # a trunk 2.5 m ahead, a little to the right: the nearest gap is on the left
+  assert pilot(_spheres([[2.5, -0.3, 2.0]], 0.4)) == "left"
+  assert pilot(_spheres([[2.5, 0.3, 2.0]], 0.4)) == "right"
+  # a wall of spheres on the left: go right even though the gap there is further
+  wall = [[2.5, y, 2.0] for y in (-0.6, 0.0, 0.6, 1.2, 1.8, 2.4, 3.0, 3.6, 4.2, 4.8, 5.4)]
+  assert pilot(_spheres(wall, 0.4)) == "right"
+  # something right in front: back off
+  assert pilot(_spheres([[1.2, 0.0, 2.0]], 0.3)) == "backward"
+  # a bird about to cross the path from the left: wait for it
+  assert pilot(bird=(1.5, 2.0, 2.0, 0.0, -4.0, 0.0)) == "hover"
+  assert pilot(bird=(1.5, -2.0, 2.0, 0.0, -4.0, 0.0)) == "forward"   # flying away
