@@ -1,6 +1,6 @@
-"""The CPU default: the paper-sized dataset of the data defaults (30 episodes x 195 steps =
-5,850 frames), a small CNN + ConvLSTM-32 on T = 5 frames; generate + train + evaluate take
-about ten minutes on two cores.
+"""The CPU default: 60 episodes x 195 steps (twice the paper's 5,850 frames, so the 12
+validation scenes hold every action), a small CNN + ConvLSTM-32 on T = 5 frames;
+generate + train + evaluate take about ten minutes on two cores.
 
   python -m jaxnav.train --config=configs/default.py --workdir=runs/default
   python -m jaxnav.evaluate --workdir=runs/default --split=test
@@ -11,6 +11,7 @@ from jaxnav import config as jconfig
 
 def get_config():
   c = jconfig.defaults()
+  c.data.num_episodes = 60
   c.model.backbone = "small_cnn"
   c.model.width = 0.5
   c.model.convlstm_features = 32

@@ -12,6 +12,10 @@ for what in "$@"; do
     render) python -m jaxnav.benchmark render --batch 1024 4096 16384 --scenes 16 --reference-frames 256 --out "$OUT" 2>&1 | grep -v warp | tee "$OUT/render.log" ;;
     generate) python -m jaxnav.benchmark generate --worlds 1024 4096 --steps 10 --no-paper-dataset --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/generate.log" ;;
     latency) python -m jaxnav.benchmark latency --config=configs/default.py --frames 2000 --out "$OUT" 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/latency.log" ;;
+    diag) python experiments/gpu_render_check.py 2>&1 | grep -v warp | tee "$OUT/diag.log" ;;
+    render_small) python -m jaxnav.benchmark render --batch 4096 16384 --scenes 16 --reference-frames 64 --out "$OUT/render_default" 2>&1 | grep -v warp | tee "$OUT/render_default.log" ;;
+    render_highest) JAX_DEFAULT_MATMUL_PRECISION=highest python -m jaxnav.benchmark render --batch 4096 16384 --scenes 16 --reference-frames 64 --out "$OUT/render_highest" 2>&1 | grep -v warp | tee "$OUT/render_highest.log" ;;
+    latency_graphs) XLA_FLAGS="--xla_gpu_graph_min_graph_size=1" python -m jaxnav.benchmark latency --config=configs/default.py --frames 2000 --batches 1,64 --out "$OUT/latency_graphs" 2>&1 | grep -v warp | tail -n 12 | tee "$OUT/latency_graphs.log" ;;
     train) python -m jaxnav.benchmark train --config=configs/paper.py --batch 32 256 --dtype float32 bfloat16 --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/train.log" ;;
     paper)  # the paper config end to end: generate, 80 epochs, evaluate on test
       ( time python -m jaxnav.train --config=configs/paper.py --workdir=/tmp/paper ) 2>&1 | grep -v warp | tail -n 20 | tee "$OUT/paper_train.log"

@@ -78,7 +78,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.sim.max_rotor_thrust_n = 6.0         # thrust-to-weight ~2.4
   c.sim.yaw_torque_per_thrust_m = 0.016  # rotor drag-torque coefficient
   c.sim.collision_radius_m = 0.25        # sphere around the drone for clearance tests
-  c.sim.start_height_m = (1.8, 3.0)
+  c.sim.start_height_m = (1.5, 5.0)
   c.sim.goal_height_m = 2.0              # the expert flies to this height above a victim
   c.sim.goal_radius_m = 2.0              # reached when this close to that point
   c.sim.max_tilt_deg = 30.0

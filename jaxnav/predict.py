@@ -1,12 +1,17 @@
 """Frame-wise action predictions for a folder of depth frames (seed paper, Algorithm 2).
 
   python -m jaxnav.predict --workdir=runs/default --frames=FOLDER --out=OUT \
-      [--victims=FOLDER/victims.csv] [--labels=FOLDER/labels.csv] [--which=best] [--overwrite]
+      [--victims=FOLDER/victims.csv] [--labels=FOLDER/labels.csv] [--actions=FOLDER/actions.csv]
+      [--which=best] [--overwrite]
 
 Every frame gets a prediction from the streaming step (the same logits as the paper's
 T-frame sliding window); the first T-1 frames use a window padded with the first frame and
 are flagged `padded=1` in predictions.csv (Algorithm 2 starts at frame T-1). Writes
 predictions.csv, annotated/*.png, grid.png, distribution.png and, with --labels, metrics.json.
+
+The model also takes the action flown before each frame: from --actions (a flight log, one
+row per frame: the action flown after it, same format as labels.csv), else its own
+previous prediction, as when it flies the drone.
 """
 
 from __future__ import annotations
@@ -34,19 +39,23 @@ ANNOTATED_PX = 256       # annotated frames are upscaled (nearest) to this heigh
 GRID_MAX = 16
 
 
-def predict_frames(model, params, seq_len: int, depth01: np.ndarray, victims: np.ndarray):
+def predict_frames(model, params, seq_len: int, depth01: np.ndarray, victims: np.ndarray,
+                   flown: np.ndarray | None = None):
   """Logits (N, K) for frames (N, H, W) in [0, 1] and victims (N, 4), one stream.
 
-  A recorded sequence does not say which action was flown between frames, so the model's
-  previous-action input gets its own previous prediction (-1 at the first frame), as it
-  would when it flies the drone.
+  flown (N,) int32: the action flown after each frame (a flight log), so frame i gets
+  flown[i-1] as its previous action. None: its own previous prediction (-1 at the first
+  frame), as when the model flies the drone.
   """
   n, h, w = depth01.shape
   step = streaming.make_step(model, "stream")
   state = streaming.init_state(model, params, "stream", seq_len, h, w, batch=1)
-  run = jax.jit(lambda p, s, f, v: streaming.run_sequence(step, p, s, f, v)[1])
+  prev = None
+  if flown is not None:
+    prev = jnp.asarray(np.concatenate([[-1], flown[:-1]]).astype(np.int32))[:, None]
+  run = jax.jit(lambda p, s, f, v, a: streaming.run_sequence(step, p, s, f, v, a)[1])
   logits = run(params, state, jnp.asarray(depth01)[:, None, ..., None],
-               jnp.asarray(victims, jnp.float32)[:, None])
+               jnp.asarray(victims, jnp.float32)[:, None], prev)
   return np.asarray(logits[:, 0])
 
 
@@ -78,7 +87,7 @@ def prepare_out(out, overwrite: bool) -> pathlib.Path:
 
 
 def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
-                   which: str = "best", overwrite: bool = False) -> dict:
+                   which: str = "best", overwrite: bool = False, actions_csv=None) -> dict:
   """Runs Algorithm 2 on a frames folder and writes its outputs; returns a summary dict."""
   model, params, cfg, names = checkpoint.load_model(workdir, which)
   h, w, t = cfg.camera.height, cfg.camera.width, cfg.train.seq_len
@@ -90,10 +99,11 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
   else:
     victims = jframes.read_victims(victims_csv, n)
   labels = None if labels_csv is None else jframes.read_labels(labels_csv, n, names)
+  flown = None if actions_csv is None else jframes.read_labels(actions_csv, n, names)
   out = prepare_out(out, overwrite)
 
   depth01 = models.normalize_depth(depth_mm, cfg.camera.max_range_m)
-  logits = predict_frames(model, params, t, depth01, victims)
+  logits = predict_frames(model, params, t, depth01, victims, flown)
   probs = np.asarray(jax.nn.softmax(logits, axis=-1))
   pred = probs.argmax(-1)
   padded = np.arange(n) < t - 1
@@ -169,11 +179,14 @@ def main(argv=None):
   p.add_argument("--out", required=True)
   p.add_argument("--victims", default=None, help="CSV, one (dx, dy, dz, dist) m row per frame")
   p.add_argument("--labels", default=None, help="CSV of ground-truth labels: accuracy, macro-F1")
+  p.add_argument("--actions", default=None,
+                 help="CSV of the action flown after each frame (else the model's own)")
   p.add_argument("--which", default="best", choices=checkpoint.WHICH)
   p.add_argument("--overwrite", action="store_true")
   a = p.parse_args(argv)
   try:
-    s = predict_folder(a.workdir, a.frames, a.out, a.victims, a.labels, a.which, a.overwrite)
+    s = predict_folder(a.workdir, a.frames, a.out, a.victims, a.labels, a.which, a.overwrite,
+                       a.actions)
   except (jframes.FramesError, checkpoint.CheckpointError, FileExistsError) as e:
     sys.exit(f"error: {e}")
   print(f"{s['num_frames']} frames ({s['padded_frames']} padded) -> {a.out}")

@@ -153,10 +153,14 @@ def test_expert_labels_are_its_own_actions(tiny_dataset):
   frames = dataset.load_split(tiny_dataset, "train")
   noise = np.mean(frames["label"] != frames["executed"])
   assert 0.0 < noise < 0.3  # executed-action noise 0.1: perturbed but labelled with the expert's choice
-  # the expert makes progress toward its victims
-  d0 = frames["victim"][frames["step"] == 0, 3].mean()
-  later = frames["step"] == frames["step"].max()
-  assert frames["victim"][later, 3].mean() < d0
+  # the expert makes progress toward its victims: its time-to-go (turn, climb, fly; the
+  # default speeds) falls over an episode
+  cfg = tiny_config()
+  v = frames["victim"].astype(np.float64)
+  to_go = (np.linalg.norm(v[:, :2], axis=1) / 3.0 + np.abs(np.arctan2(v[:, 1], v[:, 0])) / np.radians(60)
+           + np.abs(v[:, 2] + cfg.sim.goal_height_m) / 1.0)
+  first, last = frames["step"] == 0, frames["step"] == frames["step"].max()
+  assert to_go[last].mean() < to_go[first].mean() - 0.5
 
 
 def test_same_config_gives_identical_bytes_and_resumes(tiny_dataset, tmp_path):

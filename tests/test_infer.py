@@ -190,6 +190,17 @@ def test_predict_end_to_end(workdir, sample_folder, tmp_path):
   assert 0.0 <= m["accuracy"] <= 1.0
   with pytest.raises(SystemExit, match="not empty"):
     predict.main([f"--workdir={workdir}", f"--frames={folder}", f"--out={out}"])
+  # with the flight log, frame i's previous action is the one flown after frame i-1
+  flown = jframes.read_labels(folder / "actions.csv", n, jconfig.action_names(tiny_config()))
+  predict.main([f"--workdir={workdir}", f"--frames={folder}", f"--out={tmp_path / 'pred2'}",
+                f"--victims={folder / 'victims.csv'}", f"--actions={folder / 'actions.csv'}"])
+  model, params = checkpoint.load_model(workdir)[:2]
+  depth01 = models.normalize_depth(jframes.read_frames(folder, H, W)[0], 8.0)
+  victims = jframes.read_victims(folder / "victims.csv", n)
+  want = predict.predict_frames(model, params, T, depth01, victims, flown)
+  rows = (tmp_path / "pred2" / "predictions.csv").read_text().strip().splitlines()[1:]
+  got = np.array([[float(x) for x in r.split(",")[-9:]] for r in rows])
+  np.testing.assert_allclose(got, np.asarray(jax.nn.softmax(want, -1)), atol=1e-4)
 
 
 # ---------------------------------------------------------------- export

@@ -4,7 +4,8 @@
   python -m jaxnav.benchmark latency --config=configs/default.py   # random init, no workdir
 
 Batch 1: median/p90/p99/max over --frames frames after warm-up, each frame synchronised with
-block_until_ready. Then throughput (frames/s) for batches 1, 4, .., 1024. Compile time apart.
+block_until_ready, with the parameters compiled in (as `jaxnav.export` does) and passed as
+arguments. Then throughput (frames/s) for batches 1, 4, .., 1024. Compile time apart.
 Writes latency.json and latency.png (the seed paper's Fig. 10 with 30 / 60 FPS budgets).
 """
 
@@ -47,39 +48,49 @@ def _model(args):
   return model, params, cfg, f"config {args.config} (random init)"
 
 
-def _setup(model, params, mode, t, h, w, batch):
-  step = jax.jit(streaming.make_step(model, mode), donate_argnums=1)
-  state = streaming.init_state(model, params, mode, t, h, w, batch=batch)
+PARAMS = ("baked", "arg")   # params compiled in as constants (as exported) / passed per call
+
+
+def _setup(model, params, mode, t, h, w, batch, how="baked"):
+  """(call(state) -> (state, logits), state, compile seconds) of one jitted streaming step."""
+  raw = streaming.make_step(model, mode)
   frame = jax.random.uniform(jax.random.key(1), (batch, h, w, 1))
   victim = jnp.tile(jnp.array([[3.0, 1.0, 0.5, 3.2]]), (batch, 1))
   prev = jnp.ones((batch,), jnp.int32)             # the action flown since the last frame
+  if how == "baked":   # fewer arguments to flatten and transfer per call
+    step = jax.jit(lambda s, f, v, a: raw(params, s, f, v, a), donate_argnums=0)
+    call = lambda s: step(s, frame, victim, prev)
+  else:
+    step = jax.jit(raw, donate_argnums=1)
+    call = lambda s: step(params, s, frame, victim, prev)
+  state = streaming.init_state(model, params, mode, t, h, w, batch=batch)
   t0 = time.perf_counter()
-  state, logits = step(params, state, frame, victim, prev)
+  state, logits = call(state)
   jax.block_until_ready(logits)
-  return step, state, frame, victim, prev, time.perf_counter() - t0
+  return call, state, time.perf_counter() - t0
 
 
-def per_frame_ms(model, params, mode, t, h, w, frames, warmup):
-  step, state, frame, victim, prev, compile_s = _setup(model, params, mode, t, h, w, 1)
+def per_frame_ms(model, params, mode, t, h, w, frames, warmup, how="baked"):
+  call, state, compile_s = _setup(model, params, mode, t, h, w, 1, how)
   for _ in range(warmup):
-    state, logits = step(params, state, frame, victim, prev)
+    state, logits = call(state)
   jax.block_until_ready(logits)
   ms = np.empty(frames)
   for i in range(frames):
     t0 = time.perf_counter()
-    state, logits = step(params, state, frame, victim, prev)
+    state, logits = call(state)
     logits.block_until_ready()
     ms[i] = (time.perf_counter() - t0) * 1e3
   return ms, compile_s
 
 
 def throughput(model, params, mode, t, h, w, batch, min_seconds):
-  step, state, frame, victim, prev, compile_s = _setup(model, params, mode, t, h, w, batch)
-  state, logits = step(params, state, frame, victim, prev)
+  call, state, compile_s = _setup(model, params, mode, t, h, w, batch)
+  state, logits = call(state)
   jax.block_until_ready(logits)
   n, t0 = 0, time.perf_counter()
   while n < 3 or time.perf_counter() - t0 < min_seconds:
-    state, logits = step(params, state, frame, victim, prev)
+    state, logits = call(state)
     jax.block_until_ready(logits)
     n += 1
   dt = (time.perf_counter() - t0) / n
@@ -94,13 +105,15 @@ def run(args):
         f"{models.count_params(params):,} params on {benchmarks.device_name()}")
   rows, samples = [], {}
   for mode in streaming.MODES:
-    ms, compile_s = per_frame_ms(model, params, mode, t, h, w, args.frames, args.warmup)
-    samples[mode] = ms
-    rows.append(dict(mode=mode, batch=1, frames=args.frames,
-                     median_ms=round(float(np.median(ms)), 3),
-                     p90_ms=round(float(np.percentile(ms, 90)), 3),
-                     p99_ms=round(float(np.percentile(ms, 99)), 3),
-                     max_ms=round(float(ms.max()), 3), compile_s=round(compile_s, 2)))
+    for how in PARAMS:
+      ms, compile_s = per_frame_ms(model, params, mode, t, h, w, args.frames, args.warmup, how)
+      if how == "baked":
+        samples[mode] = ms
+      rows.append(dict(mode=mode, params=how, batch=1, frames=args.frames,
+                       median_ms=round(float(np.median(ms)), 3),
+                       p90_ms=round(float(np.percentile(ms, 90)), 3),
+                       p99_ms=round(float(np.percentile(ms, 99)), 3),
+                       max_ms=round(float(ms.max()), 3), compile_s=round(compile_s, 2)))
   benchmarks.print_table(rows)
   tput = [throughput(model, params, mode, t, h, w, int(b), args.min_seconds)
           for mode in streaming.MODES for b in args.batches.split(",")]

@@ -18,7 +18,8 @@ manoeuvre at a time:
    and no bird is predicted to hit the forward rollout within `crash_horizon_s`. If only
    a bird blocks it, hover and let it pass; if the scenery closes the tube within
    `backoff_m`, back off; else strafe toward the nearest gap (an open tube to the side,
-   visible as far depth; the side flown last wins within `gap_slack_m`).
+   visible as far depth; the side flown last wins within `gap_slack_m`; when the
+   privileged rollout of that strafe hits something, the other gap, else back off).
 
 Every action is then scored by how close its command is to the manoeuvre's, minus
 `collision_penalty` when its privileged rollout (every obstacle, birds extrapolated)
@@ -57,7 +58,6 @@ def corridor(env: Env, state: EnvState, prims) -> dict[str, jnp.ndarray]:
       `gap_step_m` steps (inf: none). The camera sees such gaps as far depth.
   """
   ecfg = env.cfg.expert
-  table = np.asarray(env.actions)
   n = int(round(ecfg.gap_search_m / ecfg.gap_step_m))
   offsets = ecfg.gap_step_m * np.arange(-n, n + 1)                             # (J,)
   ahead = np.linspace(0.0, ecfg.tube_length_m, ecfg.lookahead_samples + 1)    # (S,)
@@ -120,11 +120,18 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray) -> jnp.ndarr
                       jnp.where(prev_side < 0, gl + ecfg.gap_slack_m < gr, nearer_left))
   go_left = jnp.where(ecfg.gap_slack_m > 0, go_left, nearer_left)
 
+  # a strafe the privileged rollout says would hit something: the other gap, else back off
+  lefts, rights = int(np.argmax(table[:, 1])), int(np.argmin(table[:, 1]))
+  blocked_side = jnp.where(go_left, crash[lefts], crash[rights])
+  other_ok = jnp.where(go_left, ~crash[rights] & jnp.isfinite(gr), ~crash[lefts] & jnp.isfinite(gl))
+  go_left = jnp.where(blocked_side & other_ok, ~go_left, go_left)
+  retreat = blocked_side & ~other_ok
+
   zero = jnp.zeros(4)
   cruise = jnp.where(
       tube["free"] & ~crash[ahead], zero.at[0].set(vmax[0]),       # open ahead: fly on
       jnp.where(tube["free"], zero,                                # a bird crossing: let it pass
-                jnp.where(tube["blocked_at"] < ecfg.backoff_m,     # scenery too close: back off
+                jnp.where((tube["blocked_at"] < ecfg.backoff_m) | retreat,   # too close: back off
                           zero.at[0].set(-vmax[0]),
                           zero.at[1].set(jnp.where(go_left, vmax[1], -vmax[1])))))  # to a gap
   climb = zero.at[2].set(jnp.sign(height_error) * vmax[2])

@@ -25,7 +25,6 @@ labels are a deterministic function of the drone's own state and scene.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 

@@ -162,7 +162,8 @@ def read_labels(path, num_frames: int, action_names: list[str]) -> np.ndarray:
 
 
 def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathlib.Path:
-  """Writes one episode of a generated dataset as 16-bit PNGs + victims.csv + labels.csv."""
+  """Writes one episode of a generated dataset as 16-bit PNGs + victims.csv + labels.csv +
+  actions.csv (the action flown after each frame, the flight log)."""
   from jaxnav.data import dataset
   data = dataset.load_split(dataset_dir, split)
   sel = np.flatnonzero(data["episode"] == episode)
@@ -174,10 +175,12 @@ def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathl
   out = pathlib.Path(out_dir)
   out.mkdir(parents=True, exist_ok=True)
   with open(out / "victims.csv", "w", newline="") as fv, \
-       open(out / "labels.csv", "w", newline="") as fl:
-    wv, wl = csv.writer(fv), csv.writer(fl)
+       open(out / "labels.csv", "w", newline="") as fl, \
+       open(out / "actions.csv", "w", newline="") as fa:
+    wv, wl, wa = csv.writer(fv), csv.writer(fl), csv.writer(fa)
     wv.writerow(["frame", "dx_m", "dy_m", "dz_m", "dist_m"])
     wl.writerow(["frame", "label", "action"])
+    wa.writerow(["frame", "label", "action"])
     for k, i in enumerate(sel):
       depth = np.asarray(data["depth_mm"][i], np.uint16).reshape(data["depth_mm"].shape[1:3])
       if not cv2.imwrite(str(out / f"frame_{k:05d}.png"), depth):
@@ -185,4 +188,6 @@ def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathl
       wv.writerow([k] + [f"{float(x):.6f}" for x in data["victim"][i]])
       lab = int(data["label"][i])
       wl.writerow([k, lab, names[lab]])
+      flown = int(data["executed"][i])
+      wa.writerow([k, flown, names[flown]])
   return out

@@ -1,6 +1,5 @@
 """DroneActionNet: per-frame CNN -> ConvLSTM over time -> pool + victim embedding -> action logits."""
 
-from typing import Any
 
 import flax.linen as nn
 import jax
