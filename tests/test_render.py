@@ -368,3 +368,16 @@ def test_batch_chunked_matches_single_and_reference():
                                                                  cam_mat[3], SPEC))
   with pytest.raises(ValueError, match='chunk_size'):
     raycast.render_depth_batch(prims, cam_pos, cam_mat, SPEC, chunk_size=0)
+
+
+def test_renderer_traces_matmuls_at_full_precision():
+  # On GPUs float32 matmuls default to TF32; the data engine must not (jaxnav/numerics.py).
+  spec = raycast.CameraSpec(width=8, height=8, fovy_deg=60.0, max_range_m=10.0,
+                            candidates=(2, 2, 2, 2))
+  e3 = jnp.zeros((1, 3))
+  prims = Primitives(e3 + 3.0, jnp.ones(1), e3 + 3.0, jnp.eye(3)[None], jnp.ones((1, 3)), e3,
+                     jnp.eye(3)[None], jnp.ones(1), jnp.ones(1), e3, jnp.eye(3)[None],
+                     jnp.ones((1, 3)), jnp.float32(0.0))
+  text = raycast.render_depth.lower(prims, jnp.zeros(3), jnp.eye(3), spec).as_text()
+  dots = [line for line in text.splitlines() if "dot_general" in line]
+  assert dots and all("HIGHEST" in line for line in dots)

@@ -11,10 +11,12 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav.expert import pilot, planner
+from jaxnav.numerics import full_precision
 
 POLICIES = {"pilot": pilot.scores, "planner": planner.scores}
 
 
+@full_precision
 def act(env, state) -> jnp.ndarray:
   """The expert's action (int32) from this state: the argmax of its scores (first on ties)."""
   return jnp.argmax(POLICIES[env.cfg.expert.policy](env, state)).astype(jnp.int32)

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav.numerics import full_precision
 from jaxnav.render.primitives import Primitives
 
 TYPES = ('sphere', 'ellipsoid', 'capsule', 'box')  # order of `candidates`
@@ -294,6 +295,7 @@ def _min_over(kernel, px, params, acc):
   return jax.lax.fori_loop(0, n_cand, body, acc, unroll=min(_UNROLL, n_cand))
 
 
+@full_precision
 def _render(prims: Primitives, cam_pos, cam_mat, spec: CameraSpec):
   f32 = jnp.float32
   cam_pos = jnp.asarray(cam_pos, f32).reshape(3)

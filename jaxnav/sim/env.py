@@ -22,6 +22,7 @@ from flax import struct
 from mujoco import mjx
 
 from jaxnav import config as jconfig
+from jaxnav.numerics import full_precision
 from jaxnav.render import adapter, raycast
 from jaxnav.render.primitives import Primitives
 from jaxnav.scene import layout as L
@@ -92,6 +93,7 @@ class Env:
 
   # ----------------------------------------------------------------- worlds
 
+  @full_precision
   def sample_scene(self, key: jax.Array) -> SceneParams:
     return sample_scene(key, self.layout, self.cfg.scene, self.cfg.sim)
 
@@ -143,6 +145,7 @@ class Env:
     """Geom and camera poses for the current qpos and mocap (kinematics alone skips cameras)."""
     return mjx.camlight(model, mjx.kinematics(model, data))
 
+  @full_precision
   def reset(self, model: mjx.Model, scene: SceneParams, key: jax.Array) -> EnvState:
     """Initial state of one world: drone hovering at the start, facing a random heading."""
     data = mjx.make_data(model)
@@ -169,6 +172,7 @@ class Env:
     birds = collision.sphere_distance(pos[None], b.pos, b.radius)[0]
     return jnp.minimum(static, birds) - self.cfg.sim.collision_radius_m
 
+  @full_precision
   def step(self, model: mjx.Model, state: EnvState, action: jnp.ndarray) -> EnvState:
     """One control step: `substeps` physics steps under the action's command."""
     command = self.actions[action]
@@ -212,6 +216,7 @@ class Env:
     delta = state.victims[state.victim_index] - state.data.qpos[:3]
     return jnp.concatenate([tf.rot_z(yaw).T @ delta, jnp.linalg.norm(delta)[None]])
 
+  @full_precision
   def observe(self, model: mjx.Model, state: EnvState) -> Observation:
     data = state.data
     prims = self.render_groups.gather(data.geom_xpos, data.geom_xmat, model.geom_size)
