@@ -1,6 +1,6 @@
 """The CPU default: 60 episodes x 195 steps (twice the paper's 5,850 frames, so the 12
 validation scenes hold every action), a small CNN + ConvLSTM-32 on T = 5 frames;
-generate + train + evaluate take about ten minutes on two cores.
+generate + train + evaluate take about 12 minutes on two cores.
 
   python -m jaxnav.train --config=configs/default.py --workdir=runs/default
   python -m jaxnav.evaluate --workdir=runs/default --split=test
