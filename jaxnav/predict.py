@@ -10,8 +10,9 @@ are flagged `padded=1` in predictions.csv (Algorithm 2 starts at frame T-1). Wri
 predictions.csv, annotated/*.png, grid.png, distribution.png and, with --labels, metrics.json.
 
 The model also takes the action flown before each frame: from --actions (a flight log, one
-row per frame: the action flown after it, same format as labels.csv), else its own
-previous prediction, as when it flies the drone.
+row per frame: the action flown after it, same format as labels.csv), else "unknown" (-1,
+which training teaches through train.prev_action_dropout). Feeding back its own
+predictions would contradict the recorded motion, which someone else flew.
 """
 
 from __future__ import annotations
@@ -44,15 +45,15 @@ def predict_frames(model, params, seq_len: int, depth01: np.ndarray, victims: np
   """Logits (N, K) for frames (N, H, W) in [0, 1] and victims (N, 4), one stream.
 
   flown (N,) int32: the action flown after each frame (a flight log), so frame i gets
-  flown[i-1] as its previous action. None: its own previous prediction (-1 at the first
-  frame), as when the model flies the drone.
+  flown[i-1] as its previous action. None: unknown (-1) for every frame.
   """
   n, h, w = depth01.shape
   step = streaming.make_step(model, "stream")
   state = streaming.init_state(model, params, "stream", seq_len, h, w, batch=1)
-  prev = None
+  prev = np.full(n, -1, np.int32)
   if flown is not None:
-    prev = jnp.asarray(np.concatenate([[-1], flown[:-1]]).astype(np.int32))[:, None]
+    prev[1:] = flown[:-1]
+  prev = jnp.asarray(prev)[:, None]
   run = jax.jit(lambda p, s, f, v, a: streaming.run_sequence(step, p, s, f, v, a)[1])
   logits = run(params, state, jnp.asarray(depth01)[:, None, ..., None],
                jnp.asarray(victims, jnp.float32)[:, None], prev)
@@ -180,7 +181,7 @@ def main(argv=None):
   p.add_argument("--victims", default=None, help="CSV, one (dx, dy, dz, dist) m row per frame")
   p.add_argument("--labels", default=None, help="CSV of ground-truth labels: accuracy, macro-F1")
   p.add_argument("--actions", default=None,
-                 help="CSV of the action flown after each frame (else the model's own)")
+                 help="CSV of the action flown after each frame (else unknown)")
   p.add_argument("--which", default="best", choices=checkpoint.WHICH)
   p.add_argument("--overwrite", action="store_true")
   a = p.parse_args(argv)

@@ -156,6 +156,16 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   assert (np.asarray(prev) >= 0).any()
   ref = jax.jit(model.apply)({"params": state.params}, depth, victim, prev)
   np.testing.assert_allclose(np.asarray(ref), logits[:16], atol=1e-5)
+  # prev_action_dropout = 1 hides every previous action: the step equals one on -1 inputs
+  hidden = dict(s.data, prev_action=jnp.full_like(s.data["prev_action"], -1))
+  drop_all = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
+                                    prev_action_dropout=1.0)
+  plain = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len)
+  _, a = drop_all(jax.tree.map(jnp.copy, state), s.data, idx)
+  _, b = plain(jax.tree.map(jnp.copy, state), hidden, idx)
+  _, c = plain(jax.tree.map(jnp.copy, state), s.data, idx)
+  assert float(a["loss"]) == pytest.approx(float(b["loss"]), abs=1e-6)
+  assert float(a["loss"]) != pytest.approx(float(c["loss"]), abs=1e-6)
 
 
 # ------------------------------------------------------------------ whole runs

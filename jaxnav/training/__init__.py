@@ -32,6 +32,8 @@ def validate_train_config(cfg) -> None:
   need("device_data_max_mb", is_num(t.device_data_max_mb) and t.device_data_max_mb >= 0,
        "must be a number of MiB >= 0 (0 = always gather on the host)")
   need("class_balance", t.class_balance in CLASS_BALANCE, f"must be one of {CLASS_BALANCE}")
+  need("prev_action_dropout", is_num(t.prev_action_dropout) and 0.0 <= t.prev_action_dropout <= 1.0,
+       "must be a fraction in [0, 1]")
   need("label_noise", is_num(t.label_noise) and 0.0 <= t.label_noise <= 1.0,
        "must be a fraction in [0, 1]")
   need("label_noise_mode", t.label_noise_mode in LABEL_NOISE_MODES,

@@ -198,7 +198,8 @@ def train(cfg, workdir, progress: bool = True) -> dict:
 
   step_fn = tstate.make_train_step(model, tx, max_range_m, t.seq_len,
                                    weights if t.class_balance == "weights" else None,
-                                   indexed=train_split.on_device)
+                                   indexed=train_split.on_device,
+                                   prev_action_dropout=t.prev_action_dropout)
   predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
   best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
   step = saved_step = int(meta["step"])

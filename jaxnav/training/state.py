@@ -85,13 +85,18 @@ def model_inputs(batch, max_range_m: float):
           batch["prev_action"])
 
 
-def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None):
+def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None,
+               prev_action_dropout: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,), label (B,)}.
 
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
-  rng, dropout_key = jax.random.split(jax.random.wrap_key_data(state.rng, impl=KEY_IMPL))
+  rng, dropout_key, hide_key = jax.random.split(
+      jax.random.wrap_key_data(state.rng, impl=KEY_IMPL), 3)
   depth, victim, prev_action = model_inputs(batch, max_range_m)
+  if prev_action_dropout > 0:   # teach the "not known" input (-1): recorded frames, first frames
+    hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
+    prev_action = jnp.where(hide, -1, prev_action)
 
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, prev_action, train=True,
@@ -108,12 +113,12 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
 
 
 def make_train_step(model, tx, max_range_m: float, seq_len: int, class_weights=None,
-                    indexed: bool = True):
+                    indexed: bool = True, prev_action_dropout: float = 0.0):
   """The jitted step. indexed=True: step(state, data, idx) gathers the windows on the device
   from a split held there; indexed=False: step(state, batch) on a host-gathered batch."""
   cw = None if class_weights is None else jnp.asarray(class_weights, jnp.float32)
   step = functools.partial(train_step, model=model, tx=tx, max_range_m=max_range_m,
-                           class_weights=cw)
+                           class_weights=cw, prev_action_dropout=float(prev_action_dropout))
   if indexed:
     return jax.jit(lambda state, data, idx: step(state, windows.gather(data, idx, seq_len)),
                    donate_argnums=0)
