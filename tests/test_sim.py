@@ -104,6 +104,6 @@ def test_camera_perception_hides_what_the_camera_cannot_see():
   side = jnp.cross(fwd, jnp.array([0.0, 0.0, 1.0]))
   centres = jnp.stack([pos + 5 * fwd, pos - 5 * fwd, pos + 5 * side, pos + 0.3 * side])
   p = _prims(sphere_pos=centres, sphere_radius=jnp.full((4,), 0.2))
-  seen, _ = planner._perceived(env, state, p)
+  seen, _ = planner.perceived(env, state, p)
   moved = np.asarray(jnp.linalg.norm(seen.sphere_pos - centres, axis=-1) > 1.0)
   assert moved.tolist() == [False, True, True, False]  # ahead and in the proximity bubble stay

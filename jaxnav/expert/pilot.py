@@ -110,11 +110,11 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray) -> jnp.ndarr
   climbing = (jnp.abs(height_error) > jnp.where(was_climbing, ecfg.climb_exit_m,
                                                 ecfg.climb_enter_m)) & climb_ok
 
-  tube = corridor(env, state, planner._perceived(env, state, prims, ecfg.pilot_perception)[0])
+  tube = corridor(env, state, planner.perceived(env, state, prims, ecfg.pilot_perception)[0])
   prev_side = jnp.sign(prev[1])
   gl, gr = tube["gap_left"], tube["gap_right"]
   # the nearest gap, or the one on the side flown last when it is at most gap_slack_m further
-  # (with no gap at all: keep the side flown last, else go right)
+  # (with no gap at all: the side flown last, else toward the victim)
   nearer_left = (gl < gr) | ((gl == gr) & (bearing >= 0))     # ties: toward the victim
   go_left = jnp.where(prev_side > 0, gl <= gr + ecfg.gap_slack_m,
                       jnp.where(prev_side < 0, gl + ecfg.gap_slack_m < gr, nearer_left))
@@ -142,11 +142,11 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray) -> jnp.ndarr
 def scores(env: Env, state: EnvState) -> jnp.ndarray:
   """(A,) score of every action from this state (higher is better)."""
   ecfg = env.cfg.expert
-  prims = planner._near(env, state)
+  prims = planner.nearby(env, state)
   pos, _ = planner.rollouts(env, state)
   num_a, k, _ = pos.shape
   t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
-  clear = planner._clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+  clear = planner.clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
   crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
   want = manoeuvre(env, state, prims, crash)
   table = np.asarray(env.actions)

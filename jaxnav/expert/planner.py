@@ -52,7 +52,7 @@ def rollouts(env: Env, state: EnvState) -> tuple[jnp.ndarray, jnp.ndarray]:
   return pos0 + jnp.cumsum(v * dt, axis=1), yaw
 
 
-def _clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
+def clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
   """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the scene."""
   flat = points.reshape(-1, 3)
   static = collision.obstacle_clearance(prims, flat)
@@ -67,7 +67,7 @@ def _clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) 
 def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
   """The privileged sub-goal (3,): the goal, or the end of the best free run toward it."""
   ecfg = env.cfg.expert
-  prims = prims if prims is not None else _near(env, state)
+  prims = prims if prims is not None else nearby(env, state)
   pos0 = state.data.qpos[:3]
   goal = env.goal(state)
   yaw0 = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
@@ -79,7 +79,7 @@ def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
   pts = jnp.concatenate([pos0[None, None, :2] + dist[None, :, None] * u[:, None],
                          jnp.broadcast_to(z, (ecfg.directions, dist.shape[0]))[..., None]], -1)
   speed = float(np.max(np.linalg.norm(np.asarray(env.actions)[:, :3], axis=-1)))
-  clear = _clearance(env, prims, state.birds, pts,
+  clear = clearance(env, prims, state.birds, pts,
                      jnp.broadcast_to(dist / speed, pts.shape[:-1]))               # (D, S)
   blocked = clear < ecfg.free_margin_m
   free = jnp.where(jnp.any(blocked, axis=1), dist[jnp.argmax(blocked, axis=1)] - step,
@@ -96,7 +96,7 @@ def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
   return jnp.concatenate([xy, goal[2:]])
 
 
-def _perceived(env: Env, state: EnvState, prims, perception: str | None = None):
+def perceived(env: Env, state: EnvState, prims, perception: str | None = None):
   """With perception (default expert.perception) "camera": what the camera frustum (or the
   proximity bubble) holds, exact geometry but nothing behind or beside the drone; other
   primitives and birds are moved out of the way. "privileged": everything."""
@@ -130,20 +130,20 @@ def _perceived(env: Env, state: EnvState, prims, perception: str | None = None):
   return prims, birds
 
 
-def _near(env: Env, state: EnvState):
+def nearby(env: Env, state: EnvState):
   return collision.nearest(state.obstacles, state.data.qpos[:3], tuple(env.cfg.expert.nearest))
 
 
 def scores(env: Env, state: EnvState) -> jnp.ndarray:
   """(A,) score of every action from this state (higher is better)."""
   ecfg = env.cfg.expert
-  prims, birds = _perceived(env, state, _near(env, state))
+  prims, birds = perceived(env, state, nearby(env, state))
   state = state.replace(birds=birds)
   target = subgoal(env, state, prims)
   pos, yaw = rollouts(env, state)
   num_a, k, _ = pos.shape
   t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
-  clear = _clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+  clear = clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
 
   pos0 = state.data.qpos[:3]
   table = np.asarray(env.actions)
