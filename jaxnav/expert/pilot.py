@@ -61,7 +61,7 @@ def corridor(env: Env, state: EnvState, prims) -> dict[str, jnp.ndarray]:
   n = int(round(ecfg.gap_search_m / ecfg.gap_step_m))
   offsets = ecfg.gap_step_m * np.arange(-n, n + 1)                             # (J,)
   ahead = np.linspace(0.0, ecfg.tube_length_m, ecfg.lookahead_samples + 1)    # (S,)
-  yaw = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
+  yaw = tf.quat_yaw(state.data.qpos[3:7])
   fwd = jnp.stack([jnp.cos(yaw), jnp.sin(yaw), 0.0])
   left = jnp.stack([-jnp.sin(yaw), jnp.cos(yaw), 0.0])
   pts = (state.data.qpos[:3] + offsets[:, None, None] * left + ahead[None, :, None] * fwd)
@@ -88,12 +88,13 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray) -> jnp.ndarr
   table = np.asarray(env.actions)
   vmax = _limits(table)
   ahead = int(np.argmax(table[:, 0]))
+  lefts, rights = int(np.argmax(table[:, 1])), int(np.argmin(table[:, 1]))
   ups, downs = int(np.argmax(table[:, 2])), int(np.argmin(table[:, 2]))
 
   victim = env.victim_vector(state)
   # Bearing from the heading the controller is turning to, not the lagging actual one:
   # stopping on the actual heading overshoots by the lag and the turns oscillate.
-  yaw = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
+  yaw = tf.quat_yaw(state.data.qpos[3:7])
   bearing = tf.wrap_angle(jnp.arctan2(victim[1], victim[0]) + yaw - state.yaw_ref)
   horizontal = jnp.linalg.norm(victim[:2])
   height_error = victim[2] + env.cfg.sim.goal_height_m
@@ -121,7 +122,6 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray) -> jnp.ndarr
   go_left = jnp.where(ecfg.gap_slack_m > 0, go_left, nearer_left)
 
   # a strafe the privileged rollout says would hit something: the other gap, else back off
-  lefts, rights = int(np.argmax(table[:, 1])), int(np.argmin(table[:, 1]))
   blocked_side = jnp.where(go_left, crash[lefts], crash[rights])
   other_ok = jnp.where(go_left, ~crash[rights] & jnp.isfinite(gr), ~crash[lefts] & jnp.isfinite(gl))
   go_left = jnp.where(blocked_side & other_ok, ~go_left, go_left)
@@ -143,11 +143,7 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   """(A,) score of every action from this state (higher is better)."""
   ecfg = env.cfg.expert
   prims = planner.nearby(env, state)
-  pos, _ = planner.rollouts(env, state)
-  num_a, k, _ = pos.shape
-  t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
-  clear = planner.clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
-  crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
+  _, _, _, clear, crash = planner.rollout_clearance(env, state, prims)
   want = manoeuvre(env, state, prims, crash)
   table = np.asarray(env.actions)
   scale = jnp.asarray(_limits(table))

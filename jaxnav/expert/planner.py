@@ -41,7 +41,7 @@ def rollouts(env: Env, state: EnvState) -> tuple[jnp.ndarray, jnp.ndarray]:
   table = env.actions                                               # (A, 4)
   pos0 = state.data.qpos[:3]
   vel0 = state.data.qvel[:3]
-  yaw0 = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
+  yaw0 = tf.quat_yaw(state.data.qpos[3:7])
   yaw = yaw0 + table[:, 3:4] * dt * jnp.arange(1, k + 1)            # (A, K)
   c, s = jnp.cos(yaw), jnp.sin(yaw)
   vx, vy = table[:, 0:1], table[:, 1:2]
@@ -64,13 +64,28 @@ def clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) -
   return (static - env.cfg.sim.collision_radius_m).reshape(points.shape[:-1])
 
 
+def rollout_clearance(env: Env, state: EnvState, prims):
+  """Every held action's rollout against the scene (birds extrapolated).
+
+  Returns positions (A, K, 3), headings (A, K), times (K,), clearances (A, K) and
+  crash (A,): a contact predicted within `crash_horizon_s`.
+  """
+  ecfg = env.cfg.expert
+  pos, yaw = rollouts(env, state)
+  num_a, k, _ = pos.shape
+  t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
+  clear = clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+  crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
+  return pos, yaw, t, clear, crash
+
+
 def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
   """The privileged sub-goal (3,): the goal, or the end of the best free run toward it."""
   ecfg = env.cfg.expert
   prims = prims if prims is not None else nearby(env, state)
   pos0 = state.data.qpos[:3]
   goal = env.goal(state)
-  yaw0 = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
+  yaw0 = tf.quat_yaw(state.data.qpos[3:7])
   theta = yaw0 + jnp.linspace(-jnp.pi, jnp.pi, ecfg.directions, endpoint=False)   # (D,)
   step = ecfg.lookahead_m / ecfg.lookahead_samples
   dist = step * jnp.arange(1, ecfg.lookahead_samples + 1)                           # (S,)
@@ -140,10 +155,8 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   prims, birds = perceived(env, state, nearby(env, state))
   state = state.replace(birds=birds)
   target = subgoal(env, state, prims)
-  pos, yaw = rollouts(env, state)
-  num_a, k, _ = pos.shape
-  t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
-  clear = clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+  pos, yaw, t, clear, crash = rollout_clearance(env, state, prims)
+  num_a = pos.shape[0]
 
   pos0 = state.data.qpos[:3]
   table = np.asarray(env.actions)
@@ -155,7 +168,6 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   heading = jnp.max(jnp.cos(bearing), axis=1)
   fade = jnp.exp(-t / ecfg.safety_time_s)
   safety = jnp.max(fade * jnp.square(jnp.maximum(1.0 - clear / ecfg.safe_distance_m, 0.0)), axis=1)
-  crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
   blind = jnp.asarray((np.abs(table[:, 1]) + np.maximum(-table[:, 0], 0.0)) / max_speed)
   repeat = jnp.arange(num_a) == state.prev_action
   return (ecfg.progress_weight * progress + ecfg.heading_weight * heading

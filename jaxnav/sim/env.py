@@ -212,7 +212,7 @@ class Env:
     gravity, as an IMU-aided radar reports it), not the tilted body frame: at 15 m a 13
     degree pitch, which every acceleration causes, moves a body-frame dz by 3.4 m.
     """
-    yaw = tf.yaw_of(tf.quat_to_mat(state.data.qpos[3:7]))
+    yaw = tf.quat_yaw(state.data.qpos[3:7])
     delta = state.victims[state.victim_index] - state.data.qpos[:3]
     return jnp.concatenate([tf.rot_z(yaw).T @ delta, jnp.linalg.norm(delta)[None]])
 

@@ -31,6 +31,11 @@ def yaw_of(mat):
   return jnp.arctan2(mat[1, 0], mat[0, 0])
 
 
+def quat_yaw(q):
+  """Heading (rad) of a wxyz quaternion: the yaw of its rotation matrix."""
+  return yaw_of(quat_to_mat(q))
+
+
 def rot_z(yaw):
   c, s = jnp.cos(yaw), jnp.sin(yaw)
   z, o = jnp.zeros_like(yaw), jnp.ones_like(yaw)
