@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency,train} [options]`.
+"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency,train,expert} [options]`.
 
 Each prints a table and writes JSON (and a PNG where useful) to --out. Timings are
 taken after warm-up with block_until_ready; compile time is reported apart.
@@ -13,6 +13,7 @@ COMMANDS = {
     "generate": "jaxnav.benchmarks.generate",  # labelled frames/s, paper-sized dataset wall time
     "latency": "jaxnav.benchmarks.latency",    # per-frame inference latency (streaming vs window)
     "train": "jaxnav.benchmarks.train",        # training sequences/s of the jitted step
+    "expert": "jaxnav.benchmarks.expert",      # expert success / collisions / timeouts
 }
 
 

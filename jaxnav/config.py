@@ -106,10 +106,11 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.pilot_perception = "camera"   # pilot: what its tube and gap tests see ("camera": the
                                          # frustum + proximity bubble; safety stays privileged)
   c.expert.tube_length_m = 3.0           # pilot: fly forward while this much straight ahead is open
+  c.expert.gap_depth_m = 5.0             # pilot: a gap is a tube open this far (no dead-end pockets)
   c.expert.gap_search_m = 5.0            # pilot: how far to each side to look for a gap
   c.expert.gap_step_m = 0.25
   c.expert.backoff_m = 1.2              # pilot: back off when the scenery ahead is this close
-  c.expert.gap_slack_m = 1.0             # keep strafing the same way unless the other gap is this much nearer
+  c.expert.vertical_search_m = 2.0       # pilot: how far up and down to look for a gap (under foliage, over rocks)
   c.expert.horizon_s = 1.5               # each scored action is held this long
   c.expert.directions = 16               # headings fanned out to find the sub-goal
   c.expert.lookahead_m = 8.0             # how far each heading is marched
@@ -243,7 +244,8 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
             "expert.horizon_s", "expert.lookahead_m", "expert.safety_time_s", "expert.crash_horizon_s", "expert.free_margin_m", "expert.bird_margin_m", "expert.rollout_dt_s", "expert.response_time_s",
             "expert.safe_distance_m", "expert.turn_enter_deg", "expert.turn_exit_deg",
             "expert.climb_enter_m", "expert.climb_exit_m", "expert.gap_search_m",
-            "expert.gap_step_m", "expert.backoff_m", "expert.tube_length_m"):
+            "expert.gap_step_m", "expert.backoff_m", "expert.tube_length_m",
+            "expert.vertical_search_m", "expert.gap_depth_m"):
     need(f, num(f) > 0 and math.isfinite(num(f)), "must be a positive number")
   for f in ("scene.bird_speed_mps", "scene.bird_height_m", "scene.victim_distance_m",
             "sim.start_height_m", "scene.victim_height_m"):
@@ -278,7 +280,6 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
        'must be "privileged" or "camera"')
   need("expert.pilot_perception", flat.get("expert.pilot_perception") in ("privileged", "camera"),
        'must be "privileged" or "camera"')
-  need("expert.gap_slack_m", num("expert.gap_slack_m") >= 0, "must be a number >= 0")
   need("expert.policy", flat.get("expert.policy") in ("pilot", "planner"),
        'must be "pilot" or "planner"')
   for enter, leave in (("turn_enter_deg", "turn_exit_deg"), ("climb_enter_m", "climb_exit_m")):

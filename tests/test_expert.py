@@ -25,6 +25,7 @@ def _spheres(pos, radius):
 def pilot():
   cfg = tiny_config()
   cfg.expert.policy = "pilot"
+  cfg.expert.nearest = (16, 6, 6, 6)     # the hand-built walls below are up to 12 spheres
   env = Env(cfg)
   _, model, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
   names = jconfig.action_names(cfg)
@@ -74,3 +75,27 @@ def test_pilot_avoids_scenery_and_birds(pilot):
   # a bird about to cross the path from the left: wait for it
   assert pilot(bird=(1.5, 2.0, 2.0, 0.0, -4.0, 0.0)) == "hover"
   assert pilot(bird=(1.5, -2.0, 2.0, 0.0, -4.0, 0.0)) == "forward"   # flying away
+
+
+def _wall(z, radius=0.8, x=3.0, half_width=5.5):
+  """A wall of 12 overlapping spheres across the path, `x` m ahead, centred at height z
+  (the fixture's expert considers the 16 nearest spheres)."""
+  ys = jnp.arange(-half_width, half_width + 1e-6, 1.0)
+  return _spheres([[x, float(y), z] for y in ys], radius)
+
+
+def test_pilot_detours_over_and_under(pilot):
+  # hanging foliage across the whole path at 1.8-3.4 m: fly under it (no gap sideways)
+  assert pilot(_wall(2.6)) == "down"
+  # a rock wall up to 1.8 m: fly over it
+  assert pilot(_wall(1.0)) == "up"
+
+
+def test_pilot_follows_a_wall_and_gets_out_of_corners(pilot):
+  names = jconfig.action_names(tiny_config())
+  trunk = _spheres([[2.5, -0.3, 2.0]], 0.4)
+  assert pilot(trunk) == "left"                                   # the nearest gap ...
+  assert pilot(trunk, prev=names.index("right")) == "right"       # ... unless already going right
+  # boxed in ahead, behind and on the left: backing off would hit, so slide right
+  box = _spheres([[1.0, 0.0, 2.0], [-1.0, 0.0, 2.0], [0.0, 1.0, 2.0]], 0.3)
+  assert pilot(box) == "right"

@@ -77,6 +77,29 @@ def make_chunk_fn(env: Env, num_steps: int):
   return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0)))
 
 
+def make_flight_fn(env: Env, num_steps: int, noise_prob: float, policy=expert.act):
+  """jit(models, states, keys) -> per-step outcomes (W, num_steps) of flights without frames.
+
+  `policy(env, state) -> action` flies every world (the expert by default; a learned
+  policy plugs in here), with `noise_prob` of its actions replaced by random others.
+  Nothing is rendered unless the policy does, so scoring an expert is cheap.
+  """
+
+  def one_world(model, state, key):
+    def body(carry, _):
+      state, key = carry
+      key, sub = jax.random.split(key)
+      action = expert.perturb(sub, policy(env, state), env.actions.shape[0], noise_prob)
+      nxt = env.step(model, state, action)
+      bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
+      return (nxt, key), dict(action=action, collision=nxt.collided, bird_collision=bird_hit,
+                              reached=nxt.reached, pos=nxt.data.qpos[:3])
+
+    return jax.lax.scan(body, (state, key), None, length=num_steps)[1]
+
+  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0)))
+
+
 def replay(env: Env, seed: int, episode: int, executed: jnp.ndarray):
   """Re-flies an episode from its seed with the stored executed actions.
 

@@ -11,15 +11,19 @@ manoeuvre at a time:
    keep turning until it is below `turn_exit_deg` (hysteresis on the action flown last,
    which the frame sequence shows as image motion).
 2. Climb: climb or descend toward the inspection height above the victim while the
-   height error exceeds `climb_enter_m` (down to `climb_exit_m` once started) and the
-   vertical rollout is safe.
+   height error exceeds `climb_enter_m` (down to `climb_exit_m` once started), the
+   vertical rollout is safe and the tube at the height it heads for is open (so a detour
+   under foliage or over a rock is not undone before it is passed).
 3. Cruise: fly forward while the straight tube ahead (`tube_length_m`, the part of the
    scene the camera looks at) keeps `free_margin_m` of clearance to the scenery
    and no bird is predicted to hit the forward rollout within `crash_horizon_s`. If only
    a bird blocks it, hover and let it pass; if the scenery closes the tube within
-   `backoff_m`, back off; else strafe toward the nearest gap (an open tube to the side,
-   visible as far depth; the side flown last wins within `gap_slack_m`; when the
-   privileged rollout of that strafe hits something, the other gap, else back off).
+   `backoff_m`, back off; else detour to the gap reached soonest: an offset tube, open
+   for `gap_depth_m` (no dead-end pockets), up to `gap_search_m` to either side or
+   `vertical_search_m` up or down, visible as far depth. A detour flown last goes on
+   while it is safe, so a wall is followed rather than oscillated along as gaps come
+   into and out of the camera's view. Cornered (every option would hit something): the
+   safe action with the most room.
 
 Every action is then scored by how close its command is to the manoeuvre's, minus
 `collision_penalty` when its privileged rollout (every obstacle, birds extrapolated)
@@ -45,51 +49,75 @@ def _limits(table: np.ndarray) -> np.ndarray:
   return np.where(m > 0, m, 1.0)
 
 
-def corridor(env: Env, state: EnvState, prims) -> dict[str, jnp.ndarray]:
-  """The straight forward tube from the drone and from lateral offsets, against the scenery.
+def corridor(env: Env, state: EnvState, seen, prims) -> dict[str, jnp.ndarray]:
+  """The straight forward tube from the drone and from lateral and vertical offsets.
 
-  The tube is `tube_length_m` long along the current heading and needs
-  `free_margin_m` of clearance (what the camera sees straight ahead, independent of the
-  drone's velocity). Returns:
+  The tube is `tube_length_m` long along the current heading and needs `free_margin_m`
+  of clearance to the scenery `seen` (what the camera looks at, independent of the
+  drone's velocity). Offsets go out to `gap_search_m` sideways and `vertical_search_m`
+  up and down, in `gap_step_m` steps; the path to an offset is tested against every
+  obstacle (`prims`: the camera does not see beside the drone, its safety layer does).
+  Returns:
     free: () bool, the tube from the drone's position is open;
     blocked_at: () m, how far ahead it first closes (inf when free);
-    gap_left, gap_right: () m, the nearest lateral offset whose tube is open and that the
-      drone can strafe to (the sideways path is clear too), out to `gap_search_m` in
-      `gap_step_m` steps (inf: none). The camera sees such gaps as far depth.
+    gaps: (4,) m, the nearest offset to the left, right, up and down whose tube is open
+      and whose path is clear (inf: none). The camera sees such gaps as far depth;
+    heights, height_open: (K,) vertical offsets (m) and whether the tube there is open.
   """
   ecfg = env.cfg.expert
   n = int(round(ecfg.gap_search_m / ecfg.gap_step_m))
-  offsets = ecfg.gap_step_m * np.arange(-n, n + 1)                             # (J,)
-  ahead = np.linspace(0.0, ecfg.tube_length_m, ecfg.lookahead_samples + 1)    # (S,)
+  m = int(round(ecfg.vertical_search_m / ecfg.gap_step_m))
+  lateral = ecfg.gap_step_m * np.arange(-n, n + 1)                             # (J,)
+  heights = ecfg.gap_step_m * np.arange(-m, m + 1)                             # (K,)
+  depth = max(ecfg.gap_depth_m, ecfg.tube_length_m)
+  ahead = np.linspace(0.0, depth, int(np.ceil(ecfg.lookahead_samples * depth / ecfg.tube_length_m)) + 1)
   yaw = tf.quat_yaw(state.data.qpos[3:7])
   fwd = jnp.stack([jnp.cos(yaw), jnp.sin(yaw), 0.0])
   left = jnp.stack([-jnp.sin(yaw), jnp.cos(yaw), 0.0])
-  pts = (state.data.qpos[:3] + offsets[:, None, None] * left + ahead[None, :, None] * fwd)
-  clear = (collision.obstacle_clearance(prims, pts.reshape(-1, 3)).reshape(pts.shape[:2])
-           - env.cfg.sim.collision_radius_m) >= ecfg.free_margin_m                # (J, S)
-  tube = jnp.all(clear, axis=1)
-  path = clear[:, 0]
-  reach_left = jnp.cumprod(path[n + 1:]) > 0                                   # offsets > 0
-  reach_right = jnp.cumprod(path[:n][::-1]) > 0                                # offsets < 0
-  dist = offsets[n + 1:]
-  return dict(
-      free=tube[n],
-      blocked_at=jnp.min(jnp.where(clear[n], jnp.inf, ahead)),
-      gap_left=jnp.min(jnp.where(tube[n + 1:] & reach_left, dist, jnp.inf)),
-      gap_right=jnp.min(jnp.where(tube[:n][::-1] & reach_right, dist, jnp.inf)))
+  up = jnp.array([0.0, 0.0, 1.0])
+  start = state.data.qpos[:3] + jnp.concatenate(
+      [lateral[:, None] * left, heights[:, None] * up])                        # (J+K, 3)
+  pts = start[:, None, :] + ahead[None, :, None] * fwd                         # (J+K, S, 3)
+
+  def is_open(p, points):
+    d = collision.obstacle_clearance(p, points.reshape(-1, 3)).reshape(points.shape[:-1])
+    return d - env.cfg.sim.collision_radius_m >= ecfg.free_margin_m
+
+  clear = is_open(seen, pts)                                                   # (J+K, S)
+  tube, path = jnp.all(clear, axis=1), is_open(prims, start)
+  near = ahead <= ecfg.tube_length_m + 1e-6
+  j = lateral.size
+
+  def nearest(sel, dist):
+    """The nearest open tube among offsets `sel` (ordered outward) reachable in a straight line."""
+    reach = jnp.cumprod(path[sel]) > 0
+    return jnp.min(jnp.where(tube[sel] & reach, dist, jnp.inf))
+
+  out_l, out_r = np.arange(n + 1, j), np.arange(n - 1, -1, -1)
+  out_u, out_d = j + np.arange(m + 1, 2 * m + 1), j + np.arange(m - 1, -1, -1)
+  gaps = jnp.stack([nearest(out_l, lateral[n + 1:]), nearest(out_r, -lateral[:n][::-1]),
+                    nearest(out_u, heights[m + 1:]), nearest(out_d, -heights[:m][::-1])])
+  return dict(free=jnp.all(clear[n] | ~near), blocked_at=jnp.min(jnp.where(clear[n], jnp.inf, ahead)),
+              gaps=gaps, heights=heights, height_open=tube[j:])
 
 
-def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray) -> jnp.ndarray:
+def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
+              margin: jnp.ndarray) -> jnp.ndarray:
   """(4,) the command the pilot wants now: vx, vy, vz (m/s, heading frame), yaw rate (rad/s).
 
-  crash: (A,) whether each action's rollout hits something (birds included) soon.
+  crash: (A,) whether each action's rollout hits something (birds included) soon;
+  margin: (A,) the smallest clearance along it (m).
   """
   ecfg = env.cfg.expert
   table = np.asarray(env.actions)
   vmax = _limits(table)
-  ahead = int(np.argmax(table[:, 0]))
-  lefts, rights = int(np.argmax(table[:, 1])), int(np.argmin(table[:, 1]))
-  ups, downs = int(np.argmax(table[:, 2])), int(np.argmin(table[:, 2]))
+  ahead, backs = int(np.argmax(table[:, 0])), int(np.argmin(table[:, 0]))
+  stay = int(np.argmin(np.sum(np.abs(table) / vmax, axis=1)))   # the action nearest to hovering
+  # detour directions: left, right, up, down (the configured actions closest to each)
+  detours = np.array([np.argmax(table[:, 1]), np.argmin(table[:, 1]),
+                      np.argmax(table[:, 2]), np.argmin(table[:, 2])])
+  detour_cmd = np.zeros((4, 4))
+  detour_cmd[[0, 1, 2, 3], [1, 1, 2, 2]] = [vmax[1], -vmax[1], vmax[2], -vmax[2]]
 
   victim = env.victim_vector(state)
   # Bearing from the heading the controller is turning to, not the lagging actual one:
@@ -100,40 +128,49 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray) -> jnp.ndarr
   height_error = victim[2] + env.cfg.sim.goal_height_m
   prev = jnp.where(state.prev_action >= 0,
                    jnp.asarray(table)[jnp.maximum(state.prev_action, 0)], jnp.zeros(4))
+  tube = corridor(env, state, planner.perceived(env, state, prims, ecfg.pilot_perception)[0], prims)
 
   turn_in = jnp.radians(ecfg.turn_enter_deg)
   turn_out = jnp.radians(ecfg.turn_exit_deg)
   was_turning = jnp.sign(prev[3]) == jnp.sign(bearing)
   turning = ((jnp.abs(bearing) > jnp.where(was_turning, turn_out, turn_in))
              & (horizontal > env.cfg.sim.goal_radius_m))
+  # toward the inspection height, while the vertical rollout is safe and the tube at the
+  # height it heads for is open (a detour under or over an obstacle is not undone early)
   was_climbing = jnp.sign(prev[2]) == jnp.sign(height_error)
-  climb_ok = jnp.where(height_error > 0, ~crash[ups], ~crash[downs])
-  climbing = (jnp.abs(height_error) > jnp.where(was_climbing, ecfg.climb_exit_m,
-                                                ecfg.climb_enter_m)) & climb_ok
+  climb_ok = jnp.where(height_error > 0, ~crash[detours[2]], ~crash[detours[3]])
+  goal_dz = jnp.clip(height_error, tube["heights"][0], tube["heights"][-1])
+  goal_open = tube["height_open"][jnp.argmin(jnp.abs(tube["heights"] - goal_dz))]
+  climbing = ((jnp.abs(height_error) > jnp.where(was_climbing, ecfg.climb_exit_m,
+                                                 ecfg.climb_enter_m)) & climb_ok & goal_open)
 
-  tube = corridor(env, state, planner.perceived(env, state, prims, ecfg.pilot_perception)[0])
-  prev_side = jnp.sign(prev[1])
-  gl, gr = tube["gap_left"], tube["gap_right"]
-  # the nearest gap, or the one on the side flown last when it is at most gap_slack_m further
-  # (with no gap at all: the side flown last, else toward the victim)
-  nearer_left = (gl < gr) | ((gl == gr) & (bearing >= 0))     # ties: toward the victim
-  go_left = jnp.where(prev_side > 0, gl <= gr + ecfg.gap_slack_m,
-                      jnp.where(prev_side < 0, gl + ecfg.gap_slack_m < gr, nearer_left))
-  go_left = jnp.where(ecfg.gap_slack_m > 0, go_left, nearer_left)
-
-  # a strafe the privileged rollout says would hit something: the other gap, else back off
-  blocked_side = jnp.where(go_left, crash[lefts], crash[rights])
-  other_ok = jnp.where(go_left, ~crash[rights] & jnp.isfinite(gr), ~crash[lefts] & jnp.isfinite(gl))
-  go_left = jnp.where(blocked_side & other_ok, ~go_left, go_left)
-  retreat = blocked_side & ~other_ok
+  # Blocked ahead: detour to the gap reached soonest (offset / speed). The detour flown
+  # last goes on while it stays safe (a wall is followed, not oscillated along as gaps
+  # come into and out of view); a vertical one only toward a gap (no endless climb).
+  # With no gap in sight: sideways, toward the victim first.
+  safe = ~crash[detours]
+  gaps = tube["gaps"]
+  toward = jnp.where(bearing >= 0, jnp.array([0.0, 1.0]), jnp.array([1.0, 0.0]))
+  cost = jnp.where(jnp.isfinite(gaps), gaps / vmax[[1, 1, 2, 2]],
+                   jnp.concatenate([1e3 + toward, jnp.full(2, jnp.inf)]))
+  flown = jnp.all(jnp.sign(prev) == jnp.sign(jnp.asarray(detour_cmd)), axis=1)   # (4,)
+  keep = flown & safe & ((jnp.arange(4) < 2) | jnp.isfinite(gaps))
+  cost = jnp.where(keep, -1.0, jnp.where(safe, cost, jnp.inf))
+  detour = jnp.asarray(detour_cmd)[jnp.argmin(cost)]
+  can_detour = jnp.any(jnp.isfinite(cost))
 
   zero = jnp.zeros(4)
-  cruise = jnp.where(
-      tube["free"] & ~crash[ahead], zero.at[0].set(vmax[0]),       # open ahead: fly on
-      jnp.where(tube["free"], zero,                                # a bird crossing: let it pass
-                jnp.where((tube["blocked_at"] < ecfg.backoff_m) | retreat,   # too close: back off
-                          zero.at[0].set(-vmax[0]),
-                          zero.at[1].set(jnp.where(go_left, vmax[1], -vmax[1])))))  # to a gap
+  back_ok = ~crash[backs]
+  # cornered (every manoeuvre below would hit something): the safe action with most room
+  escape = jnp.asarray(table)[jnp.argmax(margin - 1e3 * crash)]
+  cruise = jnp.select(
+      [tube["free"] & ~crash[ahead],                      # open ahead: fly on
+       tube["free"] & ~crash[stay],                       # a bird crossing: let it pass
+       (tube["blocked_at"] < ecfg.backoff_m) & back_ok,   # too close: back off
+       can_detour,                                        # blocked further ahead: to a gap
+       back_ok],
+      [zero.at[0].set(vmax[0]), zero, zero.at[0].set(-vmax[0]), detour, zero.at[0].set(-vmax[0])],
+      escape)
   climb = zero.at[2].set(jnp.sign(height_error) * vmax[2])
   turn = zero.at[3].set(jnp.sign(bearing) * vmax[3])
   return jnp.where(turning, turn, jnp.where(climbing, climb, cruise))
@@ -144,9 +181,9 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   ecfg = env.cfg.expert
   prims = planner.nearby(env, state)
   _, _, _, clear, crash = planner.rollout_clearance(env, state, prims)
-  want = manoeuvre(env, state, prims, crash)
+  margin = jnp.clip(jnp.min(clear, axis=1), -1.0, 1.0)
+  want = manoeuvre(env, state, prims, crash, margin)
   table = np.asarray(env.actions)
   scale = jnp.asarray(_limits(table))
   similarity = -jnp.sum(jnp.square((jnp.asarray(table) - want) / scale), axis=1)
-  margin = jnp.clip(jnp.min(clear, axis=1), -1.0, 1.0)
   return similarity - ecfg.collision_penalty * crash + 1e-3 * margin

@@ -168,9 +168,12 @@ class Env:
   def clearance(self, state: EnvState, pos: jnp.ndarray) -> jnp.ndarray:
     """Signed distance (m) from the drone's collision sphere at pos to obstacles and birds."""
     static = collision.obstacle_clearance(state.obstacles, pos[None])[0]
+    return jnp.minimum(static - self.cfg.sim.collision_radius_m, self.bird_clearance(state, pos))
+
+  def bird_clearance(self, state: EnvState, pos: jnp.ndarray) -> jnp.ndarray:
+    """Signed distance (m) from the drone's collision sphere at pos to the nearest bird."""
     b = state.birds
-    birds = collision.sphere_distance(pos[None], b.pos, b.radius)[0]
-    return jnp.minimum(static, birds) - self.cfg.sim.collision_radius_m
+    return collision.sphere_distance(pos[None], b.pos, b.radius)[0] - self.cfg.sim.collision_radius_m
 
   @full_precision
   def step(self, model: mjx.Model, state: EnvState, action: jnp.ndarray) -> EnvState:

@@ -1,0 +1,145 @@
+"""How well the scripted expert flies: success, collisions and timeouts over many episodes.
+
+  python -m jaxnav.benchmark expert --config=configs/default.py --episodes 60 --noise 0 0.1
+  python -m jaxnav.benchmark expert --set scene.area_m=60      # any config field, dotted
+
+Flies the episodes of the config's seed (the same scenes `generate` writes) without
+rendering, once per executed-action noise level: 0 is the expert itself, the config's
+`expert.action_noise_prob` is how the dataset is flown. An episode succeeds when the drone
+reaches a victim and never collides in its `data.steps_per_episode` steps (the manifest's
+`expert.success_rate`). Failures are split into bird collisions, scenery collisions and
+timeouts. Writes expert.json and expert.png (outcomes per noise level, and the paths of
+one batch of episodes seen from above).
+"""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from jaxnav import config as jconfig
+from jaxnav.benchmarks import device_name, print_table, write_results
+from jaxnav.data import rollout
+from jaxnav.sim.env import Env
+from jaxnav.training.sweep import apply_overrides
+
+
+def add_arguments(p):
+  p.add_argument("--config", default="configs/default.py")
+  p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                 help="config overrides, e.g. scene.area_m=60 expert.tube_length_m=4.0")
+  p.add_argument("--episodes", type=int, default=None, help="default: data.num_episodes")
+  p.add_argument("--noise", type=float, nargs="+", default=None,
+                 help="executed-action noise levels (default: 0 and the config's)")
+  p.add_argument("--worlds", type=int, default=None, help="worlds per call (default: data.worlds_per_batch)")
+  p.add_argument("--out", default="runs/benchmarks")
+
+
+def _overrides(pairs: list[str]) -> dict:
+  out = {}
+  for pair in pairs:
+    key, sep, value = pair.partition("=")
+    if not sep:
+      raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE, e.g. scene.area_m=60")
+    try:
+      out[key] = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+      out[key] = value                       # a bare string, e.g. expert.policy=planner
+  return out
+
+
+def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+  """Per-episode outcome flags from `make_flight_fn` outputs (W, steps)."""
+  collided = flights["collision"].any(1)
+  reached = flights["reached"].any(1)
+  first_hit = np.where(collided, flights["collision"].argmax(1), -1)
+  bird = collided & flights["bird_collision"][np.arange(len(first_hit)), np.maximum(first_hit, 0)]
+  first_reach = np.where(reached, flights["reached"].argmax(1), -1)
+  return dict(success=reached & ~collided, bird_collision=bird, scenery_collision=collided & ~bird,
+              timeout=~reached & ~collided, victims=flights["reached"].sum(1),
+              first_reach_step=first_reach)
+
+
+def fly(cfg, episodes: int, noise: float, worlds: int, progress: bool = True):
+  env = Env(cfg)
+  fn = rollout.make_flight_fn(env, cfg.data.steps_per_episode, noise)
+  parts = []
+  for start in tqdm(range(0, episodes, worlds), disable=not progress,
+                    desc=f"expert, noise {noise:g}", unit="batch"):
+    ids = jnp.arange(start, min(start + worlds, episodes))
+    models, states, keys = rollout.init_batch(env, cfg.seed, ids)
+    out = fn(models, states, keys)
+    parts.append({k: np.asarray(v) for k, v in out.items()}
+                 | dict(start=np.asarray(states.data.qpos[:, :3]),
+                        victim=np.asarray(states.victims[:, 0])))
+  return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def plot(path: pathlib.Path, rows: list[dict], flights: dict, title: str) -> None:
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
+  kinds = ["success", "timeout", "bird_collision", "scenery_collision"]
+  colours = ["tab:green", "tab:orange", "tab:purple", "tab:red"]
+  x = np.arange(len(rows))
+  bottom = np.zeros(len(rows))
+  for kind, colour in zip(kinds, colours):
+    v = np.array([r[kind] for r in rows])
+    a.bar(x, v, bottom=bottom, color=colour, label=kind.replace("_", " "))
+    bottom += v
+  a.set_xticks(x, [f"noise {r['noise']:g}" for r in rows])
+  a.set_ylabel("fraction of episodes")
+  a.set_ylim(0, 1)
+  a.legend(loc="lower right", fontsize=8)
+  a.set_title(title)
+  o = outcomes(flights)
+  n = min(len(o["success"]), 30)
+  for e in range(n):
+    colour = "tab:green" if o["success"][e] else ("tab:orange" if o["timeout"][e] else "tab:red")
+    p = flights["pos"][e] - flights["start"][e]
+    b.plot(p[:, 0], p[:, 1], color=colour, lw=0.8)
+    v = flights["victim"][e] - flights["start"][e]
+    b.plot(v[0], v[1], "x", color=colour, ms=4)
+  b.set_aspect("equal")
+  b.set_title(f"paths of {n} episodes (noise {rows[0]['noise']:g}), start at 0; x: first victim")
+  b.set_xlabel("x (m)")
+  b.set_ylabel("y (m)")
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+def run(args):
+  cfg = apply_overrides(jconfig.load_config_file(args.config), _overrides(args.set))
+  jconfig.validate(cfg)
+  episodes = args.episodes or cfg.data.num_episodes
+  worlds = args.worlds or cfg.data.worlds_per_batch
+  noises = args.noise if args.noise is not None else sorted({0.0, cfg.expert.action_noise_prob})
+  rows, first = [], None
+  for noise in noises:
+    flights = fly(cfg, episodes, noise, worlds)
+    first = first or flights
+    o = outcomes(flights)
+    reach = o["first_reach_step"][o["first_reach_step"] >= 0]
+    rows.append(dict(noise=noise, episodes=episodes,
+                     success=round(float(o["success"].mean()), 3),
+                     timeout=round(float(o["timeout"].mean()), 3),
+                     bird_collision=round(float(o["bird_collision"].mean()), 3),
+                     scenery_collision=round(float(o["scenery_collision"].mean()), 3),
+                     victims=int(o["victims"].sum()),
+                     first_victim_s=round(float(reach.mean() * cfg.sim.control_dt_s), 1)
+                     if reach.size else None))
+  title = f"{cfg.expert.policy} expert, {args.config} {' '.join(args.set)}".strip()
+  print(f"device: {device_name()}; {title}")
+  print_table(rows)
+  out = pathlib.Path(args.out)
+  out.mkdir(parents=True, exist_ok=True)
+  plot(out / "expert.png", rows, first, title)
+  print("results:", write_results(args.out, "expert", rows,
+                                  dict(config=args.config, overrides=args.set)),
+        "and", out / "expert.png")
