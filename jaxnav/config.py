@@ -156,6 +156,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.class_balance = "weights"      # "none" | "weights" (inverse-frequency CE) | "sampling"
   c.train.prev_action_dropout = 0.25     # the action flown last is hidden (-1) on this fraction
                                          # of training windows: the model must also read the frames
+  c.train.mirror_prob = 0.0              # windows flipped left-right (frames, victim dy, actions
+                                         # mirrored): the mirror world, where the expert mirrors too
   c.train.label_noise = 0.0              # fraction of training labels corrupted
   c.train.label_noise_mode = "random"    # "random" | "target_motion" (the paper's labelling)
   c.train.seed = 0                       # model init, dropout, data order, label noise

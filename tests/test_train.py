@@ -120,6 +120,37 @@ def test_label_noise_is_deterministic_and_targets_the_victim():
   np.testing.assert_array_equal(windows.noisy_labels(labels, vic, table, 0.0, "random", 5), labels)
 
 
+def test_mirror_swaps_sides_and_is_its_own_inverse():
+  cfg = tiny_config()
+  names = jconfig.action_names(cfg)
+  perm = windows.mirror_permutation(jconfig.action_table(cfg), names)
+  swapped = {names[i]: names[j] for i, j in enumerate(perm)}
+  assert swapped["left"] == "right" and swapped["yaw_right"] == "yaw_left"
+  assert swapped["forward"] == "forward" and swapped["up"] == "up"
+  np.testing.assert_array_equal(perm[perm], np.arange(len(names)))
+
+  rng = np.random.default_rng(0)
+  depth = jnp.asarray(rng.random((3, 2, 4, 5, 1)), jnp.float32)
+  victim = jnp.asarray(rng.normal(size=(3, 4)), jnp.float32)
+  prev, label = jnp.array([-1, 3, 7], jnp.int32), jnp.array([4, 7, 2], jnp.int32)
+  d, v, p, l = tstate.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, label, perm, 1.0)
+  np.testing.assert_array_equal(d, depth[:, :, :, ::-1])                 # columns reversed
+  np.testing.assert_array_equal(v[:, 1], -victim[:, 1])
+  np.testing.assert_array_equal(v[:, [0, 2, 3]], victim[:, [0, 2, 3]])
+  np.testing.assert_array_equal(p, [-1, perm[3], perm[7]])               # unknown stays unknown
+  np.testing.assert_array_equal(l, perm[np.asarray(label)])
+  back = tstate.mirror_batch(jax.random.PRNGKey(0), d, v, p, l, perm, 1.0)
+  for a, b in zip(back, (depth, victim, prev, label)):
+    np.testing.assert_array_equal(a, b)
+
+
+def test_mirror_needs_a_mirrored_action_table():
+  cfg = tiny(mirror_prob=0.5)
+  del cfg.sim.actions["yaw_right"]
+  with pytest.raises(jconfig.ConfigError, match="yaw_left.*no left-right mirror"):
+    validate_all(cfg)
+
+
 def test_class_weights_are_inverse_frequency():
   w = windows.class_weights(np.array([0, 0, 0, 1, 2, 2], np.int32), 4)
   np.testing.assert_allclose(w, [6 / 9, 6 / 3, 6 / 6, 0.0], rtol=1e-6)

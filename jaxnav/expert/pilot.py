@@ -150,9 +150,10 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
   # With no gap in sight: sideways, toward the victim first.
   safe = ~crash[detours]
   gaps = tube["gaps"]
-  toward = jnp.where(bearing >= 0, jnp.array([0.0, 1.0]), jnp.array([1.0, 0.0]))
-  cost = jnp.where(jnp.isfinite(gaps), gaps / vmax[[1, 1, 2, 2]],
-                   jnp.concatenate([1e3 + toward, jnp.full(2, jnp.inf)]))
+  # ties go toward the victim's side, so the pilot is its own mirror image (train.mirror_prob)
+  toward = jnp.where(bearing >= 0, jnp.array([0.0, 1.0, 0.0, 0.0]), jnp.array([1.0, 0.0, 0.0, 0.0]))
+  cost = jnp.where(jnp.isfinite(gaps), gaps / vmax[[1, 1, 2, 2]] + 1e-3 * toward,
+                   jnp.array([1e3, 1e3, jnp.inf, jnp.inf]) + toward)
   flown = jnp.all(jnp.sign(prev) == jnp.sign(jnp.asarray(detour_cmd)), axis=1)   # (4,)
   keep = flown & safe & ((jnp.arange(4) < 2) | jnp.isfinite(gaps))
   cost = jnp.where(keep, -1.0, jnp.where(safe, cost, jnp.inf))

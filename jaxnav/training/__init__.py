@@ -34,6 +34,14 @@ def validate_train_config(cfg) -> None:
   need("class_balance", t.class_balance in CLASS_BALANCE, f"must be one of {CLASS_BALANCE}")
   need("prev_action_dropout", is_num(t.prev_action_dropout) and 0.0 <= t.prev_action_dropout <= 1.0,
        "must be a fraction in [0, 1]")
+  need("mirror_prob", is_num(t.mirror_prob) and 0.0 <= t.mirror_prob <= 1.0,
+       "must be a probability in [0, 1]")
+  if is_num(t.mirror_prob) and t.mirror_prob > 0:
+    from jaxnav.training import windows  # pylint: disable=import-outside-toplevel
+    try:
+      windows.mirror_permutation(jconfig.action_table(cfg), jconfig.action_names(cfg))
+    except ValueError as e:
+      errors.append(f"train.mirror_prob = {t.mirror_prob!r}: {e}")
   need("label_noise", is_num(t.label_noise) and 0.0 <= t.label_noise <= 1.0,
        "must be a fraction in [0, 1]")
   need("label_noise_mode", t.label_noise_mode in LABEL_NOISE_MODES,

@@ -172,6 +172,7 @@ def train(cfg, workdir, progress: bool = True) -> dict:
       raise jconfig.ConfigError(f"the {name} split has no {t.seq_len}-frame windows; "
                                 "lower train.seq_len")
   weights = windows.class_weights(train_split.labels[train_split.ends], len(names))
+  mirror = windows.mirror_permutation(jconfig.action_table(cfg), names) if t.mirror_prob > 0 else None
   info = run_info(cfg, names, train_split, val_split, weights)
 
   model = models.build_model(cfg.model)
@@ -199,7 +200,8 @@ def train(cfg, workdir, progress: bool = True) -> dict:
   step_fn = tstate.make_train_step(model, tx, max_range_m, t.seq_len,
                                    weights if t.class_balance == "weights" else None,
                                    indexed=train_split.on_device,
-                                   prev_action_dropout=t.prev_action_dropout)
+                                   prev_action_dropout=t.prev_action_dropout,
+                                   mirror=mirror, mirror_prob=t.mirror_prob)
   predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
   best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
   step = saved_step = int(meta["step"])

@@ -85,40 +85,59 @@ def model_inputs(batch, max_range_m: float):
           batch["prev_action"])
 
 
+def mirror_batch(key, depth, victim, prev_action, label, perm, prob: float):
+  """Each window, with probability prob, as seen in the left-right mirror world: frames
+  flipped, the victim's dy negated, actions (label and the one flown last) mirrored by perm."""
+  flip = jax.random.uniform(key, label.shape) < prob
+  perm = jnp.asarray(perm)
+  depth = jnp.where(flip[:, None, None, None, None], depth[:, :, :, ::-1], depth)
+  victim = jnp.where(flip[:, None], victim * jnp.array([1.0, -1.0, 1.0, 1.0]), victim)
+  prev_action = jnp.where(flip & (prev_action >= 0), perm[jnp.maximum(prev_action, 0)], prev_action)
+  return depth, victim, prev_action, jnp.where(flip, perm[label], label)
+
+
 def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None,
-               prev_action_dropout: float = 0.0):
+               prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,), label (B,)}.
 
+  mirror: (K,) the mirror permutation of the actions, used on mirror_prob of the windows.
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
   rng, dropout_key, hide_key = jax.random.split(
       jax.random.wrap_key_data(state.rng, impl=KEY_IMPL), 3)
   depth, victim, prev_action = model_inputs(batch, max_range_m)
+  label = batch["label"]
   if prev_action_dropout > 0:   # teach the "not known" input (-1): recorded frames, first frames
     hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
     prev_action = jnp.where(hide, -1, prev_action)
+  if mirror is not None and mirror_prob > 0:
+    depth, victim, prev_action, label = mirror_batch(
+        jax.random.fold_in(hide_key, 1), depth, victim, prev_action, label, mirror, mirror_prob)
 
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, prev_action, train=True,
                          rngs={"dropout": dropout_key}, method=unrolled_logits)
-    return weighted_cross_entropy(logits, batch["label"], class_weights), logits
+    return weighted_cross_entropy(logits, label, class_weights), logits
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
   updates, opt_state = tx.update(grads, state.opt_state, state.params)
   params = optax.apply_updates(state.params, updates)
-  acc = jnp.mean(jnp.argmax(logits, -1) == batch["label"])
+  acc = jnp.mean(jnp.argmax(logits, -1) == label)
   new = TrainState(params=params, opt_state=opt_state, step=state.step + 1,
                    rng=jax.random.key_data(rng))
   return new, dict(loss=loss, accuracy=acc)
 
 
 def make_train_step(model, tx, max_range_m: float, seq_len: int, class_weights=None,
-                    indexed: bool = True, prev_action_dropout: float = 0.0):
+                    indexed: bool = True, prev_action_dropout: float = 0.0, mirror=None,
+                    mirror_prob: float = 0.0):
   """The jitted step. indexed=True: step(state, data, idx) gathers the windows on the device
   from a split held there; indexed=False: step(state, batch) on a host-gathered batch."""
   cw = None if class_weights is None else jnp.asarray(class_weights, jnp.float32)
   step = functools.partial(train_step, model=model, tx=tx, max_range_m=max_range_m,
-                           class_weights=cw, prev_action_dropout=float(prev_action_dropout))
+                           class_weights=cw, prev_action_dropout=float(prev_action_dropout),
+                           mirror=None if mirror is None else np.asarray(mirror, np.int32),
+                           mirror_prob=float(mirror_prob))
   if indexed:
     return jax.jit(lambda state, data, idx: step(state, windows.gather(data, idx, seq_len)),
                    donate_argnums=0)

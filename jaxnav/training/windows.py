@@ -80,6 +80,25 @@ def split_bytes(frames: dict[str, np.ndarray]) -> int:
 # ------------------------------------------------------------------------ labels
 
 
+def mirror_permutation(action_table: np.ndarray, names: list[str]) -> np.ndarray:
+  """(K,) int32: the action that mirrors each one left-right (vy and yaw rate negated).
+
+  A depth frame flipped left-right, with the victim's dy negated, is the mirror world,
+  where the expert flies the mirrored action: the augmentation `train.mirror_prob` uses
+  this map. Raises ValueError naming an action whose mirror is not in the table.
+  """
+  table = np.asarray(action_table, np.float64)
+  mirrored = table * np.array([1.0, -1.0, 1.0, -1.0])
+  perm = []
+  for i, m in enumerate(mirrored):
+    match = np.flatnonzero(np.all(np.abs(table - m) < 1e-6, axis=1))
+    if match.size == 0:
+      raise ValueError(f"action '{names[i]}' has no left-right mirror in sim.actions (an action "
+                       f"with vy and yaw rate negated); add one or set train.mirror_prob = 0")
+    perm.append(int(match[0]))
+  return np.asarray(perm, np.int32)
+
+
 def target_motion_labels(victim: np.ndarray, action_table: np.ndarray) -> np.ndarray:
   """The paper's faulty labelling: the action that moves straight toward the victim.
 
