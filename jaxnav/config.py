@@ -151,7 +151,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.seq_len = 10                   # T frames per sample (1 = CNN-only ablation)
   c.train.batch_size = 32
   c.train.eval_batch_size = 256          # windows per validation/evaluation forward pass
-  c.train.learning_rate = 1e-3           # Adam, constant
+  c.train.learning_rate = 1e-3           # Adam's (peak) learning rate
+  c.train.lr_schedule = "constant"       # "constant" | "cosine" (to 5% over train.epochs)
   c.train.epochs = 20
   c.train.class_balance = "weights"      # "none" | "weights" (inverse-frequency CE) | "sampling"
   c.train.prev_action_dropout = 0.25     # the action flown last is hidden (-1) on this fraction

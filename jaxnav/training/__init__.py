@@ -8,6 +8,7 @@ from jaxnav import config as jconfig
 
 CLASS_BALANCE = ("none", "weights", "sampling")
 LABEL_NOISE_MODES = ("random", "target_motion")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 def validate_train_config(cfg) -> None:
@@ -32,6 +33,7 @@ def validate_train_config(cfg) -> None:
   need("device_data_max_mb", is_num(t.device_data_max_mb) and t.device_data_max_mb >= 0,
        "must be a number of MiB >= 0 (0 = always gather on the host)")
   need("class_balance", t.class_balance in CLASS_BALANCE, f"must be one of {CLASS_BALANCE}")
+  need("lr_schedule", t.lr_schedule in LR_SCHEDULES, f"must be one of {LR_SCHEDULES}")
   need("prev_action_dropout", is_num(t.prev_action_dropout) and 0.0 <= t.prev_action_dropout <= 1.0,
        "must be a fraction in [0, 1]")
   need("mirror_prob", is_num(t.mirror_prob) and 0.0 <= t.mirror_prob <= 1.0,

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxnav import models
+from jaxnav import models, training
 from jaxnav.training import windows
 
 KEY_IMPL = "rbg"   # threefry init of a conv net compiles ~5x slower on CPU
@@ -28,8 +28,20 @@ def make_key(seed: int) -> jax.Array:
   return jax.random.key(seed, impl=KEY_IMPL)
 
 
-def make_optimizer(learning_rate: float) -> optax.GradientTransformation:
-  return optax.adam(learning_rate)
+def make_optimizer(learning_rate: float, schedule: str = "constant",
+                   total_steps: int | None = None) -> optax.GradientTransformation:
+  """Adam at a constant rate, or cosine-decayed to 5% of it over total_steps.
+
+  The schedule's position is a count in the optimizer state, so a resumed run goes on
+  from where it stopped.
+  """
+  if schedule == "constant":
+    return optax.adam(learning_rate)
+  if schedule == "cosine":
+    if not total_steps or total_steps < 1:
+      raise ValueError("a cosine schedule needs total_steps >= 1")
+    return optax.adam(optax.cosine_decay_schedule(learning_rate, total_steps, alpha=0.05))
+  raise ValueError(f"unknown learning-rate schedule {schedule!r}; one of {training.LR_SCHEDULES}")
 
 
 def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: int, seed: int):
