@@ -40,6 +40,21 @@ def test_classification_report_and_table():
   assert "forward" in text and "macro-F1" in text
 
 
+def test_onset_report_splits_errors_at_manoeuvre_onsets_from_steady_flight():
+  # two episodes; labels switch at frames 2 and 5 (episode 0) and never in episode 1
+  labels = np.array([0, 0, 1, 1, 1, 2, 3, 3, 3])
+  episode = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1])
+  step = np.array([0, 1, 2, 3, 4, 5, 0, 1, 2])
+  ends = np.array([1, 2, 3, 4, 5, 6, 7, 8])
+  pred = np.array([0, 0, 1, 1, 2, 0, 3, 3])      # wrong at frame 2 (repeats 0) and frame 6
+  o = metrics.onset_report(labels, episode, step, ends, pred)
+  assert o["onset_fraction"] == pytest.approx(2 / 8)           # frames 2 and 5; 6 starts episode 1
+  assert o["onset_error_rate"] == pytest.approx(1 / 2)
+  assert o["steady_error_rate"] == pytest.approx(1 / 6)
+  assert o["errors_at_onsets"] == pytest.approx(1 / 2)
+  assert o["errors_repeating_previous_label"] == pytest.approx(1 / 2)
+
+
 def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
   wd = tmp_path / "run"
   wd.mkdir()

@@ -38,6 +38,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   y = s.true_labels[s.ends]
   pred = np.argmax(logits, -1).astype(np.int32)
   report = metrics.classification_report(y, pred, names)
+  report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred)
   meta = checkpoint.load_meta(workdir, which) or {}
   report.update(split=split, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
                 checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))

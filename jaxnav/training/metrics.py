@@ -59,6 +59,30 @@ def classification_report(y_true, y_pred, names: list[str]) -> dict:
       confusion=cm.tolist(), action_names=list(names))
 
 
+def onset_report(labels: np.ndarray, episode: np.ndarray, step: np.ndarray, ends: np.ndarray,
+                 pred: np.ndarray) -> dict:
+  """Where the errors are: at manoeuvre onsets (a frame whose label differs from the frame
+  before it in its episode) or in steady flight.
+
+  labels, episode, step: (N,) per frame of the split; ends, pred: (W,) evaluated window ends
+  and their predictions. An expert switches where a continuous quantity crosses a threshold,
+  so the onset frame looks almost like the one before it; a model that errs mostly there has
+  learnt the manoeuvres and misses their exact first frame.
+  """
+  labels, episode, step = (np.asarray(a) for a in (labels, episode, step))
+  ends, pred = np.asarray(ends), np.asarray(pred)
+  before = np.maximum(ends - 1, 0)
+  follows = (ends > 0) & (episode[before] == episode[ends]) & (step[before] == step[ends] - 1)
+  onset = follows & (labels[before] != labels[ends])
+  wrong = pred != labels[ends]
+  rate = lambda sel: float(wrong[sel].mean()) if sel.any() else 0.0
+  return dict(onset_fraction=float(onset.mean()) if onset.size else 0.0,
+              onset_error_rate=rate(onset), steady_error_rate=rate(~onset),
+              errors_at_onsets=float((wrong & onset).sum() / max(int(wrong.sum()), 1)),
+              errors_repeating_previous_label=float(
+                  (wrong & follows & (pred == labels[before])).sum() / max(int(wrong.sum()), 1)))
+
+
 def format_report(report: dict) -> str:
   """A plain-text table of a classification_report."""
   names = report["action_names"]
@@ -70,6 +94,11 @@ def format_report(report: dict) -> str:
                  f"{r['support']:7d}  {r['predicted']:9d}")
   lines.append(f"accuracy {report['accuracy']:.4f}   macro-F1 {report['macro_f1']:.4f}   "
                f"({report['num_samples']} windows)")
+  if "onsets" in report:
+    o = report["onsets"]
+    lines.append(f"error rate at manoeuvre onsets {o['onset_error_rate']:.3f} "
+                 f"({100 * o['onset_fraction']:.0f}% of windows, {100 * o['errors_at_onsets']:.0f}% of "
+                 f"errors), in steady flight {o['steady_error_rate']:.3f}")
   lines.append("")
   lines.append("confusion (rows = ground truth, columns = prediction):")
   short = [n[:6] for n in names]
