@@ -10,7 +10,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/card.
 for what in "$@"; do
   case $what in
     render) python -m jaxnav.benchmark render --batch 1024 4096 16384 --scenes 16 --reference-frames 256 --out "$OUT" 2>&1 | grep -v warp | tee "$OUT/render.log" ;;
-    generate) python -m jaxnav.benchmark generate --worlds 1024 4096 --steps 10 --no-paper-dataset --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/generate.log" ;;
+    generate) timeout 150 python -m jaxnav.benchmark generate --worlds 1024 4096 --steps 10 --no-paper-dataset --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/generate.log" ;;
     latency) python -m jaxnav.benchmark latency --config=configs/default.py --frames 2000 --out "$OUT" 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/latency.log" ;;
     diag) python experiments/gpu_render_check.py 2>&1 | grep -v warp | tee "$OUT/diag.log" ;;
     render_small) python -m jaxnav.benchmark render --batch 4096 16384 --scenes 16 --reference-frames 64 --out "$OUT/render_default" 2>&1 | grep -v warp | tee "$OUT/render_default.log" ;;
@@ -21,7 +21,7 @@ for what in "$@"; do
       mkdir -p "$OUT/paper" && cp /tmp/paper/metrics.jsonl /tmp/paper/train_info.json "$OUT/paper/" && cp -r /tmp/paper/eval "$OUT/paper/" ;;
     paper_sweep|ablation|seq_len)  # a sweep of configs/sweeps/<name>.py, each run scored on test too
       base=configs/default.py; sweep=$what; [ "$what" = paper_sweep ] && base=configs/paper.py && sweep=paper_recipe
-      python -m jaxnav.sweep --config=$base --sweep=configs/sweeps/$sweep.py --workdir=/tmp/sweep_$sweep 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 40 | tee "$OUT/sweep_$sweep.log"
+      timeout ${SWEEP_TIMEOUT:-1800} python -m jaxnav.sweep --config=$base --sweep=configs/sweeps/$sweep.py --workdir=/tmp/sweep_$sweep 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 40 | tee "$OUT/sweep_$sweep.log"
       mkdir -p "$OUT/sweeps/$sweep"; cp /tmp/sweep_$sweep/results.* "$OUT/sweeps/$sweep/"
       for run in /tmp/sweep_$sweep/runs/*/; do
         python -m jaxnav.evaluate --workdir=$run --split=test 2>&1 | grep -v warp | grep -i "accuracy\|macro" | head -n 2 | sed "s|^|$(basename $run): |" | tee -a "$OUT/sweeps/$sweep/test.log"

@@ -3,12 +3,11 @@ augmentation (`train.mirror_prob`) and stronger dropout, on the paper's own setu
 
   python -m jaxnav.sweep --config=configs/paper.py --sweep=configs/sweeps/paper_recipe.py
 
-Four runs on one shared dataset.
+Three runs on one shared dataset.
 """
 
 
 def get_sweep():
   return [{"train.mirror_prob": 0.0},
           {"train.mirror_prob": 0.5},
-          {"train.mirror_prob": 0.5, "model.dropout": 0.3},
-          {"train.mirror_prob": 0.5, "model.width": 0.5}]
+          {"train.mirror_prob": 0.5, "model.dropout": 0.3}]
