@@ -155,6 +155,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.lr_schedule = "constant"       # "constant" | "cosine" (to 5% over train.epochs)
   c.train.epochs = 20
   c.train.class_balance = "weights"      # "none" | "weights" (inverse-frequency CE) | "sampling"
+                                         # | "logit_adjust" (log prior added to the logits in the loss)
   c.train.prev_action_dropout = 0.25     # the action flown last is hidden (-1) on this fraction
                                          # of training windows: the model must also read the frames
   c.train.mirror_prob = 0.0              # windows flipped left-right (frames, victim dy, actions

@@ -152,6 +152,11 @@ def test_mirror_needs_a_mirrored_action_table():
     validate_all(cfg)
 
 
+def test_log_prior_is_the_log_training_frequency():
+  lp = windows.log_prior(np.array([0, 0, 0, 1], np.int32), 3)
+  np.testing.assert_allclose(lp, np.log([3 / 4, 1 / 4, 0.5 / 4]), rtol=1e-6)
+
+
 def test_class_weights_are_inverse_frequency():
   w = windows.class_weights(np.array([0, 0, 0, 1, 2, 2], np.int32), 4)
   np.testing.assert_allclose(w, [6 / 9, 6 / 3, 6 / 6, 0.0], rtol=1e-6)
@@ -198,6 +203,16 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   _, c = plain(jax.tree.map(jnp.copy, state), s.data, idx)
   assert float(a["loss"]) == pytest.approx(float(b["loss"]), abs=1e-6)
   assert float(a["loss"]) != pytest.approx(float(c["loss"]), abs=1e-6)
+  # the logit-adjusted loss: a constant prior is a softmax shift (same loss), a skewed one is not
+  k = cfg.model.num_actions
+  shifted = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
+                                   logit_prior=np.full(k, -2.0, np.float32))
+  skewed = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
+                                  logit_prior=np.log(np.linspace(1.0, 9.0, k) / 45.0).astype(np.float32))
+  _, d = shifted(jax.tree.map(jnp.copy, state), s.data, idx)
+  _, e = skewed(jax.tree.map(jnp.copy, state), s.data, idx)
+  assert float(d["loss"]) == pytest.approx(float(c["loss"]), abs=1e-5)
+  assert float(e["loss"]) != pytest.approx(float(c["loss"]), abs=1e-3)
 
 
 # ------------------------------------------------------------------ whole runs

@@ -6,7 +6,7 @@ import math
 
 from jaxnav import config as jconfig
 
-CLASS_BALANCE = ("none", "weights", "sampling")
+CLASS_BALANCE = ("none", "weights", "sampling", "logit_adjust")
 LABEL_NOISE_MODES = ("random", "target_motion")
 LR_SCHEDULES = ("constant", "cosine")
 

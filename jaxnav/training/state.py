@@ -109,10 +109,14 @@ def mirror_batch(key, depth, victim, prev_action, label, perm, prob: float):
 
 
 def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None,
-               prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0):
+               prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
+               logit_prior=None):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,), label (B,)}.
 
   mirror: (K,) the mirror permutation of the actions, used on mirror_prob of the windows.
+  logit_prior: (K,) log class frequencies added to the logits inside the loss only (logit-
+  adjusted loss, Menon et al. 2021): the model's own logits then rank classes as if they
+  were balanced, without reweighting any sample.
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
   rng, dropout_key, hide_key = jax.random.split(
@@ -129,7 +133,8 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, prev_action, train=True,
                          rngs={"dropout": dropout_key}, method=unrolled_logits)
-    return weighted_cross_entropy(logits, label, class_weights), logits
+    fitted = logits if logit_prior is None else logits + logit_prior
+    return weighted_cross_entropy(fitted, label, class_weights), logits
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
   updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -142,14 +147,15 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
 
 def make_train_step(model, tx, max_range_m: float, seq_len: int, class_weights=None,
                     indexed: bool = True, prev_action_dropout: float = 0.0, mirror=None,
-                    mirror_prob: float = 0.0):
+                    mirror_prob: float = 0.0, logit_prior=None):
   """The jitted step. indexed=True: step(state, data, idx) gathers the windows on the device
   from a split held there; indexed=False: step(state, batch) on a host-gathered batch."""
   cw = None if class_weights is None else jnp.asarray(class_weights, jnp.float32)
   step = functools.partial(train_step, model=model, tx=tx, max_range_m=max_range_m,
                            class_weights=cw, prev_action_dropout=float(prev_action_dropout),
                            mirror=None if mirror is None else np.asarray(mirror, np.int32),
-                           mirror_prob=float(mirror_prob))
+                           mirror_prob=float(mirror_prob),
+                           logit_prior=None if logit_prior is None else jnp.asarray(logit_prior, jnp.float32))
   if indexed:
     return jax.jit(lambda state, data, idx: step(state, windows.gather(data, idx, seq_len)),
                    donate_argnums=0)

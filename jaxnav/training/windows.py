@@ -149,6 +149,12 @@ def class_weights(labels: np.ndarray, num_classes: int) -> np.ndarray:
   return w.astype(np.float32)
 
 
+def log_prior(labels: np.ndarray, num_classes: int) -> np.ndarray:
+  """log of each class's training frequency (a class never seen counts as half a sample)."""
+  counts = np.bincount(labels, minlength=num_classes).astype(np.float64)
+  return np.log(np.maximum(counts, 0.5) / labels.shape[0]).astype(np.float32)
+
+
 # ------------------------------------------------------------------------ order
 
 
