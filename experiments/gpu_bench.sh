@@ -16,7 +16,7 @@ for what in "$@"; do
     render_small) python -m jaxnav.benchmark render --batch 4096 16384 --scenes 16 --reference-frames 64 --out "$OUT/render_default" 2>&1 | grep -v warp | tee "$OUT/render_default.log" ;;
     train) python -m jaxnav.benchmark train --config=configs/paper.py --batch 32 256 --dtype float32 bfloat16 --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/train.log" ;;
     paper)  # the paper config end to end: generate, 80 epochs, evaluate on test
-      ( time python -m jaxnav.train --config=configs/paper.py --workdir=/tmp/paper ) 2>&1 | grep -v warp | tail -n 20 | tee "$OUT/paper_train.log"
+      ( time timeout ${PAPER_TIMEOUT:-1800} python -m jaxnav.train --config=configs/paper.py --workdir=/tmp/paper ${PAPER_FLAGS:-} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 30 | tee "$OUT/paper_train.log"
       python -m jaxnav.evaluate --workdir=/tmp/paper --split=test 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/paper_eval.log"
       mkdir -p "$OUT/paper" && cp /tmp/paper/metrics.jsonl /tmp/paper/train_info.json "$OUT/paper/" && cp -r /tmp/paper/eval "$OUT/paper/" ;;
     paper_sweep|ablation|seq_len)  # a sweep of configs/sweeps/<name>.py, each run scored on test too
