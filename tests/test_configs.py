@@ -75,3 +75,7 @@ def test_sweep_of_two_tiny_runs_writes_the_table(tiny_dataset, tmp_path):
     run_dir = tmp_path / "runs" / r["run"]
     assert (run_dir / "dataset").resolve() == tiny_dataset.resolve()
     assert (run_dir / "checkpoints" / "best").is_dir()
+  # resuming with another base config is refused before any compute, naming what changed
+  cfg.train.learning_rate = 0.5
+  with pytest.raises(jconfig.ConfigError, match="train.learning_rate"):
+    sweep.run_sweep(cfg, runs, tmp_path, title="tiny", progress=False)

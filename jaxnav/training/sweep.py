@@ -74,6 +74,31 @@ def apply_overrides(cfg: ml_collections.ConfigDict, overrides: dict) -> ml_colle
   return out
 
 
+def _differences(a, b, prefix: str = "") -> list[str]:
+  if isinstance(a, dict) and isinstance(b, dict):
+    return [d for k in sorted(set(a) | set(b))
+            for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+  return [] if a == b else [prefix.rstrip(".")]
+
+
+def _check_resume(workdir: pathlib.Path, record: dict) -> None:
+  """A sweep directory is resumed only by the same base config and runs (before any compute)."""
+  path = workdir / "sweep.json"
+  if not path.is_file():
+    return
+  old = json.loads(path.read_text())
+  if "base_config" in old:
+    diff = _differences(old["base_config"], record["base_config"])
+    if diff:
+      raise jconfig.ConfigError(
+          f"'{workdir}' holds a sweep from a different base config ({', '.join(diff[:5])}"
+          f"{' ...' if len(diff) > 5 else ''} changed); resume it with the same --config and "
+          "overrides, or use a new --workdir")
+  if old.get("runs") != record["runs"]:
+    raise jconfig.ConfigError(f"'{workdir}' holds a different sweep ({[r['name'] for r in old['runs']]}); "
+                              "use a new --workdir")
+
+
 def run_name(index: int, overrides: dict) -> str:
   parts = [f"{k.split('.')[-1]}={v}" for k, v in overrides.items()]
   name = re.sub(r"[^A-Za-z0-9_.=,+-]", "", ",".join(parts))[:80]
@@ -140,10 +165,12 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
       validate_all(c)
     except jconfig.ConfigError as e:
       raise jconfig.ConfigError(f"sweep run {o}: {e}") from e
+  record = dict(title=title, base_config=json.loads(jconfig.to_json(base_cfg)),
+                runs=[{"name": run_name(i, o), "overrides": o} for i, o in enumerate(runs)])
+  record = json.loads(json.dumps(record, default=str))
+  _check_resume(workdir, record)
   workdir.mkdir(parents=True, exist_ok=True)
-  (workdir / "sweep.json").write_text(json.dumps(
-      {"title": title, "runs": [{"name": run_name(i, o), "overrides": o}
-                                for i, o in enumerate(runs)]}, indent=1, default=str))
+  (workdir / "sweep.json").write_text(json.dumps(record, indent=1))
   rows = []
   for i, (overrides, cfg) in enumerate(zip(runs, cfgs)):
     name = run_name(i, overrides)
