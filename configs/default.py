@@ -29,6 +29,10 @@ def get_config():
   c.train.learning_rate = 1e-3
   c.train.epochs = 6
   # Inverse-frequency weights (up to 21x for "up") kept this small model from fitting at all
-  # (train accuracy ~0.45 after 12 epochs vs 0.76 with plain CE; experiments/results.md).
-  c.train.class_balance = "none"
+  # (train accuracy ~0.45 after 12 epochs vs 0.76 with plain CE). Half the log prior added to
+  # the logits in the loss lifts the rare classes without reweighting any sample: val
+  # macro-F1 0.767 vs 0.760 plain, test 0.758 vs 0.732, hover F1 0.18 -> 0.41
+  # (experiments/results.md, session 3; the full prior, tau = 1, costs the others more).
+  c.train.class_balance = "logit_adjust"
+  c.train.logit_adjust_tau = 0.5
   return c

@@ -156,6 +156,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.epochs = 20
   c.train.class_balance = "weights"      # "none" | "weights" (inverse-frequency CE) | "sampling"
                                          # | "logit_adjust" (log prior added to the logits in the loss)
+  c.train.logit_adjust_tau = 1.0         # "logit_adjust": the prior's scale (0 = plain CE)
   c.train.prev_action_dropout = 0.25     # the action flown last is hidden (-1) on this fraction
                                          # of training windows: the model must also read the frames
   c.train.mirror_prob = 0.0              # windows flipped left-right (frames, victim dy, actions

@@ -40,7 +40,7 @@ def tiny(**train):
 @pytest.mark.parametrize("field,value", [("seq_len", 0), ("batch_size", 2.5), ("learning_rate", -1.0),
                                          ("class_balance", "oversample"), ("label_noise", 1.5),
                                          ("label_noise_mode", "flip"), ("lr_schedule", "linear"),
-                                         ("mirror_prob", 2.0)])
+                                         ("mirror_prob", 2.0), ("logit_adjust_tau", -1.0)])
 def test_validate_train_config_names_the_field(field, value):
   cfg = tiny_config()
   with cfg.ignore_type():

@@ -33,6 +33,8 @@ def validate_train_config(cfg) -> None:
   need("device_data_max_mb", is_num(t.device_data_max_mb) and t.device_data_max_mb >= 0,
        "must be a number of MiB >= 0 (0 = always gather on the host)")
   need("class_balance", t.class_balance in CLASS_BALANCE, f"must be one of {CLASS_BALANCE}")
+  need("logit_adjust_tau", is_num(t.logit_adjust_tau) and t.logit_adjust_tau >= 0,
+       "must be a number >= 0")
   need("lr_schedule", t.lr_schedule in LR_SCHEDULES, f"must be one of {LR_SCHEDULES}")
   need("prev_action_dropout", is_num(t.prev_action_dropout) and 0.0 <= t.prev_action_dropout <= 1.0,
        "must be a fraction in [0, 1]")

@@ -203,7 +203,8 @@ def train(cfg, workdir, progress: bool = True) -> dict:
                                    indexed=train_split.on_device,
                                    prev_action_dropout=t.prev_action_dropout,
                                    mirror=mirror, mirror_prob=t.mirror_prob,
-                                   logit_prior=windows.log_prior(train_split.labels[train_split.ends], len(names))
+                                   logit_prior=t.logit_adjust_tau * windows.log_prior(
+                                       train_split.labels[train_split.ends], len(names))
                                    if t.class_balance == "logit_adjust" else None)
   predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
   best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
