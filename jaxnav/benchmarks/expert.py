@@ -17,6 +17,7 @@ from __future__ import annotations
 import ast
 import pathlib
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
@@ -64,19 +65,21 @@ def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
               first_reach_step=first_reach)
 
 
-def fly(cfg, episodes: int, noise: float, worlds: int, progress: bool = True):
+def fly(cfg, episodes: int, noises: list[float], worlds: int, progress: bool = True):
+  """Flights of every episode at every noise level: one dict of (episodes, steps) arrays per
+  level. Each batch of worlds is built once and flown at every level."""
   env = Env(cfg)
-  fn = rollout.make_flight_fn(env, cfg.data.steps_per_episode, noise)
-  parts = []
-  for start in tqdm(range(0, episodes, worlds), disable=not progress,
-                    desc=f"expert, noise {noise:g}", unit="batch"):
-    ids = jnp.arange(start, min(start + worlds, episodes))
-    models, states, keys = rollout.init_batch(env, cfg.seed, ids)
-    out = fn(models, states, keys)
-    parts.append({k: np.asarray(v) for k, v in out.items()}
-                 | dict(start=np.asarray(states.data.qpos[:, :3]),
-                        victim=np.asarray(states.victims[:, 0])))
-  return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+  init = jax.jit(lambda ids: rollout.init_batch(env, cfg.seed, ids))
+  flights = rollout.make_flight_fn(env, cfg.data.steps_per_episode)
+  parts = [[] for _ in noises]
+  for start in tqdm(range(0, episodes, worlds), disable=not progress, desc="expert flights",
+                    unit="batch"):
+    models, states, keys = init(jnp.arange(start, min(start + worlds, episodes)))
+    where = dict(start=np.asarray(states.data.qpos[:, :3]), victim=np.asarray(states.victims[:, 0]))
+    for part, noise in zip(parts, noises):
+      out = flights(models, states, keys, noise)
+      part.append({k: np.asarray(v) for k, v in out.items()} | where)
+  return [{k: np.concatenate([p[k] for p in part]) for k in part[0]} for part in parts]
 
 
 def plot(path: pathlib.Path, rows: list[dict], flights: dict, title: str) -> None:
@@ -120,10 +123,9 @@ def run(args):
   episodes = args.episodes or cfg.data.num_episodes
   worlds = args.worlds or cfg.data.worlds_per_batch
   noises = args.noise if args.noise is not None else sorted({0.0, cfg.expert.action_noise_prob})
-  rows, first = [], None
-  for noise in noises:
-    flights = fly(cfg, episodes, noise, worlds)
-    first = first or flights
+  rows = []
+  per_noise = fly(cfg, episodes, noises, worlds)
+  for noise, flights in zip(noises, per_noise):
     o = outcomes(flights)
     reach = o["first_reach_step"][o["first_reach_step"] >= 0]
     rows.append(dict(noise=noise, episodes=episodes,
@@ -139,7 +141,7 @@ def run(args):
   print_table(rows)
   out = pathlib.Path(args.out)
   out.mkdir(parents=True, exist_ok=True)
-  plot(out / "expert.png", rows, first, title)
+  plot(out / "expert.png", rows, per_noise[0], title)
   print("results:", write_results(args.out, "expert", rows,
                                   dict(config=args.config, overrides=args.set)),
         "and", out / "expert.png")

@@ -33,6 +33,13 @@ def load_split(dataset_dir: str | pathlib.Path, split: str) -> dict[str, np.ndar
   return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+def follows_previous(episode: np.ndarray, step: np.ndarray) -> np.ndarray:
+  """(N,) bool: frame i is the step after frame i-1 of the same episode (False for frame 0)."""
+  out = np.zeros(episode.shape[0], bool)
+  out[1:] = (episode[1:] == episode[:-1]) & (step[1:] == step[:-1] + 1)
+  return out
+
+
 def window_ends(episode: np.ndarray, step: np.ndarray, length: int) -> np.ndarray:
   """Indices i such that frames i-length+1 .. i are consecutive steps of one episode."""
   if length < 1:

@@ -77,15 +77,17 @@ def make_chunk_fn(env: Env, num_steps: int):
   return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0)))
 
 
-def make_flight_fn(env: Env, num_steps: int, noise_prob: float, policy=expert.act):
-  """jit(models, states, keys) -> per-step outcomes (W, num_steps) of flights without frames.
+def make_flight_fn(env: Env, num_steps: int, policy=expert.act):
+  """jit(models, states, keys, noise_prob) -> per-step outcomes (W, num_steps) of flights
+  without frames.
 
   `policy(env, state) -> action` flies every world (the expert by default; a learned
-  policy plugs in here), with `noise_prob` of its actions replaced by random others.
-  Nothing is rendered unless the policy does, so scoring an expert is cheap.
+  policy plugs in here), with `noise_prob` of its actions replaced by random others (an
+  argument, so every noise level runs the same compiled program). Nothing is rendered
+  unless the policy does, so scoring an expert is cheap.
   """
 
-  def one_world(model, state, key):
+  def one_world(model, state, key, noise_prob):
     def body(carry, _):
       state, key = carry
       key, sub = jax.random.split(key)
@@ -97,7 +99,7 @@ def make_flight_fn(env: Env, num_steps: int, noise_prob: float, policy=expert.ac
 
     return jax.lax.scan(body, (state, key), None, length=num_steps)[1]
 
-  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0)))
+  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0, None)))
 
 
 def replay(env: Env, seed: int, episode: int, executed: jnp.ndarray):

@@ -176,8 +176,8 @@ def train(cfg, workdir, progress: bool = True) -> dict:
   info = run_info(cfg, names, train_split, val_split, weights)
 
   model = models.build_model(cfg.model)
-  steps_per_epoch = len(windows.epoch_batches(train_split, t.batch_size, 1, t.seed, t.class_balance))
-  tx = tstate.make_optimizer(t.learning_rate, t.lr_schedule, t.epochs * steps_per_epoch)
+  tx = tstate.make_optimizer(t.learning_rate, t.lr_schedule,
+                             t.epochs * windows.steps_per_epoch(train_split, t.batch_size))
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
   info["num_params"] = models.count_params(state.params)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxnav.data import dataset
+
 
 def confusion_matrix(y_true, y_pred, num_classes: int) -> np.ndarray:
   """(K, K) int64 counts; row = ground truth, column = prediction."""
@@ -69,10 +71,10 @@ def onset_report(labels: np.ndarray, episode: np.ndarray, step: np.ndarray, ends
   so the onset frame looks almost like the one before it; a model that errs mostly there has
   learnt the manoeuvres and misses their exact first frame.
   """
-  labels, episode, step = (np.asarray(a) for a in (labels, episode, step))
+  labels = np.asarray(labels)
   ends, pred = np.asarray(ends), np.asarray(pred)
   before = np.maximum(ends - 1, 0)
-  follows = (ends > 0) & (episode[before] == episode[ends]) & (step[before] == step[ends] - 1)
+  follows = dataset.follows_previous(np.asarray(episode), np.asarray(step))[ends]
   onset = follows & (labels[before] != labels[ends])
   wrong = pred != labels[ends]
   rate = lambda sel: float(wrong[sel].mean()) if sel.any() else 0.0

@@ -22,7 +22,7 @@ import ml_collections
 from jaxnav import config as jconfig
 from jaxnav.data import dataset
 from jaxnav.data.generate import data_config_json, generate
-from jaxnav.training import loop, validate_all
+from jaxnav.training import checkpoint, loop, validate_all
 
 COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
            "final/val_macro_f1", "best/val_accuracy", "best/val_macro_f1", "best/epoch")
@@ -74,21 +74,15 @@ def apply_overrides(cfg: ml_collections.ConfigDict, overrides: dict) -> ml_colle
   return out
 
 
-def _differences(a, b, prefix: str = "") -> list[str]:
-  if isinstance(a, dict) and isinstance(b, dict):
-    return [d for k in sorted(set(a) | set(b))
-            for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
-  return [] if a == b else [prefix.rstrip(".")]
-
-
-def _check_resume(workdir: pathlib.Path, record: dict) -> None:
+def _check_resume(workdir: pathlib.Path, record: dict, base_cfg) -> None:
   """A sweep directory is resumed only by the same base config and runs (before any compute)."""
   path = workdir / "sweep.json"
   if not path.is_file():
     return
   old = json.loads(path.read_text())
   if "base_config" in old:
-    diff = _differences(old["base_config"], record["base_config"])
+    diff = checkpoint.config_differences(
+        checkpoint.config_from_json(json.dumps(old["base_config"])), base_cfg)
     if diff:
       raise jconfig.ConfigError(
           f"'{workdir}' holds a sweep from a different base config ({', '.join(diff[:5])}"
@@ -168,7 +162,7 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
   record = dict(title=title, base_config=json.loads(jconfig.to_json(base_cfg)),
                 runs=[{"name": run_name(i, o), "overrides": o} for i, o in enumerate(runs)])
   record = json.loads(json.dumps(record, default=str))
-  _check_resume(workdir, record)
+  _check_resume(workdir, record, base_cfg)
   workdir.mkdir(parents=True, exist_ok=True)
   (workdir / "sweep.json").write_text(json.dumps(record, indent=1))
   rows = []

@@ -54,11 +54,8 @@ def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
   """(N,) int32 the action executed at the frame before each frame of its episode (-1 at an
   episode's first stored frame): what the drone flew into this frame with."""
   executed = np.asarray(frames["executed"], np.int32)
-  ep, step = frames["episode"], frames["step"]
-  prev = np.full(executed.shape, -1, np.int32)
-  follows = (ep[1:] == ep[:-1]) & (step[1:] == step[:-1] + 1)
-  prev[1:] = np.where(follows, executed[:-1], -1)
-  return prev
+  follows = dataset.follows_previous(frames["episode"], frames["step"])
+  return np.where(follows, np.roll(executed, 1), -1).astype(np.int32)
 
 
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
@@ -158,6 +155,15 @@ def log_prior(labels: np.ndarray, num_classes: int) -> np.ndarray:
 # ------------------------------------------------------------------------ order
 
 
+def steps_per_epoch(split: Split, batch_size: int) -> int:
+  """Optimizer steps in one epoch (the last partial batch is dropped)."""
+  steps = split.num_windows // batch_size
+  if steps == 0:
+    raise ValueError(f"{split.num_windows} training windows are fewer than train.batch_size={batch_size}; "
+                     "lower the batch size or generate more episodes")
+  return steps
+
+
 def epoch_batches(split: Split, batch_size: int, epoch: int, seed: int,
                   balance: str = "none") -> np.ndarray:
   """(steps, batch_size) window-end frame indices of one epoch, a pure function of (seed, epoch).
@@ -167,10 +173,7 @@ def epoch_batches(split: Split, batch_size: int, epoch: int, seed: int,
   probability proportional to 1 / count of its label.
   """
   n = split.num_windows
-  steps = n // batch_size
-  if steps == 0:
-    raise ValueError(f"{n} training windows are fewer than train.batch_size={batch_size}; "
-                     "lower the batch size or generate more episodes")
+  steps = steps_per_epoch(split, batch_size)
   rng = np.random.default_rng([seed, ORDER_STREAM, epoch])
   if balance == "sampling":
     lab = split.labels[split.ends]
