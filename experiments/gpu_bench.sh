@@ -25,7 +25,7 @@ for what in "$@"; do
       mkdir -p "$OUT/sweeps/$sweep"; cp /tmp/sweep_$sweep/results.* "$OUT/sweeps/$sweep/"
       for run in /tmp/sweep_$sweep/runs/*/; do
         python -m jaxnav.evaluate --workdir=$run --split=test 2>&1 | grep -v warp | grep -i "accuracy\|macro" | head -n 2 | sed "s|^|$(basename $run): |" | tee -a "$OUT/sweeps/$sweep/test.log"
-        mkdir -p "$OUT/sweeps/$sweep/$(basename $run)"; cp $run/metrics.jsonl "$OUT/sweeps/$sweep/$(basename $run)/"
+        keep="$OUT/sweeps/$sweep/$(basename $run | tr "=," "__")"; mkdir -p "$keep"; cp $run/metrics.jsonl "$keep/"   # the device hands back plain names only
       done ;;
     gpu)  # the 1,000-scene GPU config end to end
       ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/gpu ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 20 | tee "$OUT/gpu_train.log"
