@@ -122,6 +122,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.safety_time_s = 0.6           # the penalty fades as exp(-t / this): the expert replans
   c.expert.crash_horizon_s = 0.8         # predicted contacts count as crashes up to here (~stopping time)
   c.expert.bird_margin_m = 0.6           # birds look this much bigger to the expert (unpredictable)
+  c.expert.bird_resume_m = 1.0           # pilot: a bird wait ends once forward misses the birds by this much
   c.expert.progress_weight = 1.0
   c.expert.heading_weight = 3.0
   c.expert.clearance_weight = 4.0
@@ -258,6 +259,8 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
   for f in ("scene.tilted_tree_fraction", "scene.bird_crossing_fraction",
             "expert.action_noise_prob"):
     need(f, 0.0 <= num(f) <= 1.0, "must be a probability in [0, 1]")
+  need("expert.bird_resume_m", 0.0 <= num("expert.bird_resume_m") < math.inf,
+       "must be a number >= 0 (0: no hysteresis)")
   need("camera.fovy_deg", 0.0 < num("camera.fovy_deg") < 180.0, "must be in (0, 180) degrees")
   for f in ("camera.width", "camera.height", "data.num_episodes", "data.steps_per_episode",
             "data.worlds_per_batch", "expert.directions", "expert.lookahead_samples"):

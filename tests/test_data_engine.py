@@ -27,6 +27,7 @@ from jaxnav.scene import mjcf
     ("sim.control_dt_s", 0.015, "whole multiple"),
     ("data.split_fractions", (0.5, 0.5, 0.5), "data.split_fractions"),
     ("scene.bird_speed_mps", (5.0, 1.0), "scene.bird_speed_mps"),
+    ("expert.bird_resume_m", -0.5, "expert.bird_resume_m"),
 ])
 def test_impossible_values_name_the_field(field, value, needle):
   cfg = jconfig.defaults()

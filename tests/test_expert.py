@@ -75,6 +75,13 @@ def test_pilot_avoids_scenery_and_birds(pilot):
   # a bird about to cross the path from the left: wait for it
   assert pilot(bird=(1.5, 2.0, 2.0, 0.0, -4.0, 0.0)) == "hover"
   assert pilot(bird=(1.5, -2.0, 2.0, 0.0, -4.0, 0.0)) == "forward"   # flying away
+  # just past the path, flying away, but within expert.bird_resume_m of the forward rollout:
+  # a wait goes on (hysteresis), forward flight is not interrupted for it
+  hover = jconfig.action_names(tiny_config()).index("hover")
+  passed = (1.5, -0.9, 2.0, 0.0, -4.0, 0.0)
+  assert pilot(bird=passed) == "forward"
+  assert pilot(bird=passed, prev=hover) == "hover"
+  assert pilot(bird=(1.5, -3.0, 2.0, 0.0, -4.0, 0.0), prev=hover) == "forward"
 
 
 def _wall(z, radius=0.8, x=3.0, half_width=5.5):

@@ -17,7 +17,10 @@ manoeuvre at a time:
 3. Cruise: fly forward while the straight tube ahead (`tube_length_m`, the part of the
    scene the camera looks at) keeps `free_margin_m` of clearance to the scenery
    and no bird is predicted to hit the forward rollout within `crash_horizon_s`. If only
-   a bird blocks it, hover and let it pass; if the scenery closes the tube within
+   a bird blocks it, hover and let it pass (once waiting, until the forward rollout misses
+   the birds by `bird_resume_m`: a bird's random walk would flick a bare threshold on and
+   off from frame to frame, and a one-frame wait is a label no camera can time); if the
+   scenery closes the tube within
    `backoff_m`, back off; else detour to the gap reached soonest: an offset tube, open
    for `gap_depth_m` (no dead-end pockets), up to `gap_search_m` to either side or
    `vertical_search_m` up or down, visible as far depth. A detour flown last goes on
@@ -102,11 +105,12 @@ def corridor(env: Env, state: EnvState, seen, prims) -> dict[str, jnp.ndarray]:
 
 
 def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
-              margin: jnp.ndarray) -> jnp.ndarray:
+              margin: jnp.ndarray, bird_room: jnp.ndarray) -> jnp.ndarray:
   """(4,) the command the pilot wants now: vx, vy, vz (m/s, heading frame), yaw rate (rad/s).
 
   crash: (A,) whether each action's rollout hits something (birds included) soon;
-  margin: (A,) the smallest clearance along it (m).
+  margin: (A,) the smallest clearance along it (m); bird_room: (A,) its smallest clearance
+  to the birds (m) within `crash_horizon_s`.
   """
   ecfg = env.cfg.expert
   table = np.asarray(env.actions)
@@ -160,12 +164,15 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
   detour = jnp.asarray(detour_cmd)[jnp.argmin(cost)]
   can_detour = jnp.any(jnp.isfinite(cost))
 
+  # A bird wait ends only once the forward rollout passes the birds with `bird_resume_m`
+  # to spare (hysteresis: a bird's random walk would flick the wait on and off each frame).
+  waiting = (state.prev_action == stay) & (bird_room[ahead] < ecfg.bird_resume_m)
   zero = jnp.zeros(4)
   back_ok = ~crash[backs]
   # cornered (every manoeuvre below would hit something): the safe action with most room
   escape = jnp.asarray(table)[jnp.argmax(margin - 1e3 * crash)]
   cruise = jnp.select(
-      [tube["free"] & ~crash[ahead],                      # open ahead: fly on
+      [tube["free"] & ~crash[ahead] & ~waiting,           # open ahead: fly on
        tube["free"] & ~crash[stay],                       # a bird crossing: let it pass
        (tube["blocked_at"] < ecfg.backoff_m) & back_ok,   # too close: back off
        can_detour,                                        # blocked further ahead: to a gap
@@ -181,9 +188,12 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   """(A,) score of every action from this state (higher is better)."""
   ecfg = env.cfg.expert
   prims = planner.nearby(env, state)
-  _, _, _, clear, crash = planner.rollout_clearance(env, state, prims)
+  pos, _, t, clear, crash = planner.rollout_clearance(env, state, prims)
   margin = jnp.clip(jnp.min(clear, axis=1), -1.0, 1.0)
-  want = manoeuvre(env, state, prims, crash, margin)
+  soon = t <= ecfg.crash_horizon_s + 1e-6
+  birds = planner.bird_clearance(env, state.birds, pos, jnp.broadcast_to(t, pos.shape[:-1]))
+  bird_room = jnp.min(jnp.where(soon, birds, jnp.inf), axis=1)
+  want = manoeuvre(env, state, prims, crash, margin, bird_room)
   table = np.asarray(env.actions)
   scale = jnp.asarray(_limits(table))
   similarity = -jnp.sum(jnp.square((jnp.asarray(table) - want) / scale), axis=1)

@@ -54,14 +54,20 @@ def rollouts(env: Env, state: EnvState) -> tuple[jnp.ndarray, jnp.ndarray]:
 
 def clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
   """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the scene."""
+  static = collision.obstacle_clearance(prims, points.reshape(-1, 3)).reshape(points.shape[:-1])
+  return jnp.minimum(static - env.cfg.sim.collision_radius_m, bird_clearance(env, birds, points, times))
+
+
+def bird_clearance(env: Env, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
+  """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the birds,
+  each extrapolated along its velocity and grown by `expert.bird_margin_m` (inf: no birds)."""
+  if not birds.pos.shape[0]:
+    return jnp.full(points.shape[:-1], jnp.inf)
   flat = points.reshape(-1, 3)
-  static = collision.obstacle_clearance(prims, flat)
-  if birds.pos.shape[0]:
-    future = birds.pos[None] + times.reshape(-1, 1, 1) * birds.velocity[None]   # (N, B, 3)
-    gap = jnp.min(jnp.linalg.norm(flat[:, None] - future, axis=-1) - birds.radius, axis=-1)
-    gap = gap - env.cfg.expert.bird_margin_m
-    static = jnp.minimum(static, gap)
-  return (static - env.cfg.sim.collision_radius_m).reshape(points.shape[:-1])
+  future = birds.pos[None] + times.reshape(-1, 1, 1) * birds.velocity[None]     # (N, B, 3)
+  gap = jnp.min(jnp.linalg.norm(flat[:, None] - future, axis=-1) - birds.radius, axis=-1)
+  gap = gap - env.cfg.expert.bird_margin_m - env.cfg.sim.collision_radius_m
+  return gap.reshape(points.shape[:-1])
 
 
 def rollout_clearance(env: Env, state: EnvState, prims):
