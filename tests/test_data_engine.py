@@ -190,6 +190,10 @@ def test_refuses_foreign_or_mismatched_workdir(tiny_dataset, tmp_path):
   other.seed = 123
   with pytest.raises(DataError, match="different config"):
     generate(other, tiny_dataset, progress=False)
+  dangling = tmp_path / "dataset"
+  dangling.symlink_to("../gone/dataset")
+  with pytest.raises(DataError, match="does not exist"):
+    generate(tiny_config(), dangling, progress=False)
 
 
 def test_damaged_and_partial_shards_are_rejected(tiny_dataset, tmp_path):

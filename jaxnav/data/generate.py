@@ -50,6 +50,9 @@ def data_config_json(cfg) -> str:
 def prepare_dir(out: pathlib.Path, cfg) -> bool:
   """Creates out or checks it holds the same config. Returns True when resuming."""
   cfg_json = data_config_json(cfg)
+  if out.is_symlink() and not out.exists():
+    raise DataError(f"'{out}' is a link to '{out.readlink()}', which does not exist (a relative "
+                    "link in a copied folder?); point it at the dataset or remove it.")
   if out.exists() and any(out.iterdir()):
     cfg_file = out / "config.json"
     if not cfg_file.is_file():
