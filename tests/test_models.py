@@ -52,6 +52,19 @@ def test_normalize_depth():
   np.testing.assert_allclose(np.asarray(out_j), out)
 
 
+def test_with_coordinates():
+  frames = jnp.full((3, 2, 4, 1), 0.5)
+  out = np.asarray(models.with_coordinates(frames))
+  assert out.shape == (3, 2, 4, 5)
+  np.testing.assert_allclose(out[0, 0, :, 1], [-0.75, -0.25, 0.25, 0.75])   # x, left to right
+  np.testing.assert_allclose(out[0, :, 0, 2], [0.5, -0.5])                  # y, top row up
+  np.testing.assert_allclose(out[..., 3], 0.5 * out[..., 1])                # d * x
+  np.testing.assert_allclose(out[..., 4], 0.5 * out[..., 2])                # d * y
+  np.testing.assert_array_equal(out[..., 0], 0.5)
+  with pytest.raises(ValueError, match='coord_channels'):   # a dict config is not type-checked
+    models.build_model(dict(models.default_model_config(), coord_channels=1))
+
+
 def test_count_params():
   assert models.count_params({'a': jnp.zeros((2, 3)), 'b': [jnp.zeros(4)]}) == 10
 
@@ -178,9 +191,9 @@ def test_net_shapes_and_encode_classify(backbone):
   np.testing.assert_allclose(
       np.asarray(classify(params, per_frame, victim)), np.asarray(logits), rtol=1e-5, atol=1e-5)
 
-  # Other stride / input sizes: shapes only (no compile).
-  for stride, (hh, ww) in [(16, (64, 64)), (8, (96, 128))]:
-    m = models.build_model(tiny_config(backbone=backbone, feature_stride=stride))
+  # Other stride / input sizes / coordinate channels: shapes only (no compile).
+  for stride, (hh, ww), coords in [(16, (64, 64), False), (8, (96, 128), False), (8, (64, 64), True)]:
+    m = models.build_model(tiny_config(backbone=backbone, feature_stride=stride, coord_channels=coords))
     d = jax.ShapeDtypeStruct((1, 2, hh, ww, 1), jnp.float32)
     v = jax.ShapeDtypeStruct((1, 4), jnp.float32)
     p = jax.eval_shape(m.init, key(0), d, v)
@@ -188,6 +201,8 @@ def test_net_shapes_and_encode_classify(backbone):
                        jax.ShapeDtypeStruct((2, hh, ww, 1), jnp.float32))
     assert f.shape[1:3] == (hh // stride, ww // stride)
     assert jax.eval_shape(m.apply, p, d, v).shape == (1, cfg.num_actions)
+    stem = p['params']['cnn']['conv0' if backbone == 'small_cnn' else 'stem']['kernel']
+    assert stem.shape[2] == (5 if coords else 1)            # the stem sees depth (+ coordinates)
 
 
 def test_bfloat16_close_to_float32():

@@ -11,6 +11,7 @@ from jaxnav.models.net import (
     normalize_depth,
     normalize_victim,
     validate_model_config,
+    with_coordinates,
 )
 
 __all__ = [
@@ -27,5 +28,6 @@ __all__ = [
     'normalize_depth',
     'normalize_victim',
     'validate_model_config',
+    'with_coordinates',
     'zero_carry',
 ]

@@ -24,6 +24,8 @@ def default_model_config() -> ml_collections.ConfigDict:
       backbone='small_cnn',        # 'small_cnn' | 'mobilenet_v3_small'
       width=1.0,                   # channel multiplier of the backbone
       feature_stride=8,            # 8 | 16: backbone output stride (64x64 -> 8x8 or 4x4)
+      coord_channels=False,        # also feed pixel coordinates x, y and depth * x, depth * y
+                                   # (CoordConv; no gain measured: configs/sweeps/coords.py)
       norm='group',                # 'group' | 'none' (no BatchNorm: train == eval == streaming)
       convlstm_features=64,        # hidden/cell channels
       convlstm_kernel=3,           # odd
@@ -56,6 +58,8 @@ def validate_model_config(cfg) -> None:
     raise ValueError(f"model.norm={cfg['norm']!r}: expected one of {backbones.NORMS}")
   if cfg['dtype'] not in DTYPES:
     raise ValueError(f"model.dtype={cfg['dtype']!r}: expected one of {sorted(DTYPES)}")
+  if not isinstance(cfg['coord_channels'], (bool, np.bool_)):
+    raise ValueError(f"model.coord_channels={cfg['coord_channels']!r}: must be True or False")
   if not cfg['width'] > 0:
     raise ValueError(f"model.width={cfg['width']!r}: must be > 0")
   v = cfg['prev_action_embed_dim']
@@ -89,6 +93,7 @@ class DroneActionNet(nn.Module):
   backbone: str = 'small_cnn'
   width: float = 1.0
   feature_stride: int = 8
+  coord_channels: bool = False
   norm: str = 'group'
   convlstm_features: int = 64
   convlstm_kernel: int = 3
@@ -123,6 +128,8 @@ class DroneActionNet(nn.Module):
 
   def encode(self, frames: jax.Array) -> jax.Array:
     """Per-frame CNN: frames (N, H, W, 1) in [0, 1] -> features (N, H/s, W/s, C) float32."""
+    if self.coord_channels:
+      frames = with_coordinates(frames)
     return self.cnn(frames).astype(jnp.float32)
 
   def initial_carry(self, features_t: jax.Array) -> convlstm.Carry:
@@ -166,6 +173,25 @@ class DroneActionNet(nn.Module):
     feats = self.encode(depth.reshape((b * t,) + depth.shape[2:]))
     feats = feats.reshape((b, t) + feats.shape[1:])
     return self.classify(feats, victim, prev_action, train)
+
+
+def with_coordinates(frames: jax.Array) -> jax.Array:
+  """Depth frames (N, H, W, 1) -> (N, H, W, 5): depth d, pixel coordinates x, y in [-1, 1]
+  (x right, y up) and d * x, d * y.
+
+  A pinhole camera sees a point at lateral offset d * x * tan(fovx / 2) and vertical offset
+  d * y * tan(fovy / 2) (d in units of max range), so "is this pixel inside the tube the
+  drone flies through" becomes a threshold on a linear function of the channels, which one
+  convolution can learn. Convolutions alone are blind to where a pixel is, and a global
+  average pool afterwards keeps them so (CoordConv, Liu et al. 2018).
+  """
+  _, h, w, _ = frames.shape
+  x = (jnp.arange(w, dtype=jnp.float32) + 0.5) / w * 2.0 - 1.0
+  y = 1.0 - (jnp.arange(h, dtype=jnp.float32) + 0.5) / h * 2.0
+  xx = jnp.broadcast_to(x[None, :, None], (h, w, 1))
+  yy = jnp.broadcast_to(y[:, None, None], (h, w, 1))
+  grid = jnp.broadcast_to(jnp.concatenate([xx, yy], -1), frames.shape[:-1] + (2,)).astype(frames.dtype)
+  return jnp.concatenate([frames, grid, frames * grid], axis=-1)
 
 
 def build_model(cfg) -> DroneActionNet:
