@@ -158,6 +158,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.class_balance = "weights"      # "none" | "weights" (inverse-frequency CE) | "sampling"
                                          # | "logit_adjust" (log prior added to the logits in the loss)
   c.train.logit_adjust_tau = 1.0         # "logit_adjust": the prior's scale (0 = plain CE)
+  c.train.change_weight = 1.0            # loss weight of windows whose label differs from the
+                                         # action flown last (manoeuvre onsets; 1 = plain)
   c.train.prev_action_dropout = 0.25     # the action flown last is hidden (-1) on this fraction
                                          # of training windows: the model must also read the frames
   c.train.mirror_prob = 0.0              # windows flipped left-right (frames, victim dy, actions

@@ -40,13 +40,28 @@ def tiny(**train):
 @pytest.mark.parametrize("field,value", [("seq_len", 0), ("batch_size", 2.5), ("learning_rate", -1.0),
                                          ("class_balance", "oversample"), ("label_noise", 1.5),
                                          ("label_noise_mode", "flip"), ("lr_schedule", "linear"),
-                                         ("mirror_prob", 2.0), ("logit_adjust_tau", -1.0)])
+                                         ("mirror_prob", 2.0), ("logit_adjust_tau", -1.0),
+                                         ("change_weight", 0.0)])
 def test_validate_train_config_names_the_field(field, value):
   cfg = tiny_config()
   with cfg.ignore_type():
     cfg.train[field] = value
   with pytest.raises(jconfig.ConfigError, match=f"train.{field}"):
     validate_all(cfg)
+
+
+def test_weighted_cross_entropy_combines_class_and_sample_weights():
+  logits = jnp.array([[2.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+  labels = jnp.array([0, 0, 1])
+  ce = np.log(np.exp(np.asarray(logits)).sum(1)) - np.asarray(logits)[np.arange(3), labels]
+  plain = tstate.weighted_cross_entropy(logits, labels, None)
+  np.testing.assert_allclose(plain, ce.mean(), rtol=1e-6)
+  cw, sw = jnp.array([1.0, 3.0]), jnp.array([1.0, 2.0, 0.5])
+  w = np.array([1.0, 1.0, 3.0]) * np.asarray(sw)
+  np.testing.assert_allclose(tstate.weighted_cross_entropy(logits, labels, cw, sw),
+                             (w * ce).sum() / w.sum(), rtol=1e-6)
+  np.testing.assert_allclose(tstate.weighted_cross_entropy(logits, labels, None, sw),
+                             (np.asarray(sw) * ce).sum() / np.asarray(sw).sum(), rtol=1e-6)
 
 
 # ------------------------------------------------------------------ windows and labels
@@ -213,6 +228,16 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   _, e = skewed(jax.tree.map(jnp.copy, state), s.data, idx)
   assert float(d["loss"]) == pytest.approx(float(c["loss"]), abs=1e-5)
   assert float(e["loss"]) != pytest.approx(float(c["loss"]), abs=1e-3)
+  # change_weight: only windows whose label differs from the action flown last weigh more
+  changed = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
+                                   change_weight=4.0)
+  assert ((np.asarray(prev) >= 0) & (np.asarray(prev) != np.asarray(batch["label"]))).any()
+  _, f = changed(jax.tree.map(jnp.copy, state), s.data, idx)
+  assert float(f["loss"]) != pytest.approx(float(c["loss"]), abs=1e-4)
+  steady = dict(s.data, prev_action=s.data["label"])
+  _, g = changed(jax.tree.map(jnp.copy, state), steady, idx)
+  _, h = plain(jax.tree.map(jnp.copy, state), steady, idx)
+  assert float(g["loss"]) == pytest.approx(float(h["loss"]), abs=1e-6)
 
 
 # ------------------------------------------------------------------ whole runs
@@ -281,7 +306,7 @@ def test_nan_loss_raises_naming_the_step_and_keeps_the_checkpoint(runs, monkeypa
   wd = runs["root"] / "nan"
   shutil.copytree(runs["a"], wd, symlinks=True)
   monkeypatch.setattr(tstate, "weighted_cross_entropy",
-                      lambda logits, labels, w: jnp.nan * jnp.sum(logits))
+                      lambda logits, labels, w, s=None: jnp.nan * jnp.sum(logits))
   done = runs["res_a"]["step"]
   with pytest.raises(loop.TrainingDiverged, match=f"at step {done + 1} "):
     loop.train(tiny(epochs=3), wd, progress=False)

@@ -38,6 +38,8 @@ def validate_train_config(cfg) -> None:
   need("lr_schedule", t.lr_schedule in LR_SCHEDULES, f"must be one of {LR_SCHEDULES}")
   need("prev_action_dropout", is_num(t.prev_action_dropout) and 0.0 <= t.prev_action_dropout <= 1.0,
        "must be a fraction in [0, 1]")
+  need("change_weight", is_num(t.change_weight) and 0 < t.change_weight < math.inf,
+       "must be a positive number (1 = every window weighs the same)")
   need("mirror_prob", is_num(t.mirror_prob) and 0.0 <= t.mirror_prob <= 1.0,
        "must be a probability in [0, 1]")
   if is_num(t.mirror_prob) and t.mirror_prob > 0:

@@ -203,6 +203,7 @@ def train(cfg, workdir, progress: bool = True) -> dict:
                                    indexed=train_split.on_device,
                                    prev_action_dropout=t.prev_action_dropout,
                                    mirror=mirror, mirror_prob=t.mirror_prob,
+                                   change_weight=t.change_weight,
                                    logit_prior=t.logit_adjust_tau * windows.log_prior(
                                        train_split.labels[train_split.ends], len(names))
                                    if t.class_balance == "logit_adjust" else None)

@@ -66,12 +66,14 @@ def abstract_params(model, seq_len: int, height: int, width: int):
   return jax.eval_shape(model.init, make_key(0), depth, victim)["params"]
 
 
-def weighted_cross_entropy(logits, labels, weights):
-  """sum_i w[y_i] CE_i / sum_i w[y_i] (PyTorch's weighted mean); weights=None is plain CE (Eq. 3)."""
+def weighted_cross_entropy(logits, labels, weights, sample_weights=None):
+  """sum_i w_i CE_i / sum_i w_i with w_i = weights[y_i] * sample_weights_i (PyTorch's weighted
+  mean); both None is plain CE (Eq. 3)."""
   ce = optax.softmax_cross_entropy_with_integer_labels(logits, labels)
-  if weights is None:
+  if weights is None and sample_weights is None:
     return jnp.mean(ce)
-  w = weights[labels]
+  w = jnp.ones_like(ce) if weights is None else weights[labels]
+  w = w if sample_weights is None else w * sample_weights
   return jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1e-12)
 
 
@@ -110,19 +112,24 @@ def mirror_batch(key, depth, victim, prev_action, label, perm, prob: float):
 
 def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
-               logit_prior=None):
+               logit_prior=None, change_weight: float = 1.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,), label (B,)}.
 
   mirror: (K,) the mirror permutation of the actions, used on mirror_prob of the windows.
   logit_prior: (K,) log class frequencies added to the logits inside the loss only (logit-
   adjusted loss, Menon et al. 2021): the model's own logits then rank classes as if they
   were balanced, without reweighting any sample.
+  change_weight: the loss weight of windows whose label differs from the action flown last
+  (the first frame of a manoeuvre, where the image has barely changed; 1 = plain).
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
   rng, dropout_key, hide_key = jax.random.split(
       jax.random.wrap_key_data(state.rng, impl=KEY_IMPL), 3)
   depth, victim, prev_action = model_inputs(batch, max_range_m)
   label = batch["label"]
+  changes = None
+  if change_weight != 1.0:   # before the flown action is hidden; mirroring keeps (in)equality
+    changes = jnp.where((prev_action >= 0) & (label != prev_action), change_weight, 1.0)
   if prev_action_dropout > 0:   # teach the "not known" input (-1): recorded frames, first frames
     hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
     prev_action = jnp.where(hide, -1, prev_action)
@@ -134,7 +141,7 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
     logits = model.apply({"params": params}, depth, victim, prev_action, train=True,
                          rngs={"dropout": dropout_key}, method=unrolled_logits)
     fitted = logits if logit_prior is None else logits + logit_prior
-    return weighted_cross_entropy(fitted, label, class_weights), logits
+    return weighted_cross_entropy(fitted, label, class_weights, changes), logits
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
   updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -147,14 +154,14 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
 
 def make_train_step(model, tx, max_range_m: float, seq_len: int, class_weights=None,
                     indexed: bool = True, prev_action_dropout: float = 0.0, mirror=None,
-                    mirror_prob: float = 0.0, logit_prior=None):
+                    mirror_prob: float = 0.0, logit_prior=None, change_weight: float = 1.0):
   """The jitted step. indexed=True: step(state, data, idx) gathers the windows on the device
   from a split held there; indexed=False: step(state, batch) on a host-gathered batch."""
   cw = None if class_weights is None else jnp.asarray(class_weights, jnp.float32)
   step = functools.partial(train_step, model=model, tx=tx, max_range_m=max_range_m,
                            class_weights=cw, prev_action_dropout=float(prev_action_dropout),
                            mirror=None if mirror is None else np.asarray(mirror, np.int32),
-                           mirror_prob=float(mirror_prob),
+                           mirror_prob=float(mirror_prob), change_weight=float(change_weight),
                            logit_prior=None if logit_prior is None else jnp.asarray(logit_prior, jnp.float32))
   if indexed:
     return jax.jit(lambda state, data, idx: step(state, windows.gather(data, idx, seq_len)),
