@@ -332,6 +332,24 @@ def load_config_file(path: str | pathlib.Path) -> ml_collections.ConfigDict:
   return module.get_config()
 
 
+# Fields added after runs and datasets were first saved, each with the value that reproduces
+# what was saved before it existed: a saved config without the field reads as having it, so
+# old checkpoints still load and old runs and datasets resume when that value is asked for.
+FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
+                "train.change_weight": 1.0}
+
+
+def with_added_fields(saved: dict) -> dict:
+  """A saved config (a plain dict read from JSON) with FIELDS_ADDED filled in where absent,
+  in the sections it has."""
+  out = {k: dict(v) if isinstance(v, dict) else v for k, v in saved.items()}
+  for field, value in FIELDS_ADDED.items():
+    section, key = field.split(".")
+    if isinstance(out.get(section), dict):
+      out[section].setdefault(key, value)
+  return out
+
+
 def to_json(cfg: ml_collections.ConfigDict) -> str:
   """Canonical JSON of a config (sorted keys), used to compare a workdir with a config."""
   return json.dumps(cfg.to_dict(), sort_keys=True, indent=1, default=list)

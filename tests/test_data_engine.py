@@ -1,5 +1,6 @@
 """Data engine: config errors, scene structure, determinism, splits, replay, resume, damaged files."""
 
+import json
 import shutil
 
 import jax
@@ -194,6 +195,19 @@ def test_refuses_foreign_or_mismatched_workdir(tiny_dataset, tmp_path):
   dangling.symlink_to("../gone/dataset")
   with pytest.raises(DataError, match="does not exist"):
     generate(tiny_config(), dangling, progress=False)
+
+
+def test_a_dataset_saved_before_a_field_existed_resumes_with_its_old_value(tiny_dataset, tmp_path):
+  copy = tmp_path / "old"
+  shutil.copytree(tiny_dataset, copy)
+  saved = json.loads((copy / "config.json").read_text())
+  del saved["expert"]["bird_resume_m"]                  # as written before the field existed
+  (copy / "config.json").write_text(json.dumps(saved))
+  with pytest.raises(DataError, match="different config"):
+    generate(tiny_config(), copy, progress=False)     # today's default differs from the old pilot
+  old = tiny_config()
+  old.expert.bird_resume_m = jconfig.FIELDS_ADDED["expert.bird_resume_m"]
+  generate(old, copy, progress=False)                 # the old value: the same dataset, resumed
 
 
 def test_damaged_and_partial_shards_are_rejected(tiny_dataset, tmp_path):

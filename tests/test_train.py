@@ -1,5 +1,6 @@
 """Training: windows, labels, the jitted step, checkpoints, resume, NaN handling, CLI overrides."""
 
+import json
 import os
 import pathlib
 import shutil
@@ -15,7 +16,7 @@ from conftest import tiny_config
 from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.data import dataset
-from jaxnav.training import checkpoint, loop, validate_all, windows
+from jaxnav.training import checkpoint, loop, sweep, validate_all, windows
 from jaxnav.training import state as tstate
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -48,6 +49,20 @@ def test_validate_train_config_names_the_field(field, value):
     cfg.train[field] = value
   with pytest.raises(jconfig.ConfigError, match=f"train.{field}"):
     validate_all(cfg)
+
+
+def test_configs_saved_before_a_field_existed_read_with_its_old_value():
+  cfg = tiny_config()
+  saved = json.loads(jconfig.to_json(cfg))
+  for field in jconfig.FIELDS_ADDED:
+    section, key = field.split(".")
+    del saved[section][key]
+  old = checkpoint.config_from_json(json.dumps(saved))
+  for field, value in jconfig.FIELDS_ADDED.items():
+    section, key = field.split(".")
+    assert old[section][key] == value
+  assert checkpoint.config_differences(old, sweep.apply_overrides(cfg, jconfig.FIELDS_ADDED)) == []
+  assert "expert.bird_resume_m" in checkpoint.config_differences(old, cfg)   # the default moved on
 
 
 def test_weighted_cross_entropy_combines_class_and_sample_weights():

@@ -51,14 +51,15 @@ def prepare_dir(out: pathlib.Path, cfg) -> bool:
   """Creates out or checks it holds the same config. Returns True when resuming."""
   cfg_json = data_config_json(cfg)
   if out.is_symlink() and not out.exists():
-    raise DataError(f"'{out}' is a link to '{out.readlink()}', which does not exist (a relative "
-                    "link in a copied folder?); point it at the dataset or remove it.")
+    raise DataError(f"'{out}' is a link to '{out.readlink()}', which does not exist (moved, "
+                    "deleted, or a relative link copied elsewhere); point it at the dataset or "
+                    "remove it.")
   if out.exists() and any(out.iterdir()):
     cfg_file = out / "config.json"
     if not cfg_file.is_file():
       raise DataError(f"'{out}' is not empty and is not a jaxnav dataset; refusing to write into it. "
                       "Pick an empty or new --workdir.")
-    if cfg_file.read_text() != cfg_json:
+    if jconfig.with_added_fields(json.loads(cfg_file.read_text())) != json.loads(cfg_json):
       raise DataError(f"'{out}' holds a dataset made with a different config; refusing to overwrite it. "
                       "Use a new --workdir, or delete that folder yourself.")
     return True

@@ -50,8 +50,9 @@ def _tuples(x):
 
 
 def config_from_json(text: str) -> ml_collections.ConfigDict:
-  """A config written with `jaxnav.config.to_json` back as a ConfigDict (lists as tuples)."""
-  return ml_collections.ConfigDict(_tuples(json.loads(text)))
+  """A config written with `jaxnav.config.to_json` back as a ConfigDict (lists as tuples),
+  with fields added since filled in (`jaxnav.config.FIELDS_ADDED`)."""
+  return ml_collections.ConfigDict(_tuples(jconfig.with_added_fields(json.loads(text))))
 
 
 def _flat(d, prefix=""):
@@ -88,10 +89,6 @@ def write_run_files(workdir, cfg, action_names: list[str]) -> None:
   (d / ACTIONS_FILE).write_text(json.dumps(list(action_names)))
 
 
-# Model fields added after runs were saved, with the value that rebuilds those runs' models.
-_MODEL_FIELDS_ADDED = {"coord_channels": False}
-
-
 def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
   d = ckpt_dir(workdir)
   if not (d / CONFIG_FILE).is_file():
@@ -99,10 +96,6 @@ def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
                           f"one with `python -m jaxnav.train --config=configs/default.py "
                           f"--workdir={workdir}`")
   cfg = config_from_json((d / CONFIG_FILE).read_text())
-  with cfg.unlocked():
-    for field, value in _MODEL_FIELDS_ADDED.items():   # a run saved before the field existed
-      if "model" in cfg and field not in cfg.model:
-        cfg.model[field] = value
   return cfg, json.loads((d / ACTIONS_FILE).read_text())
 
 
