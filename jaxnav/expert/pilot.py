@@ -188,11 +188,9 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   """(A,) score of every action from this state (higher is better)."""
   ecfg = env.cfg.expert
   prims = planner.nearby(env, state)
-  pos, _, t, clear, crash = planner.rollout_clearance(env, state, prims)
+  _, _, t, clear, birds, crash = planner.rollout_clearance(env, state, prims)
   margin = jnp.clip(jnp.min(clear, axis=1), -1.0, 1.0)
-  soon = t <= ecfg.crash_horizon_s + 1e-6
-  birds = planner.bird_clearance(env, state.birds, pos, jnp.broadcast_to(t, pos.shape[:-1]))
-  bird_room = jnp.min(jnp.where(soon, birds, jnp.inf), axis=1)
+  bird_room = jnp.min(jnp.where(t <= ecfg.crash_horizon_s + 1e-6, birds, jnp.inf), axis=1)
   want = manoeuvre(env, state, prims, crash, margin, bird_room)
   table = np.asarray(env.actions)
   scale = jnp.asarray(_limits(table))

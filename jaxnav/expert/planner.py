@@ -73,16 +73,19 @@ def bird_clearance(env: Env, birds, points: jnp.ndarray, times: jnp.ndarray) -> 
 def rollout_clearance(env: Env, state: EnvState, prims):
   """Every held action's rollout against the scene (birds extrapolated).
 
-  Returns positions (A, K, 3), headings (A, K), times (K,), clearances (A, K) and
-  crash (A,): a contact predicted within `crash_horizon_s`.
+  Returns positions (A, K, 3), headings (A, K), times (K,), clearances (A, K) to the scene,
+  the birds' share of them (A, K; `bird_clearance`) and crash (A,): a contact predicted
+  within `crash_horizon_s`.
   """
   ecfg = env.cfg.expert
   pos, yaw = rollouts(env, state)
   num_a, k, _ = pos.shape
   t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
-  clear = clearance(env, prims, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+  birds = bird_clearance(env, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+  static = collision.obstacle_clearance(prims, pos.reshape(-1, 3)).reshape(num_a, k)
+  clear = jnp.minimum(static - env.cfg.sim.collision_radius_m, birds)
   crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
-  return pos, yaw, t, clear, crash
+  return pos, yaw, t, clear, birds, crash
 
 
 def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
@@ -161,7 +164,7 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   prims, birds = perceived(env, state, nearby(env, state))
   state = state.replace(birds=birds)
   target = subgoal(env, state, prims)
-  pos, yaw, t, clear, crash = rollout_clearance(env, state, prims)
+  pos, yaw, t, clear, _, crash = rollout_clearance(env, state, prims)
   num_a = pos.shape[0]
 
   pos0 = state.data.qpos[:3]

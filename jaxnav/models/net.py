@@ -188,9 +188,8 @@ def with_coordinates(frames: jax.Array) -> jax.Array:
   _, h, w, _ = frames.shape
   x = (jnp.arange(w, dtype=jnp.float32) + 0.5) / w * 2.0 - 1.0
   y = 1.0 - (jnp.arange(h, dtype=jnp.float32) + 0.5) / h * 2.0
-  xx = jnp.broadcast_to(x[None, :, None], (h, w, 1))
-  yy = jnp.broadcast_to(y[:, None, None], (h, w, 1))
-  grid = jnp.broadcast_to(jnp.concatenate([xx, yy], -1), frames.shape[:-1] + (2,)).astype(frames.dtype)
+  yy, xx = jnp.meshgrid(y, x, indexing='ij')
+  grid = jnp.broadcast_to(jnp.stack([xx, yy], -1), frames.shape[:-1] + (2,)).astype(frames.dtype)
   return jnp.concatenate([frames, grid, frames * grid], axis=-1)
 
 

@@ -95,8 +95,7 @@ def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
     raise CheckpointError(f"'{workdir}' has no trained model ({d / CONFIG_FILE} missing); train "
                           f"one with `python -m jaxnav.train --config=configs/default.py "
                           f"--workdir={workdir}`")
-  cfg = config_from_json((d / CONFIG_FILE).read_text())
-  return cfg, json.loads((d / ACTIONS_FILE).read_text())
+  return config_from_json((d / CONFIG_FILE).read_text()), json.loads((d / ACTIONS_FILE).read_text())
 
 
 class Checkpointer:
