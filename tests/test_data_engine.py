@@ -29,6 +29,8 @@ from jaxnav.scene import mjcf
     ("data.split_fractions", (0.5, 0.5, 0.5), "data.split_fractions"),
     ("scene.bird_speed_mps", (5.0, 1.0), "scene.bird_speed_mps"),
     ("expert.bird_resume_m", -0.5, "expert.bird_resume_m"),
+    ("expert.route_cell_m", -0.5, "expert.route_cell_m"),
+    ("expert.route_cell_m", 0.01, "at most 1000 cells"),
 ])
 def test_impossible_values_name_the_field(field, value, needle):
   cfg = jconfig.defaults()

@@ -45,7 +45,7 @@ def pilot():
     s = state.replace(data=data, yaw_ref=jnp.float32(0.0), obstacles=obstacles, birds=birds,
                       victims=jnp.broadcast_to(victim, state.victims.shape),
                       victim_index=jnp.int32(0), prev_action=jnp.int32(prev_action))
-    return expert.act(env, s)
+    return expert.act(env, expert.prepare(env, s))       # the map of this hand-built scene
 
   far = _spheres([[500.0, 500.0, 2.0]], 0.3)
   no_bird = jnp.array([900.0, 0.0, 2.0, 0.0, 0.0, 0.0])

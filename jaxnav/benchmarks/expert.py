@@ -8,8 +8,10 @@ rendering, once per executed-action noise level: 0 is the expert itself, the con
 `expert.action_noise_prob` is how the dataset is flown. An episode succeeds when the drone
 reaches a victim and never collides in its `data.steps_per_episode` steps (the manifest's
 `expert.success_rate`). Failures are split into bird collisions, scenery collisions and
-timeouts. Writes expert.json and expert.png (outcomes per noise level, and the paths of
-one batch of episodes seen from above).
+timeouts. `reached_first` is the fraction that reach a victim before any collision (a
+bird may still hit the drone later, on its way to the next victim). Writes expert.json
+and expert.png (outcomes per noise level, and the paths of one batch of episodes seen
+from above).
 """
 
 from __future__ import annotations
@@ -62,7 +64,8 @@ def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
   first_reach = np.where(reached, flights["reached"].argmax(1), -1)
   return dict(success=reached & ~collided, bird_collision=bird, scenery_collision=collided & ~bird,
               timeout=~reached & ~collided, victims=flights["reached"].sum(1),
-              first_reach_step=first_reach)
+              first_reach_step=first_reach,
+              reached_first=reached & (~collided | (first_reach < first_hit)))
 
 
 def fly(cfg, episodes: int, noises: list[float], worlds: int, progress: bool = True):
@@ -130,6 +133,7 @@ def run(args):
     reach = o["first_reach_step"][o["first_reach_step"] >= 0]
     rows.append(dict(noise=noise, episodes=episodes,
                      success=round(float(o["success"].mean()), 3),
+                     reached_first=round(float(o["reached_first"].mean()), 3),
                      timeout=round(float(o["timeout"].mean()), 3),
                      bird_collision=round(float(o["bird_collision"].mean()), 3),
                      scenery_collision=round(float(o["scenery_collision"].mean()), 3),

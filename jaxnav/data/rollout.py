@@ -32,7 +32,7 @@ def init_world(env: Env, seed: int, episode: jnp.ndarray):
   k_scene, k_birds, k_noise = episode_keys(seed, episode)
   scene = env.sample_scene(k_scene)
   model = env.world_model(scene)
-  return scene, model, env.reset(model, scene, k_birds), k_noise
+  return scene, model, expert.prepare(env, env.reset(model, scene, k_birds)), k_noise
 
 
 def init_batch(env: Env, seed: int, episodes: jnp.ndarray):
@@ -40,7 +40,8 @@ def init_batch(env: Env, seed: int, episodes: jnp.ndarray):
   keys = jax.vmap(lambda e: episode_keys(seed, e))(episodes)            # (W, 3, key)
   scenes = jax.vmap(env.sample_scene)(keys[:, 0])
   models, in_axes = env.batched_model(scenes)
-  states = jax.vmap(env.reset, in_axes=(in_axes, 0, 0))(models, scenes, keys[:, 1])
+  states = jax.vmap(lambda m, s, k: expert.prepare(env, env.reset(m, s, k)),
+                    in_axes=(in_axes, 0, 0))(models, scenes, keys[:, 1])
   return models, states, keys[:, 2]
 
 

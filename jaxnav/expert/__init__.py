@@ -10,10 +10,19 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxnav.expert import pilot, planner
+from jaxnav.expert import pilot, planner, route
 from jaxnav.numerics import full_precision
 
 POLICIES = {"pilot": pilot.scores, "planner": planner.scores}
+
+
+@full_precision
+def prepare(env, state):
+  """The state with the expert's memory of its scene filled in (the route maps), once per
+  episode after `Env.reset`; unchanged when the configured expert keeps none."""
+  if not route.enabled(env.cfg):
+    return state
+  return state.replace(route=route.plan(env, state))
 
 
 @full_precision

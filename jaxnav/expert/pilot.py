@@ -9,7 +9,11 @@ manoeuvre at a time:
 
 1. Turn: yaw toward the victim while its bearing exceeds `turn_enter_deg`; once turning,
    keep turning until it is below `turn_exit_deg` (hysteresis on the action flown last,
-   which the frame sequence shows as image motion).
+   which the frame sequence shows as image motion). With the map (`route_cell_m` > 0,
+   expert/route.py) the target is the farthest point of the shortest route that is in a
+   straight line of sight: the victim in the open, the corner the route turns around
+   behind an obstacle. Without it, a pilot that only aims at the victim loops in clutter
+   (detour to the nearest gap, fly on, detour back) until the episode times out.
 2. Climb: climb or descend toward the inspection height above the victim while the
    height error exceeds `climb_enter_m` (down to `climb_exit_m` once started), the
    vertical rollout is safe and the tube at the height it heads for is open (so a detour
@@ -31,7 +35,9 @@ manoeuvre at a time:
 Every action is then scored by how close its command is to the manoeuvre's, minus
 `collision_penalty` when its privileged rollout (every obstacle, birds extrapolated)
 predicts a contact within `crash_horizon_s`, plus a small clearance tie-break: a blocked
-manoeuvre falls to the nearest safe action. Any action table works: manoeuvres are
+manoeuvre falls to the nearest safe action. When every action is predicted to hit
+something (a bird closing in), the one that keeps the most room within `crash_horizon_s`
+wins, whatever the manoeuvre. Any action table works: manoeuvres are
 commands (vx, vy, vz, yaw rate) and the scoring picks the closest configured action.
 """
 
@@ -40,7 +46,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.expert import planner
+from jaxnav.expert import planner, route
 from jaxnav.sim import collision
 from jaxnav.sim import transforms as tf
 from jaxnav.sim.env import Env, EnvState
@@ -128,6 +134,13 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
   # stopping on the actual heading overshoots by the lag and the turns oscillate.
   yaw = tf.quat_yaw(state.data.qpos[3:7])
   bearing = tf.wrap_angle(jnp.arctan2(victim[1], victim[0]) + yaw - state.yaw_ref)
+  if state.route.shape[-1]:
+    # with the map (expert/route.py): at the farthest point of the route in sight, which
+    # is the victim in the open and the corner the route turns around behind an obstacle
+    aim, found = route.waypoint(env, state)
+    to_aim = aim - state.data.qpos[:2]
+    bearing = jnp.where(found, tf.wrap_angle(jnp.arctan2(to_aim[1], to_aim[0]) - state.yaw_ref),
+                        bearing)
   horizontal = jnp.linalg.norm(victim[:2])
   height_error = victim[2] + env.cfg.sim.goal_height_m
   prev = jnp.where(state.prev_action >= 0,
@@ -136,6 +149,10 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
 
   turn_in = jnp.radians(ecfg.turn_enter_deg)
   turn_out = jnp.radians(ecfg.turn_exit_deg)
+  # A turn toward a target behind the drone keeps its direction: the bearing's sign flips
+  # at +-180 degrees, and turning back and forth there is a loop no camera explains.
+  bearing = jnp.where((prev[3] != 0) & (jnp.abs(bearing) > 0.75 * jnp.pi),
+                      jnp.sign(prev[3]) * jnp.abs(bearing), bearing)
   was_turning = jnp.sign(prev[3]) == jnp.sign(bearing)
   turning = ((jnp.abs(bearing) > jnp.where(was_turning, turn_out, turn_in))
              & (horizontal > env.cfg.sim.goal_radius_m))
@@ -190,9 +207,13 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   prims = planner.nearby(env, state)
   _, _, t, clear, birds, crash = planner.rollout_clearance(env, state, prims)
   margin = jnp.clip(jnp.min(clear, axis=1), -1.0, 1.0)
-  bird_room = jnp.min(jnp.where(t <= ecfg.crash_horizon_s + 1e-6, birds, jnp.inf), axis=1)
+  soon = t <= ecfg.crash_horizon_s + 1e-6
+  bird_room = jnp.min(jnp.where(soon, birds, jnp.inf), axis=1)
   want = manoeuvre(env, state, prims, crash, margin, bird_room)
   table = np.asarray(env.actions)
   scale = jnp.asarray(_limits(table))
   similarity = -jnp.sum(jnp.square((jnp.asarray(table) - want) / scale), axis=1)
-  return similarity - ecfg.collision_penalty * crash + 1e-3 * margin
+  # every action predicted to hit something (a bird closing in): the one with the most room
+  room = jnp.min(jnp.where(soon, clear, jnp.inf), axis=1)
+  return jnp.where(jnp.all(crash), room,
+                   similarity - ecfg.collision_penalty * crash + 1e-3 * margin)

@@ -48,6 +48,7 @@ class EnvState:
   num_reached: jnp.ndarray    # () int32
   step: jnp.ndarray           # () int32 control steps taken
   prev_action: jnp.ndarray    # () int32 action flown in the last step (-1 before the first)
+  route: jnp.ndarray          # (V, G, G) the expert's cost-to-go maps (expert/route.py); (V, 0, 0) until it plans
 
 
 class Observation(NamedTuple):
@@ -158,7 +159,7 @@ class Env:
     return EnvState(data=data, yaw_ref=scene.start_yaw, birds=birds, obstacles=obstacles,
                     victims=scene.victims, victim_index=jnp.int32(0), key=key, alive=jnp.array(True),
                     collided=f, reached=f, num_reached=jnp.int32(0), step=jnp.int32(0),
-                    prev_action=jnp.int32(-1))
+                    prev_action=jnp.int32(-1), route=jnp.zeros((scene.victims.shape[0], 0, 0)))
 
   def goal(self, state: EnvState) -> jnp.ndarray:
     """The point above the current victim that the drone must reach."""
