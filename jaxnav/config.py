@@ -125,6 +125,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.bird_resume_m = 1.0           # pilot: a bird wait ends once forward misses the birds by this much
   c.expert.route_cell_m = 0.5            # pilot: cell of its cost-to-go map of the site (0: no map, aim at the victim)
   c.expert.route_margin_m = 0.5          # pilot: clearance the map's routes keep to the scenery
+  c.expert.escape_by_room = True         # pilot: every action about to hit something: keep the most room
   c.expert.progress_weight = 1.0
   c.expert.heading_weight = 3.0
   c.expert.clearance_weight = 4.0
@@ -270,6 +271,7 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
        "must be 0 (no map) or a cell size (m) giving at most 1000 cells across scene.area_m")
   need("expert.route_margin_m", 0.0 <= num("expert.route_margin_m") < math.inf,
        "must be a number >= 0")
+  need("expert.escape_by_room", isinstance(flat.get("expert.escape_by_room"), bool), "must be True or False")
   need("camera.fovy_deg", 0.0 < num("camera.fovy_deg") < 180.0, "must be in (0, 180) degrees")
   for f in ("camera.width", "camera.height", "data.num_episodes", "data.steps_per_episode",
             "data.worlds_per_batch", "expert.directions", "expert.lookahead_samples"):
@@ -344,7 +346,8 @@ def load_config_file(path: str | pathlib.Path) -> ml_collections.ConfigDict:
 # old checkpoints still load and old runs and datasets resume when that value is asked for.
 FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "train.change_weight": 1.0, "expert.route_cell_m": 0.0,
-                "expert.route_margin_m": 0.5}   # no effect without the map
+                "expert.route_margin_m": 0.5,   # no effect without the map
+                "expert.escape_by_room": False}
 
 
 def with_added_fields(saved: dict) -> dict:

@@ -84,6 +84,14 @@ def test_pilot_avoids_scenery_and_birds(pilot):
   assert pilot(bird=(1.5, -3.0, 2.0, 0.0, -4.0, 0.0), prev=hover) == "forward"
 
 
+def test_pilot_cornered_by_a_bird_makes_room(pilot):
+  # a bird closing in head-on while the victim is behind: every action is predicted to hit
+  # it, and the pilot slides out of its path instead of going on with the turn it wants
+  # (expert.escape_by_room; without it: yaw_right into the bird)
+  assert pilot(victim=(-15.0, 0.0, 0.0), bird=(1.2, 0.3, 2.0, -4.0, 0.0, 0.0)) == "right"
+  assert pilot(victim=(-15.0, 0.0, 0.0), bird=(1.2, -0.3, 2.0, -4.0, 0.0, 0.0)) == "left"
+
+
 def _wall(z, radius=0.8, x=3.0, half_width=5.5):
   """A wall of 12 overlapping spheres across the path, `x` m ahead, centred at height z
   (the fixture's expert considers the 16 nearest spheres)."""

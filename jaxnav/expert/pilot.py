@@ -36,8 +36,9 @@ Every action is then scored by how close its command is to the manoeuvre's, minu
 `collision_penalty` when its privileged rollout (every obstacle, birds extrapolated)
 predicts a contact within `crash_horizon_s`, plus a small clearance tie-break: a blocked
 manoeuvre falls to the nearest safe action. When every action is predicted to hit
-something (a bird closing in), the one that keeps the most room within `crash_horizon_s`
-wins, whatever the manoeuvre. Any action table works: manoeuvres are
+something (a bird closing in), with `escape_by_room` the one that keeps the most room
+within `crash_horizon_s` wins, whatever the manoeuvre (without it a wanted turn went on
+into the bird). Any action table works: manoeuvres are
 commands (vx, vy, vz, yaw rate) and the scoring picks the closest configured action.
 """
 
@@ -134,6 +135,10 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
   # stopping on the actual heading overshoots by the lag and the turns oscillate.
   yaw = tf.quat_yaw(state.data.qpos[3:7])
   bearing = tf.wrap_angle(jnp.arctan2(victim[1], victim[0]) + yaw - state.yaw_ref)
+  horizontal = jnp.linalg.norm(victim[:2])
+  height_error = victim[2] + env.cfg.sim.goal_height_m
+  prev = jnp.where(state.prev_action >= 0,
+                   jnp.asarray(table)[jnp.maximum(state.prev_action, 0)], jnp.zeros(4))
   if state.route.shape[-1]:
     # with the map (expert/route.py): at the farthest point of the route in sight, which
     # is the victim in the open and the corner the route turns around behind an obstacle
@@ -141,18 +146,14 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
     to_aim = aim - state.data.qpos[:2]
     bearing = jnp.where(found, tf.wrap_angle(jnp.arctan2(to_aim[1], to_aim[0]) - state.yaw_ref),
                         bearing)
-  horizontal = jnp.linalg.norm(victim[:2])
-  height_error = victim[2] + env.cfg.sim.goal_height_m
-  prev = jnp.where(state.prev_action >= 0,
-                   jnp.asarray(table)[jnp.maximum(state.prev_action, 0)], jnp.zeros(4))
+    # A turn toward a waypoint behind the drone keeps its direction: the bearing's sign
+    # flips at +-180 degrees, and turning back and forth there is a loop no camera explains.
+    bearing = jnp.where((prev[3] != 0) & (jnp.abs(bearing) > 0.75 * jnp.pi),
+                        jnp.sign(prev[3]) * jnp.abs(bearing), bearing)
   tube = corridor(env, state, planner.perceived(env, state, prims, ecfg.pilot_perception)[0], prims)
 
   turn_in = jnp.radians(ecfg.turn_enter_deg)
   turn_out = jnp.radians(ecfg.turn_exit_deg)
-  # A turn toward a target behind the drone keeps its direction: the bearing's sign flips
-  # at +-180 degrees, and turning back and forth there is a loop no camera explains.
-  bearing = jnp.where((prev[3] != 0) & (jnp.abs(bearing) > 0.75 * jnp.pi),
-                      jnp.sign(prev[3]) * jnp.abs(bearing), bearing)
   was_turning = jnp.sign(prev[3]) == jnp.sign(bearing)
   turning = ((jnp.abs(bearing) > jnp.where(was_turning, turn_out, turn_in))
              & (horizontal > env.cfg.sim.goal_radius_m))
@@ -214,6 +215,8 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   scale = jnp.asarray(_limits(table))
   similarity = -jnp.sum(jnp.square((jnp.asarray(table) - want) / scale), axis=1)
   # every action predicted to hit something (a bird closing in): the one with the most room
+  score = similarity - ecfg.collision_penalty * crash + 1e-3 * margin
+  if not ecfg.escape_by_room:
+    return score
   room = jnp.min(jnp.where(soon, clear, jnp.inf), axis=1)
-  return jnp.where(jnp.all(crash), room,
-                   similarity - ecfg.collision_penalty * crash + 1e-3 * margin)
+  return jnp.where(jnp.all(crash), room, score)
