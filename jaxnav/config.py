@@ -123,9 +123,12 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.crash_horizon_s = 0.8         # predicted contacts count as crashes up to here (~stopping time)
   c.expert.bird_margin_m = 0.6           # birds look this much bigger to the expert (unpredictable)
   c.expert.bird_resume_m = 1.0           # pilot: a bird wait ends once forward misses the birds by this much
-  c.expert.route_cell_m = 0.5            # pilot: cell of its cost-to-go map of the site (0: no map, aim at the victim)
+  c.expert.route_cell_m = 0.0            # pilot: cell (m) of a cost-to-go map of the site; 0: no map, aim at the
+                                         # victim. 0.5 flies better (success 85.6% -> 93.9%) but its turns toward
+                                         # unseen corners are harder to learn (CPU val F1 0.798 -> 0.724; results.md)
   c.expert.route_margin_m = 0.5          # pilot: clearance the map's routes keep to the scenery
-  c.expert.escape_by_room = True         # pilot: every action about to hit something: keep the most room
+  c.expert.escape_by_room = False        # pilot: every action about to hit something: keep the most room (with
+                                         # the map: bird collisions 5.6% -> 3.9%; without it, no gain)
   c.expert.progress_weight = 1.0
   c.expert.heading_weight = 3.0
   c.expert.clearance_weight = 4.0

@@ -23,7 +23,17 @@ def _spheres(pos, radius):
 
 @pytest.fixture(scope="module")
 def pilot():
+  return _pilot(tiny_config())
+
+
+@pytest.fixture(scope="module")
+def escaping_pilot():
   cfg = tiny_config()
+  cfg.expert.escape_by_room = True
+  return _pilot(cfg)
+
+
+def _pilot(cfg):
   cfg.expert.policy = "pilot"
   cfg.expert.nearest = (16, 6, 6, 6)     # the hand-built walls below are up to 12 spheres
   env = Env(cfg)
@@ -84,12 +94,14 @@ def test_pilot_avoids_scenery_and_birds(pilot):
   assert pilot(bird=(1.5, -3.0, 2.0, 0.0, -4.0, 0.0), prev=hover) == "forward"
 
 
-def test_pilot_cornered_by_a_bird_makes_room(pilot):
+def test_pilot_cornered_by_a_bird_makes_room(pilot, escaping_pilot):
   # a bird closing in head-on while the victim is behind: every action is predicted to hit
-  # it, and the pilot slides out of its path instead of going on with the turn it wants
-  # (expert.escape_by_room; without it: yaw_right into the bird)
-  assert pilot(victim=(-15.0, 0.0, 0.0), bird=(1.2, 0.3, 2.0, -4.0, 0.0, 0.0)) == "right"
-  assert pilot(victim=(-15.0, 0.0, 0.0), bird=(1.2, -0.3, 2.0, -4.0, 0.0, 0.0)) == "left"
+  # it; with expert.escape_by_room the pilot slides out of its path instead of going on
+  # with the turn it wants
+  for y, away in ((0.3, "right"), (-0.3, "left")):
+    bird = (1.2, y, 2.0, -4.0, 0.0, 0.0)
+    assert escaping_pilot(victim=(-15.0, 0.0, 0.0), bird=bird) == away
+    assert pilot(victim=(-15.0, 0.0, 0.0), bird=bird) == "yaw_right"
 
 
 def _wall(z, radius=0.8, x=3.0, half_width=5.5):

@@ -83,6 +83,7 @@ def _wall(y0, y1, x=4.0):
 @pytest.fixture(scope="module")
 def world():
   cfg = tiny_config()
+  cfg.expert.route_cell_m = 0.5
   cfg.expert.nearest = (48, 6, 6, 6)     # the hedges below are up to 42 spheres
   env = Env(cfg)
   _, model, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
