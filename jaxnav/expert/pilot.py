@@ -214,9 +214,9 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   table = np.asarray(env.actions)
   scale = jnp.asarray(_limits(table))
   similarity = -jnp.sum(jnp.square((jnp.asarray(table) - want) / scale), axis=1)
-  # every action predicted to hit something (a bird closing in): the one with the most room
   score = similarity - ecfg.collision_penalty * crash + 1e-3 * margin
   if not ecfg.escape_by_room:
     return score
+  # every action predicted to hit something (a bird closing in): the one with the most room
   room = jnp.min(jnp.where(soon, clear, jnp.inf), axis=1)
   return jnp.where(jnp.all(crash), room, score)

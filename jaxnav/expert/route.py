@@ -18,6 +18,12 @@ drone and returns the farthest point of it still in a straight line of sight on 
 (string pulling). In the open that is the victim itself, so the pilot aims exactly as
 before; behind an obstacle it is the corner the route turns around, a direction the
 camera shows as open space.
+
+Off by default (`expert.route_cell_m = 0`): the pilot flies better with it (93.9% against
+85.6% of 180 default episodes) but its turns toward the corners of routes are harder to
+learn from the frames (CPU default val macro-F1 0.724 against 0.798; results.md,
+session 5). `plan` runs at reset under `vmap` over the worlds: at GPU batch sizes its
+(worlds x points x primitives) clearance does not fit yet.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import numpy as np
 from jaxnav.sim import collision
 
 BIG = 1e4                      # the cost-to-go of a blocked or unreachable cell (m)
-_CHUNK = 4096                  # points per clearance evaluation (bounds the memory)
+_CHUNK = 4096                  # points per clearance evaluation of one world
 _PATH_STEPS = 48               # cells walked down the map per waypoint search
 _SIGHT_SAMPLES = 64            # samples of each line-of-sight test (0.6 m apart at 40 m)
 
