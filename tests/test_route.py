@@ -126,3 +126,17 @@ def test_the_map_aims_around_the_short_end_of_a_hedge(world, y0, y1, turn, side)
   gap = np.min(np.hypot(line[:, None, 0] - 4.0, line[:, None, 1] - hedge[None]), axis=1) - 0.4
   assert gap.min() > 0.5
   assert action == turn                     # the reactive pilot would fly at the hedge
+
+
+def test_batched_maps_equal_single_world_maps():
+  cfg = tiny_config()
+  cfg.expert.route_cell_m = 0.5
+  env = Env(cfg)
+  states = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e)[1])(jnp.arange(3))
+  # in blocks of 2: one full block and the remainder
+  blocks = jax.jit(lambda s: expert.prepare_batch(env, s, block=2).route)(states)
+  for e in range(3):
+    one = jax.jit(lambda i: rollout.init_world(env, cfg.seed, i)[2])(jnp.int32(e))
+    assert one.route.shape == (2,) + (route.grid(cfg)[2],) * 2
+    np.testing.assert_allclose(np.asarray(states.route[e]), np.asarray(one.route), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(blocks[e]), np.asarray(one.route), atol=1e-5)

@@ -1,11 +1,26 @@
 """Benchmark implementations behind `python -m jaxnav.benchmark`."""
 
+import ast
 import json
 import pathlib
 import platform
 import time
 
 import jax
+
+
+def overrides(pairs: list[str]) -> dict:
+  """{field: value} from --set FIELD=VALUE pairs (values as Python literals, else strings)."""
+  out = {}
+  for pair in pairs:
+    key, sep, value = pair.partition("=")
+    if not sep:
+      raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE, e.g. scene.area_m=60")
+    try:
+      out[key] = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+      out[key] = value                       # a bare string, e.g. expert.policy=planner
+  return out
 
 
 def device_name() -> str:

@@ -16,7 +16,6 @@ from above).
 
 from __future__ import annotations
 
-import ast
 import pathlib
 
 import jax
@@ -25,7 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from jaxnav import config as jconfig
-from jaxnav.benchmarks import device_name, print_table, write_results
+from jaxnav.benchmarks import device_name, overrides, print_table, write_results
 from jaxnav.data import rollout
 from jaxnav.sim.env import Env
 from jaxnav.training.sweep import apply_overrides
@@ -40,19 +39,6 @@ def add_arguments(p):
                  help="executed-action noise levels (default: 0 and the config's)")
   p.add_argument("--worlds", type=int, default=None, help="worlds per call (default: data.worlds_per_batch)")
   p.add_argument("--out", default="runs/benchmarks")
-
-
-def _overrides(pairs: list[str]) -> dict:
-  out = {}
-  for pair in pairs:
-    key, sep, value = pair.partition("=")
-    if not sep:
-      raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE, e.g. scene.area_m=60")
-    try:
-      out[key] = ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-      out[key] = value                       # a bare string, e.g. expert.policy=planner
-  return out
 
 
 def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -121,7 +107,7 @@ def plot(path: pathlib.Path, rows: list[dict], flights: dict, title: str) -> Non
 
 
 def run(args):
-  cfg = apply_overrides(jconfig.load_config_file(args.config), _overrides(args.set))
+  cfg = apply_overrides(jconfig.load_config_file(args.config), overrides(args.set))
   jconfig.validate(cfg)
   episodes = args.episodes or cfg.data.num_episodes
   worlds = args.worlds or cfg.data.worlds_per_batch

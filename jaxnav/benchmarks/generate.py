@@ -9,9 +9,10 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav import config as jconfig
-from jaxnav.benchmarks import device_name, print_table, timed, write_results
+from jaxnav.benchmarks import device_name, overrides, print_table, timed, write_results
 from jaxnav.data import rollout
 from jaxnav.sim.env import Env
+from jaxnav.training.sweep import apply_overrides
 
 
 def add_arguments(p):
@@ -20,20 +21,25 @@ def add_arguments(p):
   p.add_argument("--paper-dataset", action="store_true", default=True,
                  help="also time `generate` of the default (paper-sized) dataset end to end")
   p.add_argument("--no-paper-dataset", dest="paper_dataset", action="store_false")
+  p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                 help="config overrides, e.g. expert.route_cell_m=0.5")
   p.add_argument("--out", default="runs/benchmarks")
 
 
 def run(args):
-  cfg = jconfig.defaults()
+  cfg = jconfig.validate(apply_overrides(jconfig.defaults(), overrides(args.set)))
   env = Env(cfg)
   rows = []
   chunk = rollout.make_chunk_fn(env, args.steps)
   for worlds in args.worlds:
-    models, states, keys = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))(jnp.arange(worlds))
+    init = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))
+    _, init_s = timed(init, jnp.arange(worlds), repeats=1)   # scenes, reset, the expert's map
+    models, states, keys = init(jnp.arange(worlds))
     compile_s, best = timed(lambda: chunk(models, states, keys)[2]["label"])
     rows.append(dict(worlds=worlds, steps=args.steps, objects=env.layout.num_objects,
                      resolution=f"{cfg.camera.width}x{cfg.camera.height}",
-                     labelled_fps=round(worlds * args.steps / best), compile_s=round(compile_s, 1)))
+                     labelled_fps=round(worlds * args.steps / best), compile_s=round(compile_s, 1),
+                     init_s=round(init_s, 2)))
   extra = {}
   if args.paper_dataset:
     from jaxnav.data.generate import generate

@@ -40,8 +40,8 @@ def init_batch(env: Env, seed: int, episodes: jnp.ndarray):
   keys = jax.vmap(lambda e: episode_keys(seed, e))(episodes)            # (W, 3, key)
   scenes = jax.vmap(env.sample_scene)(keys[:, 0])
   models, in_axes = env.batched_model(scenes)
-  states = jax.vmap(lambda m, s, k: expert.prepare(env, env.reset(m, s, k)),
-                    in_axes=(in_axes, 0, 0))(models, scenes, keys[:, 1])
+  states = jax.vmap(env.reset, in_axes=(in_axes, 0, 0))(models, scenes, keys[:, 1])
+  states = expert.prepare_batch(env, states)
   return models, states, keys[:, 2]
 
 

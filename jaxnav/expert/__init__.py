@@ -22,7 +22,18 @@ def prepare(env, state):
   episode after `Env.reset`; unchanged when the configured expert keeps none."""
   if not route.enabled(env.cfg):
     return state
-  return state.replace(route=route.plan(env, state))
+  return state.replace(route=route.plan(env.cfg, state.obstacles, state.victims))
+
+
+@full_precision
+def prepare_batch(env, states, block: int = 32):
+  """`prepare` for a batch of worlds, `block` worlds at a time: the map's clearance of
+  every cell to every primitive is too big to vmap over thousands of worlds at once."""
+  if not route.enabled(env.cfg):
+    return states
+  maps = jax.lax.map(lambda ov: route.plan(env.cfg, *ov), (states.obstacles, states.victims),
+                     batch_size=block)
+  return states.replace(route=maps)
 
 
 @full_precision

@@ -22,8 +22,8 @@ camera shows as open space.
 Off by default (`expert.route_cell_m = 0`): the pilot flies better with it (93.9% against
 85.6% of 180 default episodes) but its turns toward the corners of routes are harder to
 learn from the frames (CPU default val macro-F1 0.724 against 0.798; results.md,
-session 5). `plan` runs at reset under `vmap` over the worlds: at GPU batch sizes its
-(worlds x points x primitives) clearance does not fit yet.
+session 5). `plan` runs once per episode, a block of worlds at a time
+(`expert.prepare_batch`): its clearance of every cell to every primitive is large.
 """
 
 from __future__ import annotations
@@ -84,19 +84,19 @@ def cost_to_go(free: jnp.ndarray, goal_ij: jnp.ndarray, cell: float) -> jnp.ndar
                             (start, jnp.array(True), jnp.int32(0)))[0]
 
 
-def plan(env, state) -> jnp.ndarray:
-  """(V, G, G) cost-to-go map of one world to the goal above each of its victims."""
-  cfg = env.cfg
+def plan(cfg, obstacles, victims: jnp.ndarray) -> jnp.ndarray:
+  """(V, G, G) cost-to-go map of one world (its static `obstacles`) to the goal above each
+  of its victims (V, 3)."""
   origin, cell, size = grid(cfg)
   axis = origin + cell * jnp.arange(size)
-  goals = state.victims + jnp.array([0.0, 0.0, cfg.sim.goal_height_m])            # (V, 3)
+  goals = victims + jnp.array([0.0, 0.0, cfg.sim.goal_height_m])                  # (V, 3)
   num = goals.shape[0]
   xy = jnp.stack(jnp.meshgrid(axis, axis, indexing="ij"), -1)                     # (G, G, 2)
   z = jnp.broadcast_to(goals[:, None, None, 2:], (num, size, size, 1))
   pts = jnp.concatenate([jnp.broadcast_to(xy, (num, size, size, 2)), z], -1).reshape(-1, 3)
   pad = (-pts.shape[0]) % _CHUNK
   chunks = jnp.pad(pts, ((0, pad), (0, 0))).reshape(-1, _CHUNK, 3)
-  clear = jax.lax.map(lambda p: collision.obstacle_clearance(state.obstacles, p), chunks)
+  clear = jax.lax.map(lambda p: collision.obstacle_clearance(obstacles, p), chunks)
   clear = clear.reshape(-1)[:pts.shape[0]].reshape(num, size, size)
   free = clear - cfg.sim.collision_radius_m >= cfg.expert.route_margin_m
   goal_ij = (goals[:, :2] - origin) / cell
