@@ -5,9 +5,12 @@ import pathlib
 import tempfile
 
 import jax
+import jax.numpy as jnp
 import pytest
 
 from jaxnav import config as jconfig
+from jaxnav.render.primitives import Primitives
+from jaxnav.sim import transforms as tf
 
 
 # Identical programs compiled by several tests (and CI reruns) come from this cache.
@@ -62,3 +65,19 @@ def tiny_dataset(tmp_path_factory) -> pathlib.Path:
   out = tmp_path_factory.mktemp("tiny") / "dataset"
   generate(tiny_config(), out, export_scenes=1, progress=False)
   return out
+
+
+def spheres(pos, radius):
+  """Hand-built static obstacles: spheres of one radius at pos (N, 3), nothing else."""
+  e3 = jnp.zeros((0, 3))
+  pos = jnp.asarray(pos, jnp.float32).reshape(-1, 3)
+  return Primitives(pos, jnp.full((pos.shape[0],), radius, jnp.float32), e3, jnp.zeros((0, 3, 3)),
+                    e3, e3, jnp.zeros((0, 3, 3)), jnp.zeros(0), jnp.zeros(0), e3,
+                    jnp.zeros((0, 3, 3)), e3, jnp.float32(0.0))
+
+
+def hovering(env, model, data, pos):
+  """The MJX data with the drone at rest at pos (3,), facing +x, poses updated."""
+  q = tf.quat_from_axis_angle(jnp.array([0.0, 0.0, 1.0]), 0.0)
+  return env._pose(model, data.replace(qpos=data.qpos.at[:3].set(jnp.asarray(pos, jnp.float32))
+                                       .at[3:7].set(q), qvel=jnp.zeros_like(data.qvel)))

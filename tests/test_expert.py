@@ -4,21 +4,11 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from conftest import tiny_config
+from conftest import hovering, spheres, tiny_config
 from jaxnav import config as jconfig
 from jaxnav import expert
 from jaxnav.data import rollout
-from jaxnav.render.primitives import Primitives
-from jaxnav.sim import transforms as tf
 from jaxnav.sim.env import Env
-
-
-def _spheres(pos, radius):
-  e3 = jnp.zeros((0, 3))
-  pos = jnp.asarray(pos, jnp.float32).reshape(-1, 3)
-  return Primitives(pos, jnp.full((pos.shape[0],), radius, jnp.float32), e3, jnp.zeros((0, 3, 3)),
-                    e3, e3, jnp.zeros((0, 3, 3)), jnp.zeros(0), jnp.zeros(0), e3,
-                    jnp.zeros((0, 3, 3)), e3, jnp.float32(0.0))
 
 
 @pytest.fixture(scope="module")
@@ -43,10 +33,7 @@ def _pilot(cfg):
   @jax.jit
   def act(obstacles, victim, bird, prev_action):
     """The pilot's action for a drone at (0, 0, 2) facing +x, hovering."""
-    q = tf.quat_from_axis_angle(jnp.array([0.0, 0.0, 1.0]), 0.0)
-    data = state.data.replace(qpos=state.data.qpos.at[:3].set(jnp.array([0.0, 0.0, 2.0]))
-                              .at[3:7].set(q), qvel=jnp.zeros_like(state.data.qvel))
-    data = env._pose(model, data)
+    data = hovering(env, model, state.data, (0.0, 0.0, 2.0))
     n = state.birds.pos.shape[0]
     birds = state.birds.replace(pos=jnp.broadcast_to(bird[:3], (n, 3)),
                                 heading=jnp.full((n,), jnp.arctan2(bird[4], bird[3])),
@@ -57,7 +44,7 @@ def _pilot(cfg):
                       victim_index=jnp.int32(0), prev_action=jnp.int32(prev_action))
     return expert.act(env, expert.prepare(env, s))       # the map of this hand-built scene
 
-  far = _spheres([[500.0, 500.0, 2.0]], 0.3)
+  far = spheres([[500.0, 500.0, 2.0]], 0.3)
   no_bird = jnp.array([900.0, 0.0, 2.0, 0.0, 0.0, 0.0])
   return lambda obstacles=far, victim=(15.0, 0.0, 0.0), bird=no_bird, prev=-1: names[int(
       act(obstacles, jnp.asarray(victim, jnp.float32), jnp.asarray(bird, jnp.float32), prev))]
@@ -75,13 +62,13 @@ def test_pilot_turns_climbs_and_cruises(pilot):
 
 def test_pilot_avoids_scenery_and_birds(pilot):
   # a trunk 2.5 m ahead, a little to the right: the nearest gap is on the left
-  assert pilot(_spheres([[2.5, -0.3, 2.0]], 0.4)) == "left"
-  assert pilot(_spheres([[2.5, 0.3, 2.0]], 0.4)) == "right"
+  assert pilot(spheres([[2.5, -0.3, 2.0]], 0.4)) == "left"
+  assert pilot(spheres([[2.5, 0.3, 2.0]], 0.4)) == "right"
   # a wall of spheres on the left: go right even though the gap there is further
   wall = [[2.5, y, 2.0] for y in (-0.6, 0.0, 0.6, 1.2, 1.8, 2.4, 3.0, 3.6, 4.2, 4.8, 5.4)]
-  assert pilot(_spheres(wall, 0.4)) == "right"
+  assert pilot(spheres(wall, 0.4)) == "right"
   # something right in front: back off
-  assert pilot(_spheres([[1.2, 0.0, 2.0]], 0.3)) == "backward"
+  assert pilot(spheres([[1.2, 0.0, 2.0]], 0.3)) == "backward"
   # a bird about to cross the path from the left: wait for it
   assert pilot(bird=(1.5, 2.0, 2.0, 0.0, -4.0, 0.0)) == "hover"
   assert pilot(bird=(1.5, -2.0, 2.0, 0.0, -4.0, 0.0)) == "forward"   # flying away
@@ -108,7 +95,7 @@ def _wall(z, radius=0.8, x=3.0, half_width=5.5):
   """A wall of 12 overlapping spheres across the path, `x` m ahead, centred at height z
   (the fixture's expert considers the 16 nearest spheres)."""
   ys = jnp.arange(-half_width, half_width + 1e-6, 1.0)
-  return _spheres([[x, float(y), z] for y in ys], radius)
+  return spheres([[x, float(y), z] for y in ys], radius)
 
 
 def test_pilot_detours_over_and_under(pilot):
@@ -120,9 +107,9 @@ def test_pilot_detours_over_and_under(pilot):
 
 def test_pilot_follows_a_wall_and_gets_out_of_corners(pilot):
   names = jconfig.action_names(tiny_config())
-  trunk = _spheres([[2.5, -0.3, 2.0]], 0.4)
+  trunk = spheres([[2.5, -0.3, 2.0]], 0.4)
   assert pilot(trunk) == "left"                                   # the nearest gap ...
   assert pilot(trunk, prev=names.index("right")) == "right"       # ... unless already going right
   # boxed in ahead, behind and on the left: backing off would hit, so slide right
-  box = _spheres([[1.0, 0.0, 2.0], [-1.0, 0.0, 2.0], [0.0, 1.0, 2.0]], 0.3)
+  box = spheres([[1.0, 0.0, 2.0], [-1.0, 0.0, 2.0], [0.0, 1.0, 2.0]], 0.3)
   assert pilot(box) == "right"

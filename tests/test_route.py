@@ -7,13 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import tiny_config
+from conftest import hovering, spheres, tiny_config
 from jaxnav import config as jconfig
 from jaxnav import expert
 from jaxnav.data import rollout
 from jaxnav.expert import route
-from jaxnav.render.primitives import Primitives
-from jaxnav.sim import transforms as tf
 from jaxnav.sim.env import Env
 
 
@@ -66,18 +64,10 @@ def test_cost_to_go_in_the_open_is_nearly_euclidean():
   assert ratio.min() >= 1.0 - 1e-6 and ratio.max() < 1.03
 
 
-def _spheres(pos, radius):
-  e3 = jnp.zeros((0, 3))
-  pos = jnp.asarray(pos, jnp.float32).reshape(-1, 3)
-  return Primitives(pos, jnp.full((pos.shape[0],), radius, jnp.float32), e3, jnp.zeros((0, 3, 3)),
-                    e3, e3, jnp.zeros((0, 3, 3)), jnp.zeros(0), jnp.zeros(0), e3,
-                    jnp.zeros((0, 3, 3)), e3, jnp.float32(0.0))
-
-
 def _wall(y0, y1, x=4.0):
   """Spheres of 0.4 m along x = `x` from y0 to y1 at flight height: a hedge to fly around."""
   ys = np.arange(y0, y1 + 1e-6, 0.5)
-  return _spheres([[x, y, 3.0] for y in ys] + [[x, y, 2.0] for y in ys], 0.4)
+  return spheres([[x, y, 3.0] for y in ys] + [[x, y, 2.0] for y in ys], 0.4)
 
 
 @pytest.fixture(scope="module")
@@ -87,10 +77,7 @@ def world():
   cfg.expert.nearest = (48, 6, 6, 6)     # the hedges below are up to 42 spheres
   env = Env(cfg)
   _, model, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
-  q = tf.quat_from_axis_angle(jnp.array([0.0, 0.0, 1.0]), 0.0)
-  data = env._pose(model, state.data.replace(
-      qpos=state.data.qpos.at[:3].set(jnp.array([0.0, 0.0, 3.0])).at[3:7].set(q),
-      qvel=jnp.zeros_like(state.data.qvel)))
+  data = hovering(env, model, state.data, (0.0, 0.0, 3.0))
   far_birds = state.birds.replace(pos=jnp.full_like(state.birds.pos, 900.0))
   # the victim 11 m ahead, its goal point (2 m above it) at the drone's height
   victims = jnp.broadcast_to(jnp.array([11.0, 0.0, 1.0]), state.victims.shape)
@@ -108,7 +95,7 @@ def world():
 
 
 def test_the_map_aims_at_the_victim_in_the_open(world):
-  aim, found, action = world(_spheres([[500.0, 500.0, 2.0]], 0.3))
+  aim, found, action = world(spheres([[500.0, 500.0, 2.0]], 0.3))
   assert found
   np.testing.assert_allclose(aim, [11.0, 0.0], atol=1e-5)
   assert action == "forward"

@@ -31,10 +31,12 @@ def run(args):
   env = Env(cfg)
   rows = []
   chunk = rollout.make_chunk_fn(env, args.steps)
+  init = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))
   for worlds in args.worlds:
-    init = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))
-    _, init_s = timed(init, jnp.arange(worlds), repeats=1)   # scenes, reset, the expert's map
-    models, states, keys = init(jnp.arange(worlds))
+    init(jnp.arange(worlds))                                 # compile
+    t = time.perf_counter()                                  # scenes, reset, the expert's map
+    models, states, keys = jax.block_until_ready(init(jnp.arange(worlds)))
+    init_s = time.perf_counter() - t
     compile_s, best = timed(lambda: chunk(models, states, keys)[2]["label"])
     rows.append(dict(worlds=worlds, steps=args.steps, objects=env.layout.num_objects,
                      resolution=f"{cfg.camera.width}x{cfg.camera.height}",

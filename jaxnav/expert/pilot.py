@@ -48,7 +48,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.expert import planner, route
-from jaxnav.sim import collision
 from jaxnav.sim import transforms as tf
 from jaxnav.sim.env import Env, EnvState
 
@@ -90,8 +89,7 @@ def corridor(env: Env, state: EnvState, seen, prims) -> dict[str, jnp.ndarray]:
   pts = start[:, None, :] + ahead[None, :, None] * fwd                         # (J+K, S, 3)
 
   def is_open(p, points):
-    d = collision.obstacle_clearance(p, points.reshape(-1, 3)).reshape(points.shape[:-1])
-    return d - env.cfg.sim.collision_radius_m >= ecfg.free_margin_m
+    return planner.scenery_clearance(env, p, points) >= ecfg.free_margin_m
 
   clear = is_open(seen, pts)                                                   # (J+K, S)
   tube, path = jnp.all(clear, axis=1), is_open(prims, start)

@@ -54,8 +54,13 @@ def rollouts(env: Env, state: EnvState) -> tuple[jnp.ndarray, jnp.ndarray]:
 
 def clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
   """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the scene."""
+  return jnp.minimum(scenery_clearance(env, prims, points), bird_clearance(env, birds, points, times))
+
+
+def scenery_clearance(env: Env, prims, points: jnp.ndarray) -> jnp.ndarray:
+  """Clearance (m) of the drone sphere at points (..., 3) to the static primitives `prims`."""
   static = collision.obstacle_clearance(prims, points.reshape(-1, 3)).reshape(points.shape[:-1])
-  return jnp.minimum(static - env.cfg.sim.collision_radius_m, bird_clearance(env, birds, points, times))
+  return static - env.cfg.sim.collision_radius_m
 
 
 def bird_clearance(env: Env, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
@@ -82,8 +87,7 @@ def rollout_clearance(env: Env, state: EnvState, prims):
   num_a, k, _ = pos.shape
   t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
   birds = bird_clearance(env, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
-  static = collision.obstacle_clearance(prims, pos.reshape(-1, 3)).reshape(num_a, k)
-  clear = jnp.minimum(static - env.cfg.sim.collision_radius_m, birds)
+  clear = jnp.minimum(scenery_clearance(env, prims, pos), birds)
   crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
   return pos, yaw, t, clear, birds, crash
 
