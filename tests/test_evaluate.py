@@ -53,6 +53,24 @@ def test_onset_report_splits_errors_at_manoeuvre_onsets_from_steady_flight():
   assert o["steady_error_rate"] == pytest.approx(1 / 6)
   assert o["errors_at_onsets"] == pytest.approx(1 / 2)
   assert o["errors_repeating_previous_label"] == pytest.approx(1 / 2)
+  assert "perturbed_fraction" not in o
+  # frame 1 was flown with action 2 where the expert said 0: the window ending at frame 2
+  # follows a perturbation (frame 6 starts episode 1: nothing was flown before it)
+  flown = np.array([0, 2, 1, 1, 1, -1, 3, 3])
+  o = metrics.onset_report(labels, episode, step, ends, pred, flown)
+  assert o["perturbed_fraction"] == pytest.approx(1 / 8)
+  assert o["perturbed_error_rate"] == pytest.approx(1.0)        # frame 2 is one of the two errors
+  assert o["errors_after_perturbation"] == pytest.approx(1 / 2)
+  assert o["unperturbed_error_rate"] == pytest.approx(1 / 7)
+
+
+def test_copy_baseline_repeats_the_action_flown_last():
+  y = np.array([0, 0, 1, 1, 2, 2])
+  flown = np.array([-1, 0, 0, 1, 1, 0])          # window 0 has none: the most common label (0)
+  b = metrics.copy_baseline(y, flown, 3)
+  assert b["accuracy"] == pytest.approx(3 / 6)   # right at windows 0, 1 and 3
+  cm = metrics.confusion_matrix(y, [0, 0, 0, 1, 1, 0], 3)
+  assert b["macro_f1"] == pytest.approx(metrics.macro_f1(cm))
 
 
 def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
@@ -65,7 +83,8 @@ def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
   report = evaluation.evaluate(wd, "test", num_examples=3)
   out = json.loads((wd / "eval" / "test.json").read_text())
   assert out["split"] == "test" and out["checkpoint"] == "best"
-  assert set(out) >= {"accuracy", "macro_f1", "per_class", "confusion", "action_names"}
+  assert set(out) >= {"accuracy", "macro_f1", "per_class", "confusion", "action_names",
+                      "onsets", "copy_baseline"}
   assert out["num_samples"] == report["num_samples"] > 0
   assert np.asarray(out["confusion"]).sum() == out["num_samples"]
   for name in ("accuracy_curves", "f1_curve", "confusion_test", "examples_test", "timeline_test"):
@@ -73,7 +92,8 @@ def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
     assert png.is_file() and png.read_bytes()[:4] == b"\x89PNG", name
   pred = np.load(wd / "eval" / "test_predictions.npz")
   assert pred["pred"].shape == pred["label"].shape == (out["num_samples"],)
-  assert "macro-F1" in capsys.readouterr().out
+  printed = capsys.readouterr().out
+  assert "macro-F1" in printed and "copying the action flown last" in printed
   # no checkpoint -> one clear error line through the CLI wrapper
   assert cli.run_cli(lambda: evaluation.evaluate(tmp_path / "nothing", "test")) == 1
   assert "no trained model" in capsys.readouterr().err

@@ -17,7 +17,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
              progress: bool = True) -> dict:
   """Evaluates checkpoint `which` of workdir on `split` of DIR/dataset (true expert labels).
 
-  Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion),
+  Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion, the
+  errors at manoeuvre onsets, and the copy-the-action-flown-last baseline),
   DIR/eval/<split>_predictions.npz and PNGs: accuracy_curves.png (Fig. 4), f1_curve.png
   (Fig. 5), confusion_<split>.png, examples_<split>.png (Figs. 6-8), timeline_<split>.png.
 
@@ -38,7 +39,10 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   y = s.true_labels[s.ends]
   pred = np.argmax(logits, -1).astype(np.int32)
   report = metrics.classification_report(y, pred, names)
-  report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred)
+  flown_last = np.asarray(s.data["prev_action"])[s.ends]
+  report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred,
+                                          flown_last)
+  report["copy_baseline"] = metrics.copy_baseline(y, flown_last, len(names))
   meta = checkpoint.load_meta(workdir, which) or {}
   report.update(split=split, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
                 checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))

@@ -62,14 +62,17 @@ def classification_report(y_true, y_pred, names: list[str]) -> dict:
 
 
 def onset_report(labels: np.ndarray, episode: np.ndarray, step: np.ndarray, ends: np.ndarray,
-                 pred: np.ndarray) -> dict:
+                 pred: np.ndarray, flown_last: np.ndarray | None = None) -> dict:
   """Where the errors are: at manoeuvre onsets (a frame whose label differs from the frame
-  before it in its episode) or in steady flight.
+  before it in its episode), in steady flight, and after an executed-action perturbation.
 
   labels, episode, step: (N,) per frame of the split; ends, pred: (W,) evaluated window ends
-  and their predictions. An expert switches where a continuous quantity crosses a threshold,
-  so the onset frame looks almost like the one before it; a model that errs mostly there has
-  learnt the manoeuvres and misses their exact first frame.
+  and their predictions; flown_last: (W,) the action flown before each window's last frame.
+  An expert switches where a continuous quantity crosses a threshold, so the onset frame
+  looks almost like the one before it; a model that errs mostly there has learnt the
+  manoeuvres and misses their exact first frame. A perturbation (the dataset's executed-
+  action noise: the drone flew another action than the expert's) shows up as an action
+  flown last that differs from the label before it.
   """
   labels = np.asarray(labels)
   ends, pred = np.asarray(ends), np.asarray(pred)
@@ -78,11 +81,33 @@ def onset_report(labels: np.ndarray, episode: np.ndarray, step: np.ndarray, ends
   onset = follows & (labels[before] != labels[ends])
   wrong = pred != labels[ends]
   rate = lambda sel: float(wrong[sel].mean()) if sel.any() else 0.0
-  return dict(onset_fraction=float(onset.mean()) if onset.size else 0.0,
-              onset_error_rate=rate(onset), steady_error_rate=rate(~onset),
-              errors_at_onsets=float((wrong & onset).sum() / max(int(wrong.sum()), 1)),
-              errors_repeating_previous_label=float(
-                  (wrong & follows & (pred == labels[before])).sum() / max(int(wrong.sum()), 1)))
+  share = lambda sel: float((wrong & sel).sum() / max(int(wrong.sum()), 1))
+  out = dict(onset_fraction=float(onset.mean()) if onset.size else 0.0,
+             onset_error_rate=rate(onset), steady_error_rate=rate(~onset),
+             errors_at_onsets=share(onset),
+             errors_repeating_previous_label=share(follows & (pred == labels[before])))
+  if flown_last is not None:
+    perturbed = follows & (np.asarray(flown_last) != labels[before])
+    out.update(perturbed_fraction=float(perturbed.mean()) if perturbed.size else 0.0,
+               perturbed_error_rate=rate(perturbed), errors_after_perturbation=share(perturbed),
+               unperturbed_error_rate=rate(~perturbed))
+  return out
+
+
+def copy_baseline(y_true, flown_last, num_classes: int) -> dict:
+  """Accuracy and macro-F1 of predicting that the drone goes on with the action it flew last.
+
+  The model takes that action as an input, and an expert holds each manoeuvre for several
+  frames, so copying it is right on every frame but the manoeuvre onsets (and the frames
+  after an executed-action perturbation): what a model adds is its score above this.
+  flown_last: (W,) the action flown before each window's last frame (-1 where none; those
+  windows count as the most common label).
+  """
+  y_true, flown_last = np.asarray(y_true).ravel(), np.asarray(flown_last).ravel()
+  fallback = np.bincount(y_true, minlength=num_classes).argmax() if y_true.size else 0
+  guess = np.where(flown_last >= 0, flown_last, fallback)
+  return dict(accuracy=accuracy(y_true, guess),
+              macro_f1=macro_f1(confusion_matrix(y_true, guess, num_classes)))
 
 
 def format_report(report: dict) -> str:
@@ -101,6 +126,15 @@ def format_report(report: dict) -> str:
     lines.append(f"error rate at manoeuvre onsets {o['onset_error_rate']:.3f} "
                  f"({100 * o['onset_fraction']:.0f}% of windows, {100 * o['errors_at_onsets']:.0f}% of "
                  f"errors), in steady flight {o['steady_error_rate']:.3f}")
+    if "perturbed_fraction" in o:
+      lines.append(f"error rate after a perturbed action {o['perturbed_error_rate']:.3f} "
+                   f"({100 * o['perturbed_fraction']:.0f}% of windows, "
+                   f"{100 * o['errors_after_perturbation']:.0f}% of errors), elsewhere "
+                   f"{o['unperturbed_error_rate']:.3f}")
+  if "copy_baseline" in report:
+    b = report["copy_baseline"]
+    lines.append(f"baseline, copying the action flown last: accuracy {b['accuracy']:.4f}   "
+                 f"macro-F1 {b['macro_f1']:.4f}")
   lines.append("")
   lines.append("confusion (rows = ground truth, columns = prediction):")
   short = [n[:6] for n in names]
