@@ -140,6 +140,9 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.switch_bonus = 0.3            # hysteresis: bonus for keeping the action flown last
   c.expert.nearest = (16, 24, 16, 16)    # obstacles considered per step: sphere, ellipsoid, capsule, box
   c.expert.action_noise_prob = 0.1       # fly a random other action, label the expert's
+  c.expert.memory = "flown"              # what the expert's hysteresis remembers: "flown" (the action
+                                         # flown last, a perturbation included: what the model sees) or
+                                         # "plan" (its own last choice: a perturbation is a disturbance)
 
   # --- what is stored ---
   c.data = ml_collections.ConfigDict()
@@ -304,6 +307,7 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
        'must be "privileged" or "camera"')
   need("expert.policy", flat.get("expert.policy") in ("pilot", "planner"),
        'must be "pilot" or "planner"')
+  need("expert.memory", flat.get("expert.memory") in ("flown", "plan"), 'must be "flown" or "plan"')
   for enter, leave in (("turn_enter_deg", "turn_exit_deg"), ("climb_enter_m", "climb_exit_m")):
     need(f"expert.{leave}", num(f"expert.{leave}") <= num(f"expert.{enter}"),
          f"must be <= expert.{enter} (the hysteresis band)")
@@ -350,7 +354,7 @@ def load_config_file(path: str | pathlib.Path) -> ml_collections.ConfigDict:
 FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "train.change_weight": 1.0, "expert.route_cell_m": 0.0,
                 "expert.route_margin_m": 0.5,   # no effect without the map
-                "expert.escape_by_room": False}
+                "expert.escape_by_room": False, "expert.memory": "flown"}
 
 
 def with_added_fields(saved: dict) -> dict:

@@ -2,6 +2,7 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from conftest import hovering, spheres, tiny_config
@@ -113,3 +114,27 @@ def test_pilot_follows_a_wall_and_gets_out_of_corners(pilot):
   # boxed in ahead, behind and on the left: backing off would hit, so slide right
   box = spheres([[1.0, 0.0, 2.0], [-1.0, 0.0, 2.0], [0.0, 1.0, 2.0]], 0.3)
   assert pilot(box) == "right"
+
+
+def test_expert_memory_is_the_action_flown_or_its_own_choice():
+  # a perturbation flew action 3 where the expert chose 5: "flown" remembers 3 (what the
+  # model is given), "plan" remembers 5
+  cfg = tiny_config()
+  env = Env(cfg)
+  _, _, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
+  stepped = state.replace(prev_action=jnp.int32(3))           # what Env.step records
+  assert int(expert.remember(env, stepped, jnp.int32(5)).prev_action) == 3
+  cfg.expert.memory = "plan"
+  assert int(expert.remember(Env(cfg), stepped, jnp.int32(5)).prev_action) == 5
+
+
+def test_benchmark_outcomes_count_victims_not_steps_at_them():
+  from jaxnav.benchmarks import expert as bench
+  reached = np.array([[0, 1, 0, 0, 1, 1, 1],       # two victims, then it stays at the last
+                      [0, 0, 0, 0, 0, 0, 0]], bool)
+  collision = np.array([[0, 0, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0, 0]], bool)
+  o = bench.outcomes(dict(reached=reached, collision=collision, bird_collision=collision))
+  np.testing.assert_array_equal(o["victims"], [2, 0])
+  np.testing.assert_array_equal(o["success"], [True, False])
+  np.testing.assert_array_equal(o["bird_collision"], [False, True])
+  np.testing.assert_array_equal(o["first_reach_step"], [1, -1])

@@ -41,6 +41,14 @@ def add_arguments(p):
   p.add_argument("--out", default="runs/benchmarks")
 
 
+def _arrivals(reached: np.ndarray) -> np.ndarray:
+  """(W,) victims reached per episode: the steps where `reached` turns on. It stays on while
+  the drone stays at the last victim (the victim index stops there), so a plain count of
+  steps counted every step spent there."""
+  before = np.concatenate([np.zeros_like(reached[:, :1]), reached[:, :-1]], axis=1)
+  return (reached & ~before).sum(1)
+
+
 def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
   """Per-episode outcome flags from `make_flight_fn` outputs (W, steps)."""
   collided = flights["collision"].any(1)
@@ -49,7 +57,7 @@ def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
   bird = collided & flights["bird_collision"][np.arange(len(first_hit)), np.maximum(first_hit, 0)]
   first_reach = np.where(reached, flights["reached"].argmax(1), -1)
   return dict(success=reached & ~collided, bird_collision=bird, scenery_collision=collided & ~bird,
-              timeout=~reached & ~collided, victims=flights["reached"].sum(1),
+              timeout=~reached & ~collided, victims=_arrivals(flights["reached"]),
               first_reach_step=first_reach,
               reached_first=reached & (~collided | (first_reach < first_hit)))
 

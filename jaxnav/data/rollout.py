@@ -62,7 +62,7 @@ def _control_step(env: Env, model, carry, _):
   frame, label = record(env, model, state)
   key, sub = jax.random.split(key)
   executed = expert.perturb(sub, label, env.actions.shape[0], env.cfg.expert.action_noise_prob)
-  nxt = env.step(model, state, executed)
+  nxt = expert.remember(env, env.step(model, state, executed), label)
   frame.update(label=label, executed=executed, collision=nxt.collided, reached=nxt.reached)
   return (nxt, key), frame
 
@@ -92,8 +92,9 @@ def make_flight_fn(env: Env, num_steps: int, policy=expert.act):
     def body(carry, _):
       state, key = carry
       key, sub = jax.random.split(key)
-      action = expert.perturb(sub, policy(env, state), env.actions.shape[0], noise_prob)
-      nxt = env.step(model, state, action)
+      chosen = policy(env, state)
+      action = expert.perturb(sub, chosen, env.actions.shape[0], noise_prob)
+      nxt = expert.remember(env, env.step(model, state, action), chosen)
       bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
       return (nxt, key), dict(action=action, collision=nxt.collided, bird_collision=bird_hit,
                               reached=nxt.reached, pos=nxt.data.qpos[:3])

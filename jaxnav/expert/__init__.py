@@ -42,6 +42,15 @@ def act(env, state) -> jnp.ndarray:
   return jnp.argmax(POLICIES[env.cfg.expert.policy](env, state)).astype(jnp.int32)
 
 
+def remember(env, stepped, chosen: jnp.ndarray):
+  """The state after a step with the expert's memory of it: `Env.step` records the action
+  flown; with `expert.memory = "plan"` the expert remembers its own choice instead, so an
+  executed-action perturbation does not turn into a manoeuvre it carries on with."""
+  if env.cfg.expert.memory == "plan":
+    return stepped.replace(prev_action=jnp.asarray(chosen, jnp.int32))
+  return stepped
+
+
 def perturb(key: jax.Array, label: jnp.ndarray, num_actions: int, prob: float) -> jnp.ndarray:
   """With probability `prob` a uniformly random *other* action, else the label."""
   k1, k2 = jax.random.split(key)

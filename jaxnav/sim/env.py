@@ -47,7 +47,8 @@ class EnvState:
   reached: jnp.ndarray        # () bool, a victim was reached during the last step
   num_reached: jnp.ndarray    # () int32
   step: jnp.ndarray           # () int32 control steps taken
-  prev_action: jnp.ndarray    # () int32 action flown in the last step (-1 before the first)
+  prev_action: jnp.ndarray    # () int32 action flown in the last step (-1 before the first;
+                              # the expert's own last choice with expert.memory = "plan")
   route: jnp.ndarray          # (V, G, G) the expert's cost-to-go maps (expert/route.py); (V, 0, 0) until it plans
 
 
