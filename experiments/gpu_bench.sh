@@ -20,13 +20,15 @@ for what in "$@"; do
       ( time timeout ${PAPER_TIMEOUT:-1800} python -m jaxnav.train --config=configs/paper.py --workdir=/tmp/paper ${PAPER_FLAGS:-} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 30 | tee "$OUT/paper_train.log"
       python -m jaxnav.evaluate --workdir=/tmp/paper --split=test 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/paper_eval.log"
       mkdir -p "$OUT/paper" && cp /tmp/paper/metrics.jsonl /tmp/paper/train_info.json "$OUT/paper/" && cp -r /tmp/paper/eval "$OUT/paper/" ;;
-    paper_sweep|ablation|seq_len|coords|onsets|memory|capacity)  # a sweep of configs/sweeps/<name>.py, each run scored on test too
+    paper_sweep|ablation|seq_len|coords|onsets|memory|capacity|history)  # a sweep of configs/sweeps/<name>.py, each run scored on test too
       base=${SWEEP_BASE:-configs/default.py}; sweep=$what
       [ "$what" = paper_sweep ] && base=configs/paper.py && sweep=paper_recipe
       timeout ${SWEEP_TIMEOUT:-1800} python -m jaxnav.sweep --config=$base --sweep=configs/sweeps/$sweep.py --workdir=/tmp/sweep_$what 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 40 | tee "$OUT/sweep_$what.log"
       mkdir -p "$OUT/sweeps/$what"; cp /tmp/sweep_$what/results.* "$OUT/sweeps/$what/"
       for run in /tmp/sweep_$what/runs/*/; do
-        python -m jaxnav.evaluate --workdir=$run --split=test 2>&1 | grep -v warp | grep -i "accuracy\|macro" | head -n 2 | sed "s|^|$(basename $run): |" | tee -a "$OUT/sweeps/$what/test.log"
+        for split in val test; do
+          python -m jaxnav.evaluate --workdir=$run --split=$split 2>&1 | grep -v warp | grep -i "^accuracy\|fed its own\|copying" | sed "s|^|$(basename $run) $split: |" | tee -a "$OUT/sweeps/$what/eval.log"
+        done
         keep="$OUT/sweeps/$what/$(basename $run | tr "=," "__")"; mkdir -p "$keep"; cp $run/metrics.jsonl "$keep/"   # the device hands back plain names only
       done ;;
     gpu)  # the 1,000-scene GPU config end to end

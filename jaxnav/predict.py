@@ -27,7 +27,6 @@ import warnings
 
 import cv2
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import models
@@ -47,16 +46,11 @@ def predict_frames(model, params, seq_len: int, depth01: np.ndarray, victims: np
   flown (N,) int32: the action flown after each frame (a flight log), so frame i gets
   flown[i-1] as its previous action. None: unknown (-1) for every frame.
   """
-  n, h, w = depth01.shape
-  step = streaming.make_step(model, "stream")
-  state = streaming.init_state(model, params, "stream", seq_len, h, w, batch=1)
-  prev = np.full(n, -1, np.int32)
+  prev = np.full(depth01.shape[0], -1, np.int32)
   if flown is not None:
     prev[1:] = flown[:-1]
-  prev = jnp.asarray(prev)[:, None]
-  run = jax.jit(lambda p, s, f, v, a: streaming.run_sequence(step, p, s, f, v, a)[1])
-  logits = run(params, state, jnp.asarray(depth01)[:, None, ..., None],
-               jnp.asarray(victims, jnp.float32)[:, None], prev)
+  logits = streaming.stream_logits(model, params, seq_len, depth01[:, None],
+                                   np.asarray(victims, np.float32)[:, None], prev[:, None])
   return np.asarray(logits[:, 0])
 
 

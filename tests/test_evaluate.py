@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import tiny_config
+from jaxnav import config as jconfig
+from jaxnav import models
 from jaxnav.training import checkpoint, cli, evaluation, loop, metrics
+from jaxnav.training import state as tstate
 
 
 def test_confusion_accuracy_and_per_class_by_hand():
@@ -73,6 +76,23 @@ def test_copy_baseline_repeats_the_action_flown_last():
   assert b["macro_f1"] == pytest.approx(metrics.macro_f1(cm))
 
 
+def test_own_logits_stream_each_episode_like_its_windows(tiny_dataset):
+  # without the action input the model's own predictions change nothing: streaming every
+  # episode side by side must give the windowed logits, frame for frame
+  cfg = tiny_config()
+  cfg.model.prev_action_embed_dim = 0
+  names = jconfig.action_names(cfg)
+  s = loop.load_splits(cfg, tiny_dataset, names, splits=("val",), noisy_train=False)["val"]
+  model = models.build_model(cfg.model)
+  t, h, w = cfg.train.seq_len, cfg.camera.height, cfg.camera.width
+  params = tstate.init_params(model, t, h, w, seed=0)
+  windowed = tstate.predict_split(tstate.make_predict(model, cfg.camera.max_range_m, t,
+                                                      indexed=s.on_device), params, s, 16)
+  own = evaluation.own_logits(model, params, s, cfg.camera.max_range_m, t)
+  assert own.shape == windowed.shape == (s.num_windows, len(names))
+  np.testing.assert_allclose(own, windowed, atol=1e-4)
+
+
 def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
   wd = tmp_path / "run"
   wd.mkdir()
@@ -84,7 +104,7 @@ def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
   out = json.loads((wd / "eval" / "test.json").read_text())
   assert out["split"] == "test" and out["checkpoint"] == "best"
   assert set(out) >= {"accuracy", "macro_f1", "per_class", "confusion", "action_names",
-                      "onsets", "copy_baseline"}
+                      "onsets", "copy_baseline", "own_predictions"}
   assert out["num_samples"] == report["num_samples"] > 0
   assert np.asarray(out["confusion"]).sum() == out["num_samples"]
   for name in ("accuracy_curves", "f1_curve", "confusion_test", "examples_test", "timeline_test"):
@@ -94,6 +114,7 @@ def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
   assert pred["pred"].shape == pred["label"].shape == (out["num_samples"],)
   printed = capsys.readouterr().out
   assert "macro-F1" in printed and "copying the action flown last" in printed
+  assert "fed its own predictions" in printed
   # no checkpoint -> one clear error line through the CLI wrapper
   assert cli.run_cli(lambda: evaluation.evaluate(tmp_path / "nothing", "test")) == 1
   assert "no trained model" in capsys.readouterr().err

@@ -132,3 +132,19 @@ def run_sequence(step, params, state: StreamState, frames: jax.Array, victims: j
   start = jnp.full(victims.shape[1:2], -1, jnp.int32)
   (state, _), logits = jax.lax.scan(fed_back, (state, start), (frames, victims))
   return state, logits
+
+
+def stream_logits(model, params, seq_len: int, depth01, victims, prev_actions=None) -> jax.Array:
+  """Logits (N, B, K) of B independent streams of N frames, in 'stream' mode.
+
+  depth01 (N, B, H, W) normalised depth in [0, 1]; victims (N, B, 4) metres; prev_actions
+  (N, B) int32, the action flown before each frame (-1: unknown). None: every stream is fed
+  its own previous prediction, as a policy that flies what it predicts would be.
+  """
+  n, b, h, w = depth01.shape
+  step = make_step(model, 'stream')
+  state = init_state(model, params, 'stream', seq_len, h, w, batch=b)
+  run = jax.jit(lambda p, s, f, v, a: run_sequence(step, p, s, f, v, a)[1])
+  prev = None if prev_actions is None else jnp.asarray(prev_actions, jnp.int32)
+  return run(params, state, jnp.asarray(depth01, jnp.float32)[..., None],
+             jnp.asarray(victims, jnp.float32), prev)

@@ -131,6 +131,10 @@ def format_report(report: dict) -> str:
                    f"({100 * o['perturbed_fraction']:.0f}% of windows, "
                    f"{100 * o['errors_after_perturbation']:.0f}% of errors), elsewhere "
                    f"{o['unperturbed_error_rate']:.3f}")
+  if "own_predictions" in report:
+    o = report["own_predictions"]
+    lines.append(f"fed its own predictions as the action flown last: accuracy {o['accuracy']:.4f}   "
+                 f"macro-F1 {o['macro_f1']:.4f}")
   if "copy_baseline" in report:
     b = report["copy_baseline"]
     lines.append(f"baseline, copying the action flown last: accuracy {b['accuracy']:.4f}   "
