@@ -1,6 +1,6 @@
 """The CPU default: 180 episodes x 195 steps (six times the paper's 5,850 frames), a small
-CNN + ConvLSTM-32 on T = 2 frames, 6 epochs; generate + train + evaluate take 11 minutes
-on two cores (660 s from a fresh clone, install included).
+CNN + ConvLSTM-32 on T = 2 frames, 6 epochs; install + generate + train + evaluate take
+6 minutes on two cores from a fresh clone (340 s; 10-11 minutes with other jobs running).
 
 Why this shape (experiments/results.md, session 3): with the action flown last as an
 input, longer windows did not score higher at equal epochs (ablation: T = 1 and T = 10
