@@ -88,9 +88,15 @@ def test_own_logits_stream_each_episode_like_its_windows(tiny_dataset):
   params = tstate.init_params(model, t, h, w, seed=0)
   windowed = tstate.predict_split(tstate.make_predict(model, cfg.camera.max_range_m, t,
                                                       indexed=s.on_device), params, s, 16)
-  own = evaluation.own_logits(model, params, s, cfg.camera.max_range_m, t)
+  own = tstate.own_logits(model, params, s, cfg.camera.max_range_m, t)
   assert own.shape == windowed.shape == (s.num_windows, len(names))
   np.testing.assert_allclose(own, windowed, atol=1e-4)
+  # the 3 train episodes streamed two per call (the second call padded): the same
+  tr = loop.load_splits(cfg, tiny_dataset, names, splits=("train",), noisy_train=False)["train"]
+  assert len(np.unique(tr.episode)) == 3
+  np.testing.assert_allclose(
+      tstate.own_logits(model, params, tr, cfg.camera.max_range_m, t, episodes_per_call=2),
+      tstate.own_logits(model, params, tr, cfg.camera.max_range_m, t), atol=1e-5)
 
 
 def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):

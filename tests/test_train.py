@@ -290,7 +290,8 @@ def test_resume_equals_uninterrupted(runs):
   ma = [strip_timing(m) for m in loop.read_metrics(runs["a"] / loop.METRICS_FILE)]
   mb = [strip_timing(m) for m in loop.read_metrics(runs["b"] / loop.METRICS_FILE)]
   assert ma == mb and [m["epoch"] for m in ma] == [1, 2]
-  assert {"train/loss", "train/accuracy", "val/accuracy", "val/macro_f1"} <= set(ma[0])
+  assert {"train/loss", "train/accuracy", "val/accuracy", "val/macro_f1",
+          "val/own_accuracy", "val/own_macro_f1"} <= set(ma[0])
 
 
 def test_checkpoint_round_trip_reproduces_logits(runs, tiny_dataset):

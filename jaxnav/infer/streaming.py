@@ -134,17 +134,27 @@ def run_sequence(step, params, state: StreamState, frames: jax.Array, victims: j
   return state, logits
 
 
-def stream_logits(model, params, seq_len: int, depth01, victims, prev_actions=None) -> jax.Array:
-  """Logits (N, B, K) of B independent streams of N frames, in 'stream' mode.
+def make_stream_fn(model, seq_len: int):
+  """A jitted fn(params, depth01, victims, prev_actions) -> logits (N, B, K) of B independent
+  streams of N frames in 'stream' mode, compiled once per input shape.
 
   depth01 (N, B, H, W) normalised depth in [0, 1]; victims (N, B, 4) metres; prev_actions
   (N, B) int32, the action flown before each frame (-1: unknown). None: every stream is fed
   its own previous prediction, as a policy that flies what it predicts would be.
   """
-  n, b, h, w = depth01.shape
   step = make_step(model, 'stream')
-  state = init_state(model, params, 'stream', seq_len, h, w, batch=b)
-  run = jax.jit(lambda p, s, f, v, a: run_sequence(step, p, s, f, v, a)[1])
+
+  @jax.jit
+  def run(params, depth01, victims, prev_actions=None):
+    n, b, h, w = depth01.shape
+    state = init_state(model, params, 'stream', seq_len, h, w, batch=b)
+    return run_sequence(step, params, state, depth01[..., None], victims, prev_actions)[1]
+
+  return run
+
+
+def stream_logits(model, params, seq_len: int, depth01, victims, prev_actions=None) -> jax.Array:
+  """`make_stream_fn` applied once (see there for the arguments)."""
   prev = None if prev_actions is None else jnp.asarray(prev_actions, jnp.int32)
-  return run(params, state, jnp.asarray(depth01, jnp.float32)[..., None],
-             jnp.asarray(victims, jnp.float32), prev)
+  return make_stream_fn(model, seq_len)(params, jnp.asarray(depth01, jnp.float32),
+                                        jnp.asarray(victims, jnp.float32), prev)

@@ -9,7 +9,6 @@ import numpy as np
 
 from jaxnav import models
 from jaxnav.data import dataset
-from jaxnav.infer import streaming
 from jaxnav.training import checkpoint, loop, metrics, plots, windows
 from jaxnav.training import state as tstate
 
@@ -45,9 +44,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred,
                                           flown_last)
   report["copy_baseline"] = metrics.copy_baseline(y, flown_last, len(names))
-  own = np.argmax(own_logits(model, params, s, max_range_m, cfg.train.seq_len), -1)
-  report["own_predictions"] = dict(accuracy=metrics.accuracy(y, own), macro_f1=metrics.macro_f1(
-      metrics.confusion_matrix(y, own, len(names))))
+  report["own_predictions"] = tstate.own_scores(model, params, s, max_range_m,
+                                                cfg.train.seq_len, len(names))
   meta = checkpoint.load_meta(workdir, which) or {}
   report.update(split=split, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
                 checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))
@@ -65,27 +63,6 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
     print(metrics.format_report(report))
     print(f"wrote {out / (split + '.json')} and {len(figures)} figures in {out}")
   return report
-
-
-def own_logits(model, params, s: windows.Split, max_range_m: float, seq_len: int) -> np.ndarray:
-  """(W, K) logits at the split's window ends when every episode is streamed through the
-  model with its own previous prediction as the action flown last (no flight log).
-
-  The windowed evaluation gives the model the action the expert's drone flew; a policy
-  flying on its own has only what it predicted itself, so an error at a manoeuvre's first
-  frame is fed back into the next. The frames are the recorded ones (this is not closed
-  loop: the drone's path does not change), all episodes streamed side by side.
-  """
-  # frames are stored in (episode, step) order: each episode is one column, its frames rows
-  episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
-  row = np.arange(len(col)) - first[col]
-  n, b = int(row.max()) + 1, len(episodes)
-  depth = np.ones((n, b) + s.host_depth.shape[1:], np.float32)            # padding: no return
-  depth[row, col] = models.normalize_depth(np.asarray(s.host_depth), max_range_m)
-  victims = np.zeros((n, b, 4), np.float32)
-  victims[row, col] = np.asarray(s.data["victim"])
-  logits = np.asarray(streaming.stream_logits(model, params, seq_len, depth, victims))
-  return logits[row[s.ends], col[s.ends]]
 
 
 def pick_examples(y: np.ndarray, pred: np.ndarray, count: int) -> np.ndarray:

@@ -16,6 +16,7 @@ from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.data import dataset
 from jaxnav.data.generate import generate
+from jaxnav.infer import streaming
 from jaxnav.training import checkpoint, metrics, validate_all, windows
 from jaxnav.training import state as tstate
 
@@ -208,6 +209,7 @@ def train(cfg, workdir, progress: bool = True) -> dict:
                                        train_split.labels[train_split.ends], len(names))
                                    if t.class_balance == "logit_adjust" else None)
   predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
+  stream_fn = streaming.make_stream_fn(model, t.seq_len)
   best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
   step = saved_step = int(meta["step"])
   last = history[-1] if history else None
@@ -227,8 +229,12 @@ def train(cfg, workdir, progress: bool = True) -> dict:
       train_s = time.time() - t0
       _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
                                                        t.eval_batch_size, len(names))
+      # fed its own predictions instead of the expert's actions: what a policy would have
+      own = tstate.own_scores(model, state.params, val_split, max_range_m, t.seq_len,
+                              len(names), stream_fn)
       last = {"epoch": epoch, "step": step, "train/loss": loss, "train/accuracy": acc,
               "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,
+              "val/own_accuracy": own["accuracy"], "val/own_macro_f1": own["macro_f1"],
               "train/steps_per_s": batches.shape[0] / max(train_s, 1e-9),
               "time/epoch_s": time.time() - t0}
       with metrics_path.open("a") as f:
@@ -236,7 +242,8 @@ def train(cfg, workdir, progress: bool = True) -> dict:
       if progress:
         tqdm.write(f"epoch {epoch:3d}  step {step:6d}  train/loss {loss:.4f}  "
                    f"train/accuracy {acc:.3f}  val/accuracy {val_acc:.3f}  "
-                   f"val/macro_f1 {val_f1:.3f}  ({last['train/steps_per_s']:.1f} steps/s)")
+                   f"val/macro_f1 {val_f1:.3f}  (fed its own: {own['macro_f1']:.3f})  "
+                   f"({last['train/steps_per_s']:.1f} steps/s)")
       score = val_f1 if math.isfinite(val_f1) else -math.inf
       if score > best_f1 or meta.get("best") is None:
         best_f1 = score

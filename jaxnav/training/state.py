@@ -12,7 +12,8 @@ import numpy as np
 import optax
 
 from jaxnav import models, training
-from jaxnav.training import windows
+from jaxnav.infer import streaming
+from jaxnav.training import metrics, windows
 
 KEY_IMPL = "rbg"   # threefry init of a conv net compiles ~5x slower on CPU
 
@@ -196,3 +197,39 @@ def predict_split(predict, params, split: windows.Split, batch_size: int) -> np.
       outs.append(predict(params, split.host_batch(idx[b])))
   logits = np.concatenate([np.asarray(o) for o in outs])
   return logits[mask.ravel()]
+
+
+def own_logits(model, params, s: windows.Split, max_range_m: float, seq_len: int,
+               stream_fn=None, episodes_per_call: int = 256) -> np.ndarray:
+  """(W, K) logits at the split's window ends when every episode is streamed through the
+  model with its own previous prediction as the action flown last (no flight log).
+
+  The windowed evaluation gives the model the action the expert's drone flew; a policy
+  flying on its own has only what it predicted itself, so an error at a manoeuvre's first
+  frame is fed back into the next. The frames are the recorded ones (this is not closed
+  loop: the drone's path does not change), all episodes streamed side by side.
+  stream_fn: `streaming.make_stream_fn(model, seq_len)`, to reuse its compilation;
+  episodes_per_call: streams per call (the last call is padded to as many).
+  """
+  # frames are stored in (episode, step) order: each episode is one column, its frames rows
+  episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
+  row = np.arange(len(col)) - first[col]
+  n, width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
+  b = -(-len(episodes) // width) * width
+  depth = np.ones((n, b) + s.host_depth.shape[1:], np.float32)            # padding: no return
+  depth[row, col] = models.normalize_depth(np.asarray(s.host_depth), max_range_m)
+  victims = np.zeros((n, b, 4), np.float32)
+  victims[row, col] = np.asarray(s.data["victim"])
+  run = stream_fn or streaming.make_stream_fn(model, seq_len)
+  logits = np.concatenate([np.asarray(run(params, depth[:, i:i + width], victims[:, i:i + width]))
+                           for i in range(0, b, width)], axis=1)
+  return logits[row[s.ends], col[s.ends]]
+
+
+def own_scores(model, params, s: windows.Split, max_range_m: float, seq_len: int,
+               num_classes: int, stream_fn=None) -> dict:
+  """Accuracy and macro-F1 of `own_logits` against the split's true labels."""
+  y = s.true_labels[s.ends]
+  pred = np.argmax(own_logits(model, params, s, max_range_m, seq_len, stream_fn), -1)
+  return dict(accuracy=metrics.accuracy(y, pred),
+              macro_f1=metrics.macro_f1(metrics.confusion_matrix(y, pred, num_classes)))

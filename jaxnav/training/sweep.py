@@ -25,7 +25,8 @@ from jaxnav.data.generate import data_config_json, generate
 from jaxnav.training import checkpoint, loop, validate_all
 
 COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
-           "final/val_macro_f1", "best/val_accuracy", "best/val_macro_f1", "best/epoch")
+           "final/val_macro_f1", "final/val_own_macro_f1", "best/val_accuracy", "best/val_macro_f1",
+           "best/epoch")
 
 
 def load_sweep(path) -> list[dict]:
@@ -123,6 +124,7 @@ def summarize(history: list[dict]) -> dict:
   best = max(history, key=lambda m: m["val/macro_f1"] if math.isfinite(m["val/macro_f1"]) else -1)
   return {"epochs": final["epoch"], "final/train_accuracy": final["train/accuracy"],
           "final/val_accuracy": final["val/accuracy"], "final/val_macro_f1": final["val/macro_f1"],
+          "final/val_own_macro_f1": final.get("val/own_macro_f1", ""),   # runs from before it
           "best/val_accuracy": max(m["val/accuracy"] for m in history),
           "best/val_macro_f1": best["val/macro_f1"], "best/epoch": best["epoch"]}
 
