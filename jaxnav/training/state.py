@@ -215,15 +215,20 @@ def own_logits(model, params, s: windows.Split, max_range_m: float, seq_len: int
   episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
   row = np.arange(len(col)) - first[col]
   n, width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
-  b = -(-len(episodes) // width) * width
-  depth = np.ones((n, b) + s.host_depth.shape[1:], np.float32)            # padding: no return
-  depth[row, col] = models.normalize_depth(np.asarray(s.host_depth), max_range_m)
-  victims = np.zeros((n, b, 4), np.float32)
-  victims[row, col] = np.asarray(s.data["victim"])
   run = stream_fn or streaming.make_stream_fn(model, seq_len)
-  logits = np.concatenate([np.asarray(run(params, depth[:, i:i + width], victims[:, i:i + width]))
-                           for i in range(0, b, width)], axis=1)
-  return logits[row[s.ends], col[s.ends]]
+  victim = np.asarray(s.data["victim"])
+  out = np.zeros((s.num_windows, model.num_actions), np.float32)
+  for start in range(0, len(episodes), width):       # one block of columns on the host at a time
+    sel = np.flatnonzero((col >= start) & (col < start + width))
+    depth = np.ones((n, width) + s.host_depth.shape[1:], np.float32)      # padding: no return
+    depth[row[sel], col[sel] - start] = models.normalize_depth(np.asarray(s.host_depth[sel]),
+                                                               max_range_m)
+    victims = np.zeros((n, width, 4), np.float32)
+    victims[row[sel], col[sel] - start] = victim[sel]
+    logits = np.asarray(run(params, depth, victims))
+    here = (col[s.ends] >= start) & (col[s.ends] < start + width)
+    out[here] = logits[row[s.ends[here]], col[s.ends[here]] - start]
+  return out
 
 
 def own_scores(model, params, s: windows.Split, max_range_m: float, seq_len: int,
