@@ -57,12 +57,18 @@ def record(env: Env, model, state: EnvState) -> tuple[dict, jnp.ndarray]:
   return frame, expert.act(env, state)
 
 
+def fly_step(env: Env, model, state: EnvState, key, chosen, noise_prob):
+  """One control step of the chosen action, replaced by a random other one with probability
+  noise_prob: (next state with the expert's memory of the step, key, the action flown)."""
+  key, sub = jax.random.split(key)
+  executed = expert.perturb(sub, chosen, env.actions.shape[0], noise_prob)
+  return expert.remember(env, env.step(model, state, executed), chosen), key, executed
+
+
 def _control_step(env: Env, model, carry, _):
   state, key = carry
   frame, label = record(env, model, state)
-  key, sub = jax.random.split(key)
-  executed = expert.perturb(sub, label, env.actions.shape[0], env.cfg.expert.action_noise_prob)
-  nxt = expert.remember(env, env.step(model, state, executed), label)
+  nxt, key, executed = fly_step(env, model, state, key, label, env.cfg.expert.action_noise_prob)
   frame.update(label=label, executed=executed, collision=nxt.collided, reached=nxt.reached)
   return (nxt, key), frame
 
@@ -91,10 +97,7 @@ def make_flight_fn(env: Env, num_steps: int, policy=expert.act):
   def one_world(model, state, key, noise_prob):
     def body(carry, _):
       state, key = carry
-      key, sub = jax.random.split(key)
-      chosen = policy(env, state)
-      action = expert.perturb(sub, chosen, env.actions.shape[0], noise_prob)
-      nxt = expert.remember(env, env.step(model, state, action), chosen)
+      nxt, key, action = fly_step(env, model, state, key, policy(env, state), noise_prob)
       bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
       return (nxt, key), dict(action=action, collision=nxt.collided, bird_collision=bird_hit,
                               reached=nxt.reached, pos=nxt.data.qpos[:3])

@@ -44,8 +44,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred,
                                           flown_last)
   report["copy_baseline"] = metrics.copy_baseline(y, flown_last, len(names))
-  report["own_predictions"] = tstate.own_scores(model, params, s, max_range_m,
-                                                cfg.train.seq_len, len(names))
+  own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
+  report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
   meta = checkpoint.load_meta(workdir, which) or {}
   report.update(split=split, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
                 checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))

@@ -210,6 +210,7 @@ def train(cfg, workdir, progress: bool = True) -> dict:
                                    if t.class_balance == "logit_adjust" else None)
   predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
   stream_fn = streaming.make_stream_fn(model, t.seq_len)
+  val_streams, val_y = tstate.EpisodeStreams(val_split), val_split.true_labels[val_split.ends]
   best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
   step = saved_step = int(meta["step"])
   last = history[-1] if history else None
@@ -230,8 +231,8 @@ def train(cfg, workdir, progress: bool = True) -> dict:
       _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
                                                        t.eval_batch_size, len(names))
       # fed its own predictions instead of the expert's actions: what a policy would have
-      own = tstate.own_scores(model, state.params, val_split, max_range_m, t.seq_len,
-                              len(names), stream_fn)
+      own = metrics.scores(val_y, np.argmax(val_streams.logits(stream_fn, state.params,
+                                                               max_range_m), -1), len(names))
       last = {"epoch": epoch, "step": step, "train/loss": loss, "train/accuracy": acc,
               "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,
               "val/own_accuracy": own["accuracy"], "val/own_macro_f1": own["macro_f1"],

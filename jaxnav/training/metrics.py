@@ -48,6 +48,12 @@ def macro_f1(cm: np.ndarray) -> float:
   return float(per_class(cm)["f1"][present].mean())
 
 
+def scores(y_true, y_pred, num_classes: int) -> dict:
+  """{accuracy, macro_f1} of predictions y_pred."""
+  return dict(accuracy=accuracy(y_true, y_pred),
+              macro_f1=macro_f1(confusion_matrix(y_true, y_pred, num_classes)))
+
+
 def classification_report(y_true, y_pred, names: list[str]) -> dict:
   """Everything evaluate writes: accuracy, macro-F1, per-class P/R/F1/support, confusion."""
   cm = confusion_matrix(y_true, y_pred, len(names))
@@ -105,9 +111,7 @@ def copy_baseline(y_true, flown_last, num_classes: int) -> dict:
   """
   y_true, flown_last = np.asarray(y_true).ravel(), np.asarray(flown_last).ravel()
   fallback = np.bincount(y_true, minlength=num_classes).argmax() if y_true.size else 0
-  guess = np.where(flown_last >= 0, flown_last, fallback)
-  return dict(accuracy=accuracy(y_true, guess),
-              macro_f1=macro_f1(confusion_matrix(y_true, guess, num_classes)))
+  return scores(y_true, np.where(flown_last >= 0, flown_last, fallback), num_classes)
 
 
 def format_report(report: dict) -> str:

@@ -13,7 +13,7 @@ import optax
 
 from jaxnav import models, training
 from jaxnav.infer import streaming
-from jaxnav.training import metrics, windows
+from jaxnav.training import windows
 
 KEY_IMPL = "rbg"   # threefry init of a conv net compiles ~5x slower on CPU
 
@@ -199,6 +199,44 @@ def predict_split(predict, params, split: windows.Split, batch_size: int) -> np.
   return logits[mask.ravel()]
 
 
+class EpisodeStreams:
+  """A split's episodes laid out side by side as streams, once, for `logits` every epoch.
+
+  Frames are stored in (episode, step) order: each episode becomes one column, its frames
+  the rows; blocks of `episodes_per_call` columns (the last one padded with empty streams)
+  are kept on the host as uint16 millimetres, padding = 0 (no return).
+  """
+
+  def __init__(self, s: windows.Split, episodes_per_call: int = 256):
+    episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
+    row = np.arange(len(col)) - first[col]
+    n, width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
+    victim = np.asarray(s.data["victim"])
+    ends = np.asarray(s.ends)
+    self.num_windows = len(ends)
+    self.blocks = []
+    for start in range(0, len(episodes), width):
+      sel = np.flatnonzero((col >= start) & (col < start + width))
+      depth = np.zeros((n, width) + s.host_depth.shape[1:], np.uint16)
+      depth[row[sel], col[sel] - start] = s.host_depth[sel]
+      victims = np.zeros((n, width, 4), np.float32)
+      victims[row[sel], col[sel] - start] = victim[sel]
+      here = np.flatnonzero((col[ends] >= start) & (col[ends] < start + width))
+      self.blocks.append((depth, victims, here, row[ends[here]], col[ends[here]] - start))
+
+  def logits(self, stream_fn, params, max_range_m: float) -> np.ndarray:
+    """(W, K) logits at the split's window ends, each stream fed its own predictions
+    (`stream_fn` = `streaming.make_stream_fn(model, seq_len)`)."""
+    out = None
+    for depth, victims, here, rows, cols in self.blocks:
+      logits = np.asarray(stream_fn(params, models.normalize_depth(jnp.asarray(depth), max_range_m),
+                                    victims))
+      if out is None:
+        out = np.zeros((self.num_windows, logits.shape[-1]), np.float32)
+      out[here] = logits[rows, cols]
+    return out
+
+
 def own_logits(model, params, s: windows.Split, max_range_m: float, seq_len: int,
                stream_fn=None, episodes_per_call: int = 256) -> np.ndarray:
   """(W, K) logits at the split's window ends when every episode is streamed through the
@@ -207,34 +245,10 @@ def own_logits(model, params, s: windows.Split, max_range_m: float, seq_len: int
   The windowed evaluation gives the model the action the expert's drone flew; a policy
   flying on its own has only what it predicted itself, so an error at a manoeuvre's first
   frame is fed back into the next. The frames are the recorded ones (this is not closed
-  loop: the drone's path does not change), all episodes streamed side by side.
+  loop: the drone's path does not change), all episodes streamed side by side
+  (`EpisodeStreams`; build one to reuse the layout, as training does every epoch).
   stream_fn: `streaming.make_stream_fn(model, seq_len)`, to reuse its compilation;
   episodes_per_call: streams per call (the last call is padded to as many).
   """
-  # frames are stored in (episode, step) order: each episode is one column, its frames rows
-  episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
-  row = np.arange(len(col)) - first[col]
-  n, width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
   run = stream_fn or streaming.make_stream_fn(model, seq_len)
-  victim = np.asarray(s.data["victim"])
-  out = np.zeros((s.num_windows, model.num_actions), np.float32)
-  for start in range(0, len(episodes), width):       # one block of columns on the host at a time
-    sel = np.flatnonzero((col >= start) & (col < start + width))
-    depth = np.ones((n, width) + s.host_depth.shape[1:], np.float32)      # padding: no return
-    depth[row[sel], col[sel] - start] = models.normalize_depth(np.asarray(s.host_depth[sel]),
-                                                               max_range_m)
-    victims = np.zeros((n, width, 4), np.float32)
-    victims[row[sel], col[sel] - start] = victim[sel]
-    logits = np.asarray(run(params, depth, victims))
-    here = (col[s.ends] >= start) & (col[s.ends] < start + width)
-    out[here] = logits[row[s.ends[here]], col[s.ends[here]] - start]
-  return out
-
-
-def own_scores(model, params, s: windows.Split, max_range_m: float, seq_len: int,
-               num_classes: int, stream_fn=None) -> dict:
-  """Accuracy and macro-F1 of `own_logits` against the split's true labels."""
-  y = s.true_labels[s.ends]
-  pred = np.argmax(own_logits(model, params, s, max_range_m, seq_len, stream_fn), -1)
-  return dict(accuracy=metrics.accuracy(y, pred),
-              macro_f1=metrics.macro_f1(metrics.confusion_matrix(y, pred, num_classes)))
+  return EpisodeStreams(s, episodes_per_call).logits(run, params, max_range_m)
