@@ -354,7 +354,8 @@ def load_config_file(path: str | pathlib.Path) -> ml_collections.ConfigDict:
 FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "train.change_weight": 1.0, "expert.route_cell_m": 0.0,
                 "expert.route_margin_m": 0.5,   # no effect without the map
-                "expert.escape_by_room": False, "expert.memory": "flown"}
+                "expert.escape_by_room": False, "expert.memory": "flown",
+                "model.odometry_embed_dim": 0}
 
 
 def with_added_fields(saved: dict) -> dict:

@@ -4,10 +4,13 @@
 
 Writes to the --out folder (params are baked in as constants, batch 1, float32):
   stream_step.jaxexport  (buffer (1,T,h,w,C), count (1,) int32, frame (1,H,W,1) in [0,1],
-                          victim (1,4) m, prev_action (1,) int32) -> (buffer, count, logits (1,K))
-  window.jaxexport       (depth (1,T,H,W,1) in [0,1], victim (1,4) m, prev_action (1,) int32)
-                          -> logits (1,K)
-  (prev_action: the action flown since the previous frame, -1 when unknown)
+                          victim (1,4) m, prev_action (1,) int32, odometry (1,6))
+                          -> (buffer, count, logits (1,K))
+  window.jaxexport       (depth (1,T,H,W,1) in [0,1], victim (1,4) m, prev_action (1,) int32,
+                          odometry (1,6)) -> logits (1,K)
+  (prev_action: the action flown since the previous frame, -1 when unknown; odometry: the
+  drone's velocity m/s and angular velocity rad/s in the heading frame, ignored by a model
+  trained without it: export.json says which)
   export.json            shapes, dtypes, action names, max_range_m for normalising depth
 Use: `exp = jax.export.deserialize(open(f, 'rb').read()); exp.call(*args)`; start the stream
 with a zero buffer and count 0 (the first frame fills the window, see jaxnav.infer.streaming).
@@ -23,6 +26,7 @@ import sys
 import jax
 import jax.numpy as jnp
 
+from jaxnav import models
 from jaxnav.infer import streaming
 from jaxnav.training import checkpoint
 
@@ -40,13 +44,13 @@ def export_model(model, params, seq_len: int, height: int, width: int):
   step = streaming.make_step(model, "stream")
   state = streaming.init_state(model, params, "stream", seq_len, height, width, batch=1)
 
-  def stream_fn(buffer, count, frame, victim, prev_action):
+  def stream_fn(buffer, count, frame, victim, prev_action, odometry):
     s, logits = step(params, streaming.StreamState(buffer=buffer, count=count), frame, victim,
-                     prev_action)
+                     prev_action, odometry)
     return s.buffer, s.count, logits
 
-  def window_fn(depth, victim, prev_action):
-    return model.apply({"params": params}, depth, victim, prev_action)
+  def window_fn(depth, victim, prev_action, odometry):
+    return model.apply({"params": params}, depth, victim, prev_action, odometry)
 
   f32 = jnp.float32
   frame = jax.ShapeDtypeStruct((1, height, width, 1), f32)
@@ -54,14 +58,18 @@ def export_model(model, params, seq_len: int, height: int, width: int):
   buf = jax.ShapeDtypeStruct(state.buffer.shape, state.buffer.dtype)
   cnt = jax.ShapeDtypeStruct((1,), jnp.int32)
   prev = jax.ShapeDtypeStruct((1,), jnp.int32)
+  odo = jax.ShapeDtypeStruct((1, models.ODOMETRY_DIM), f32)
   window = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), f32)
-  ex_stream = jax.export.export(jax.jit(stream_fn))(buf, cnt, frame, victim, prev)
-  ex_window = jax.export.export(jax.jit(window_fn))(window, victim, prev)
+  ex_stream = jax.export.export(jax.jit(stream_fn))(buf, cnt, frame, victim, prev, odo)
+  ex_window = jax.export.export(jax.jit(window_fn))(window, victim, prev, odo)
   meta = dict(seq_len=seq_len, height=height, width=width,
               stream_inputs=dict(buffer=list(buf.shape), count=[1], frame=list(frame.shape),
-                                 victim=[1, 4], prev_action=[1]),
-              window_inputs=dict(depth=list(window.shape), victim=[1, 4], prev_action=[1]),
+                                 victim=[1, 4], prev_action=[1], odometry=list(odo.shape)),
+              window_inputs=dict(depth=list(window.shape), victim=[1, 4], prev_action=[1],
+                                 odometry=list(odo.shape)),
               prev_action="int32 action id flown since the previous frame, -1 when unknown",
+              odometry="velocity (m/s) and angular velocity (rad/s) in the heading frame",
+              uses_odometry=bool(model.odometry_embed_dim),
               buffer_dtype=str(state.buffer.dtype), platforms=list(ex_stream.platforms))
   return ex_stream, ex_window, meta
 

@@ -2,7 +2,7 @@
 
   python -m jaxnav.predict --workdir=runs/default --frames=FOLDER --out=OUT \
       [--victims=FOLDER/victims.csv] [--labels=FOLDER/labels.csv] [--actions=FOLDER/actions.csv]
-      [--which=best] [--overwrite]
+      [--odometry=FOLDER/odometry.csv] [--which=best] [--overwrite]
 
 Every frame gets a prediction from the streaming step (the same logits as the paper's
 T-frame sliding window); the first T-1 frames use a window padded with the first frame and
@@ -12,7 +12,9 @@ predictions.csv, annotated/*.png, grid.png, distribution.png and, with --labels,
 The model also takes the action flown before each frame: from --actions (a flight log, one
 row per frame: the action flown after it, same format as labels.csv), else "unknown" (-1,
 which training teaches through train.prev_action_dropout). Feeding back its own
-predictions would contradict the recorded motion, which someone else flew.
+predictions would contradict the recorded motion, which someone else flew. A model trained
+with `model.odometry_embed_dim > 0` also needs the drone's velocity and angular velocity at
+each frame (--odometry, the columns of `jaxnav.infer.frames.ODOMETRY_COLUMNS`).
 """
 
 from __future__ import annotations
@@ -40,17 +42,19 @@ GRID_MAX = 16
 
 
 def predict_frames(model, params, seq_len: int, depth01: np.ndarray, victims: np.ndarray,
-                   flown: np.ndarray | None = None):
+                   flown: np.ndarray | None = None, odometry: np.ndarray | None = None):
   """Logits (N, K) for frames (N, H, W) in [0, 1] and victims (N, 4), one stream.
 
   flown (N,) int32: the action flown after each frame (a flight log), so frame i gets
   flown[i-1] as its previous action. None: unknown (-1) for every frame.
+  odometry (N, 6): the drone's at each frame (a model with odometry_embed_dim > 0 needs it).
   """
   prev = np.full(depth01.shape[0], -1, np.int32)
   if flown is not None:
     prev[1:] = flown[:-1]
   logits = streaming.stream_logits(model, params, seq_len, depth01[:, None],
-                                   np.asarray(victims, np.float32)[:, None], prev[:, None])
+                                   np.asarray(victims, np.float32)[:, None], prev[:, None],
+                                   None if odometry is None else np.asarray(odometry)[:, None])
   return np.asarray(logits[:, 0])
 
 
@@ -82,9 +86,15 @@ def prepare_out(out, overwrite: bool) -> pathlib.Path:
 
 
 def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
-                   which: str = "best", overwrite: bool = False, actions_csv=None) -> dict:
+                   which: str = "best", overwrite: bool = False, actions_csv=None,
+                   odometry_csv=None) -> dict:
   """Runs Algorithm 2 on a frames folder and writes its outputs; returns a summary dict."""
   model, params, cfg, names = checkpoint.load_model(workdir, which)
+  if model.odometry_embed_dim and odometry_csv is None:
+    raise jframes.FramesError(
+        f"the model of '{workdir}' takes the drone's odometry (model.odometry_embed_dim="
+        f"{model.odometry_embed_dim}): pass --odometry=CSV with one row per frame of "
+        f"{', '.join(jframes.ODOMETRY_COLUMNS)}")
   h, w, t = cfg.camera.height, cfg.camera.width, cfg.train.seq_len
   depth_mm, files = jframes.read_frames(frames_dir, h, w)
   n = len(files)
@@ -95,10 +105,11 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
     victims = jframes.read_victims(victims_csv, n)
   labels = None if labels_csv is None else jframes.read_labels(labels_csv, n, names)
   flown = None if actions_csv is None else jframes.read_labels(actions_csv, n, names)
+  odometry = None if odometry_csv is None else jframes.read_odometry(odometry_csv, n)
   out = prepare_out(out, overwrite)
 
   depth01 = models.normalize_depth(depth_mm, cfg.camera.max_range_m)
-  logits = predict_frames(model, params, t, depth01, victims, flown)
+  logits = predict_frames(model, params, t, depth01, victims, flown, odometry)
   probs = np.asarray(jax.nn.softmax(logits, axis=-1))
   pred = probs.argmax(-1)
   padded = np.arange(n) < t - 1
@@ -176,12 +187,14 @@ def main(argv=None):
   p.add_argument("--labels", default=None, help="CSV of ground-truth labels: accuracy, macro-F1")
   p.add_argument("--actions", default=None,
                  help="CSV of the action flown after each frame (else unknown)")
+  p.add_argument("--odometry", default=None,
+                 help="CSV, one (vx, vy, vz m/s, wx, wy, wz rad/s) heading-frame row per frame")
   p.add_argument("--which", default="best", choices=checkpoint.WHICH)
   p.add_argument("--overwrite", action="store_true")
   a = p.parse_args(argv)
   try:
     s = predict_folder(a.workdir, a.frames, a.out, a.victims, a.labels, a.which, a.overwrite,
-                       a.actions)
+                       a.actions, a.odometry)
   except (jframes.FramesError, checkpoint.CheckpointError, FileExistsError) as e:
     sys.exit(f"error: {e}")
   print(f"{s['num_frames']} frames ({s['padded_frames']} padded) -> {a.out}")

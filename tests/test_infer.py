@@ -172,6 +172,23 @@ def test_simulator_frames_round_trip_exactly(sample_folder):
       jframes.read_labels(folder / "labels.csv", len(depth), jconfig.action_names(tiny_config())),
       labels)
   assert jframes.read_victims(folder / "victims.csv", len(depth)).shape == (len(depth), 4)
+  odo = jframes.read_odometry(folder / "odometry.csv", len(depth))
+  assert odo.shape == (len(depth), 6) and np.abs(odo).max() > 0
+
+
+def test_predict_asks_for_the_odometry_a_model_takes(tmp_path, sample_folder):
+  cfg = tiny_config()
+  cfg.model.odometry_embed_dim = 4
+  cfg.train.seq_len, cfg.camera.height, cfg.camera.width = T, H, W
+  model = models.build_model(cfg.model)
+  checkpoint.write_run_files(tmp_path, cfg, jconfig.action_names(cfg))
+  ck = checkpoint.Checkpointer(tmp_path)
+  ck.save_best(tstate.init_params(model, T, H, W, seed=0), dict(step=1, epoch=1))
+  ck.close()
+  with pytest.raises(SystemExit, match="--odometry"):
+    predict.main([f"--workdir={tmp_path}", f"--frames={sample_folder[0]}",
+                  f"--out={tmp_path / 'pred'}"])
+  assert not (tmp_path / "pred").exists()                      # refused before any output
 
 
 def test_predict_end_to_end(workdir, sample_folder, tmp_path):
@@ -215,10 +232,10 @@ x = np.load(d + '/inputs.npz')
 buf = np.zeros(meta['stream_inputs']['buffer'], np.float32); cnt = np.zeros((1,), np.int32)
 outs = []
 for i in range(x['frames'].shape[0]):
-  buf, cnt, lg = s.call(buf, cnt, x['frames'][i], x['victim'], x['prev'])
+  buf, cnt, lg = s.call(buf, cnt, x['frames'][i], x['victim'], x['prev'], x['odo'])
   outs.append(np.asarray(lg))
 np.savez(d + '/child.npz', stream=np.stack(outs),
-         window=np.asarray(w.call(x['window'], x['victim'], x['prev'])))
+         window=np.asarray(w.call(x['window'], x['victim'], x['prev'], x['odo'])))
 assert not [m for m in sys.modules if m == 'jaxnav' or m.startswith('jaxnav.')]
 """
 
@@ -231,7 +248,8 @@ def test_export_runs_without_jaxnav(workdir, tiny_model, tmp_path):
   victim = np.array([[1.0, -2.0, 0.3, 2.3]], np.float32)
   window = frames[-T:, 0][None]
   prev = np.array([4], np.int32)
-  np.savez(out / "inputs.npz", frames=frames, victim=victim, window=window, prev=prev)
+  odo = np.array([[1.5, 0.2, 0.0, 0.0, 0.0, 0.3]], np.float32)
+  np.savez(out / "inputs.npz", frames=frames, victim=victim, window=window, prev=prev, odo=odo)
   subprocess.run([sys.executable, "-c", _CHILD, str(out)], check=True, cwd=tmp_path)
   child = np.load(out / "child.npz")
   step = jax.jit(streaming.make_step(model, "stream"))
@@ -242,7 +260,8 @@ def test_export_runs_without_jaxnav(workdir, tiny_model, tmp_path):
   np.testing.assert_allclose(child["window"],
                              model.apply({"params": params}, window, victim, prev), atol=1e-5)
   np.testing.assert_allclose(child["window"], child["stream"][-1], atol=1e-5)
-  assert json.loads((out / "export.json").read_text())["action_names"][0]
+  meta = json.loads((out / "export.json").read_text())
+  assert meta["action_names"][0] and meta["uses_odometry"] is False
 
   (out / jexport.WINDOW_FILE).write_bytes(b"garbage")
   with pytest.raises(jexport.ExportError, match="not a valid"):
@@ -258,3 +277,49 @@ def test_latency_per_frame_smoke(tiny_model):
   model, params = tiny_model
   ms, compile_s = latency.per_frame_ms(model, params, "stream", T, H, W, frames=5, warmup=1)
   assert ms.shape == (5,) and np.all(ms > 0) and compile_s > 0
+
+
+# ---------------------------------------------------------------- closed loop
+
+@pytest.fixture(scope="module")
+def odometry_workdir(tmp_path_factory):
+  """A workdir whose (untrained) model also takes the drone's odometry."""
+  cfg = tiny_config()
+  cfg.model.odometry_embed_dim = 4
+  cfg.train.seq_len, cfg.camera.height, cfg.camera.width = T, H, W
+  model = models.build_model(cfg.model)
+  params = tstate.init_params(model, T, H, W, seed=3)
+  wd = tmp_path_factory.mktemp("odometry_run")
+  checkpoint.write_run_files(wd, cfg, jconfig.action_names(cfg))
+  ck = checkpoint.Checkpointer(wd)
+  ck.save_best(params, dict(step=1, epoch=1))
+  ck.close()
+  return wd, cfg, model, params
+
+
+def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
+  """Closed loop: every action flown is the argmax of the model on the frames, victim vectors
+  and odometry that flight produced, given its own previous action; the expert flies the
+  same episodes."""
+  from jaxnav import fly
+  from jaxnav.data import dataset, rollout
+  from jaxnav.sim.env import Env
+
+  wd, cfg, model, params = odometry_workdir
+  report = fly.fly(wd, "val", progress=False)
+  ids = report["episode_ids"]
+  assert [r["pilot"] for r in report["rows"]] == ["model", "expert"]
+  assert all(r["episodes"] == len(ids) for r in report["rows"])
+  assert (wd / "fly" / "val.png").is_file()
+  written = json.loads((wd / "fly" / "val.json").read_text())
+  assert written["rows"] == report["rows"] and written["episode_ids"] == ids
+
+  flown = report["flights"]["model"]["action"][0]                   # (steps,)
+  frames = rollout.replay(Env(cfg), cfg.seed, ids[0], jnp.asarray(flown))
+  depth01 = models.normalize_depth(frames["depth_mm"], cfg.camera.max_range_m)
+  prev = np.concatenate([[-1], flown[:-1]]).astype(np.int32)
+  odometry = dataset.odometry({k: np.asarray(frames[k]) for k in ("quat", "vel", "ang_vel")})
+  logits = streaming.stream_logits(model, params, T, depth01[:, None], frames["victim"][:, None],
+                                   prev[:, None], odometry[:, None])[:, 0]
+  np.testing.assert_array_equal(np.asarray(jnp.argmax(logits, -1)), flown)
+  assert len(set(flown.tolist())) > 1                    # the check sees the model decide

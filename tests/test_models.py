@@ -205,6 +205,23 @@ def test_net_shapes_and_encode_classify(backbone):
     assert stem.shape[2] == (5 if coords else 1)            # the stem sees depth (+ coordinates)
 
 
+def test_odometry_input_is_used_and_required():
+  m = models.build_model(tiny_config(odometry_embed_dim=4))
+  depth, victim = random_inputs(0, b=2, t=2)
+  odo = jnp.asarray(np.random.default_rng(1).normal(size=(2, models.ODOMETRY_DIM)), jnp.float32)
+  params = randomize(jax.jit(functools.partial(m.init, odometry=odo))(key(0), depth, victim), 2)
+  fwd = jax.jit(m.apply)
+  a, b = fwd(params, depth, victim, None, odo), fwd(params, depth, victim, None, -odo)
+  assert not np.allclose(np.asarray(a), np.asarray(b))
+  assert params['params']['odometry_embed']['kernel'].shape == (models.ODOMETRY_DIM, 4)
+  with pytest.raises(ValueError, match='odometry'):
+    m.apply(params, depth, victim)
+  # without the field the input is ignored (and no parameters are made for it)
+  plain = models.build_model(tiny_config())
+  p0 = jax.eval_shape(functools.partial(plain.init, odometry=odo), key(0), depth, victim)
+  assert 'odometry_embed' not in p0['params']
+
+
 def test_bfloat16_close_to_float32():
   depth, victim = random_inputs(0, b=2, t=2)
   m32 = models.build_model(tiny_config(peepholes=True))

@@ -47,6 +47,9 @@ def test_controller_tracks_velocity_and_yaw_commands():
     want_v = np.asarray(tf.rot_z(jnp.float32(want_yaw)) @ cmd[:3])
     np.testing.assert_allclose(np.asarray(d.qvel[:3]), want_v, atol=0.05, err_msg=name)
     assert abs(float(tf.wrap_angle(yaw - want_yaw))) < 0.05, name
+    # in steady flight the odometry (heading frame) reads the command back: velocity, yaw rate
+    odo = np.asarray(tf.heading_odometry(d.qpos[3:7], d.qvel[:3], d.qvel[3:6]))
+    np.testing.assert_allclose(odo, [*cmd[:3], 0.0, 0.0, cmd[3]], atol=0.05, err_msg=name)
     if name in ("forward", "left", "yaw_left", "hover"):
       assert abs(float(d.qpos[2]) - 2.0) < 0.15, name  # holds altitude
 

@@ -89,7 +89,9 @@ def fake_frames(lengths=(5, 3, 6), hw=4):
   depth = (np.arange(n, dtype=np.uint16)[:, None, None] * np.ones((1, hw, hw), np.uint16))
   return dict(depth_mm=depth, victim=np.arange(4 * n, dtype=np.float32).reshape(n, 4),
               label=(np.arange(n) % 3).astype(np.int32), executed=(np.arange(n) % 5).astype(np.int32),
-              episode=ep, step=step)
+              episode=ep, step=step, quat=np.tile(np.float32([1, 0, 0, 0]), (n, 1)),
+              vel=np.arange(3 * n, dtype=np.float32).reshape(n, 3),
+              ang_vel=-np.arange(3 * n, dtype=np.float32).reshape(n, 3))
 
 
 def test_gather_builds_consecutive_windows_of_one_episode():
@@ -102,6 +104,8 @@ def test_gather_builds_consecutive_windows_of_one_episode():
   np.testing.assert_array_equal(b["depth_mm"][:, :, 0, 0], s.ends[:, None] + np.arange(-2, 1))
   np.testing.assert_array_equal(b["label"], frames["label"][s.ends])
   np.testing.assert_array_equal(b["victim"], frames["victim"][s.ends])
+  # level and heading along x: the odometry is the stored velocity and angular velocity
+  np.testing.assert_allclose(b["odometry"], np.concatenate([frames["vel"], frames["ang_vel"]], 1)[s.ends])
   # the action flown into the window's last frame: the previous frame's executed action
   np.testing.assert_array_equal(b["prev_action"], frames["executed"][s.ends - 1])
   np.testing.assert_array_equal(windows.previous_actions(frames)[[0, 5, 8]], [-1, -1, -1])
@@ -164,14 +168,18 @@ def test_mirror_swaps_sides_and_is_its_own_inverse():
   depth = jnp.asarray(rng.random((3, 2, 4, 5, 1)), jnp.float32)
   victim = jnp.asarray(rng.normal(size=(3, 4)), jnp.float32)
   prev, label = jnp.array([-1, 3, 7], jnp.int32), jnp.array([4, 7, 2], jnp.int32)
-  d, v, p, l = tstate.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, label, perm, 1.0)
+  odo = jnp.asarray(rng.normal(size=(3, 6)), jnp.float32)
+  d, v, p, o, l = tstate.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, odo, label,
+                                      perm, 1.0)
   np.testing.assert_array_equal(d, depth[:, :, :, ::-1])                 # columns reversed
   np.testing.assert_array_equal(v[:, 1], -victim[:, 1])
   np.testing.assert_array_equal(v[:, [0, 2, 3]], victim[:, [0, 2, 3]])
   np.testing.assert_array_equal(p, [-1, perm[3], perm[7]])               # unknown stays unknown
   np.testing.assert_array_equal(l, perm[np.asarray(label)])
-  back = tstate.mirror_batch(jax.random.PRNGKey(0), d, v, p, l, perm, 1.0)
-  for a, b in zip(back, (depth, victim, prev, label)):
+  # y -> -y: vy, and the roll and yaw rates, change sign
+  np.testing.assert_array_equal(o, odo * jnp.array([1, -1, 1, -1, 1, -1]))
+  back = tstate.mirror_batch(jax.random.PRNGKey(0), d, v, p, o, l, perm, 1.0)
+  for a, b in zip(back, (depth, victim, prev, odo, label)):
     np.testing.assert_array_equal(a, b)
 
 
@@ -219,7 +227,7 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   assert logits.shape == (s.num_windows, cfg.model.num_actions)
   # the unrolled ConvLSTM used for training is DroneActionNet.__call__
   batch = windows.gather(s.data, idx, cfg.train.seq_len)
-  depth, victim, prev = tstate.model_inputs(batch, cfg.camera.max_range_m)
+  depth, victim, prev, _ = tstate.model_inputs(batch, cfg.camera.max_range_m)
   assert (np.asarray(prev) >= 0).any()
   ref = jax.jit(model.apply)({"params": state.params}, depth, victim, prev)
   np.testing.assert_allclose(np.asarray(ref), logits[:16], atol=1e-5)

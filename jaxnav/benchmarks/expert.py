@@ -62,16 +62,18 @@ def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
               reached_first=reached & (~collided | (first_reach < first_hit)))
 
 
-def fly(cfg, episodes: int, noises: list[float], worlds: int, progress: bool = True):
+def fly(cfg, episodes, noises: list[float], worlds: int, progress: bool = True,
+        policy: rollout.Policy = rollout.EXPERT, desc: str = "expert flights"):
   """Flights of every episode at every noise level: one dict of (episodes, steps) arrays per
-  level. Each batch of worlds is built once and flown at every level."""
+  level. episodes: a count (ids 0..n-1) or the episode ids. Each batch of worlds is built
+  once and flown at every level, by `policy` (the expert by default)."""
   env = Env(cfg)
+  ids = np.arange(episodes) if np.ndim(episodes) == 0 else np.asarray(episodes)
   init = jax.jit(lambda ids: rollout.init_batch(env, cfg.seed, ids))
-  flights = rollout.make_flight_fn(env, cfg.data.steps_per_episode)
+  flights = rollout.make_flight_fn(env, cfg.data.steps_per_episode, policy)
   parts = [[] for _ in noises]
-  for start in tqdm(range(0, episodes, worlds), disable=not progress, desc="expert flights",
-                    unit="batch"):
-    models, states, keys = init(jnp.arange(start, min(start + worlds, episodes)))
+  for start in tqdm(range(0, len(ids), worlds), disable=not progress, desc=desc, unit="batch"):
+    models, states, keys = init(jnp.asarray(ids[start:start + worlds], jnp.int32))
     where = dict(start=np.asarray(states.data.qpos[:, :3]), victim=np.asarray(states.victims[:, 0]))
     for part, noise in zip(parts, noises):
       out = flights(models, states, keys, noise)
@@ -79,7 +81,25 @@ def fly(cfg, episodes: int, noises: list[float], worlds: int, progress: bool = T
   return [{k: np.concatenate([p[k] for p in part]) for k in part[0]} for part in parts]
 
 
-def plot(path: pathlib.Path, rows: list[dict], flights: dict, title: str) -> None:
+def summary(flights: dict, control_dt_s: float, **head) -> dict:
+  """One table row of a batch of flights: `head` items first, then the outcome rates."""
+  o = outcomes(flights)
+  reach = o["first_reach_step"][o["first_reach_step"] >= 0]
+  return dict(**head, episodes=len(o["success"]),
+              success=round(float(o["success"].mean()), 3),
+              reached_first=round(float(o["reached_first"].mean()), 3),
+              timeout=round(float(o["timeout"].mean()), 3),
+              bird_collision=round(float(o["bird_collision"].mean()), 3),
+              scenery_collision=round(float(o["scenery_collision"].mean()), 3),
+              victims=int(o["victims"].sum()),
+              first_victim_s=round(float(reach.mean() * control_dt_s), 1) if reach.size else None)
+
+
+def plot(path: pathlib.Path, rows: list[dict], labels: list[str], flights: dict, title: str,
+         under: dict | None = None, caption: str = "") -> None:
+  """Outcome bars of each row (labelled by `labels`) and the paths of up to 30 episodes of
+  `flights` seen from above, coloured by outcome; `under` (other flights of the same
+  episodes) is drawn beneath in thin grey."""
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
@@ -92,21 +112,24 @@ def plot(path: pathlib.Path, rows: list[dict], flights: dict, title: str) -> Non
     v = np.array([r[kind] for r in rows])
     a.bar(x, v, bottom=bottom, color=colour, label=kind.replace("_", " "))
     bottom += v
-  a.set_xticks(x, [f"noise {r['noise']:g}" for r in rows])
+  a.set_xticks(x, labels)
   a.set_ylabel("fraction of episodes")
   a.set_ylim(0, 1)
   a.legend(loc="lower right", fontsize=8)
-  a.set_title(title)
+  a.set_title(title, fontsize=9)
   o = outcomes(flights)
   n = min(len(o["success"]), 30)
   for e in range(n):
+    if under is not None:
+      q = under["pos"][e] - under["start"][e]
+      b.plot(q[:, 0], q[:, 1], color="0.6", lw=0.6, ls=":")
     colour = "tab:green" if o["success"][e] else ("tab:orange" if o["timeout"][e] else "tab:red")
     p = flights["pos"][e] - flights["start"][e]
     b.plot(p[:, 0], p[:, 1], color=colour, lw=0.8)
     v = flights["victim"][e] - flights["start"][e]
     b.plot(v[0], v[1], "x", color=colour, ms=4)
   b.set_aspect("equal")
-  b.set_title(f"paths of {n} episodes (noise {rows[0]['noise']:g}), start at 0; x: first victim")
+  b.set_title(f"paths of {n} episodes{caption}\nfrom the start (0, 0); x: the first victim", fontsize=9)
   b.set_xlabel("x (m)")
   b.set_ylabel("y (m)")
   fig.tight_layout()
@@ -120,26 +143,16 @@ def run(args):
   episodes = args.episodes or cfg.data.num_episodes
   worlds = args.worlds or cfg.data.worlds_per_batch
   noises = args.noise if args.noise is not None else sorted({0.0, cfg.expert.action_noise_prob})
-  rows = []
   per_noise = fly(cfg, episodes, noises, worlds)
-  for noise, flights in zip(noises, per_noise):
-    o = outcomes(flights)
-    reach = o["first_reach_step"][o["first_reach_step"] >= 0]
-    rows.append(dict(noise=noise, episodes=episodes,
-                     success=round(float(o["success"].mean()), 3),
-                     reached_first=round(float(o["reached_first"].mean()), 3),
-                     timeout=round(float(o["timeout"].mean()), 3),
-                     bird_collision=round(float(o["bird_collision"].mean()), 3),
-                     scenery_collision=round(float(o["scenery_collision"].mean()), 3),
-                     victims=int(o["victims"].sum()),
-                     first_victim_s=round(float(reach.mean() * cfg.sim.control_dt_s), 1)
-                     if reach.size else None))
+  rows = [summary(flights, cfg.sim.control_dt_s, noise=noise)
+          for noise, flights in zip(noises, per_noise)]
   title = f"{cfg.expert.policy} expert, {args.config} {' '.join(args.set)}".strip()
   print(f"device: {device_name()}; {title}")
   print_table(rows)
   out = pathlib.Path(args.out)
   out.mkdir(parents=True, exist_ok=True)
-  plot(out / "expert.png", rows, per_noise[0], title)
+  plot(out / "expert.png", rows, [f"noise {r['noise']:g}" for r in rows], per_noise[0], title,
+       caption=f" (noise {rows[0]['noise']:g})")
   print("results:", write_results(args.out, "expert", rows,
                                   dict(config=args.config, overrides=args.set)),
         "and", out / "expert.png")

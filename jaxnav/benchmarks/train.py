@@ -40,6 +40,7 @@ def synthetic_split(cfg, frames: int, seed: int = 0) -> dict[str, jax.Array]:
               victim=jax.device_put(rng.normal(size=(frames, 4)).astype(np.float32)),
               prev_action=jax.device_put(
                   rng.integers(-1, cfg.model.num_actions, frames).astype(np.int32)),
+              odometry=jax.device_put(rng.normal(size=(frames, models.ODOMETRY_DIM)).astype(np.float32)),
               label=jax.device_put(rng.integers(0, cfg.model.num_actions, frames).astype(np.int32)))
 
 

@@ -33,6 +33,16 @@ def load_split(dataset_dir: str | pathlib.Path, split: str) -> dict[str, np.ndar
   return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+def odometry(frames: dict[str, np.ndarray]) -> np.ndarray:
+  """(N, 6) float32 velocity (m/s) and angular velocity (rad/s) of each stored frame in the
+  heading frame (`Env.odometry` of the state it was recorded in)."""
+  import jax  # pylint: disable=import-outside-toplevel
+  from jaxnav.sim import transforms  # pylint: disable=import-outside-toplevel
+  fn = jax.jit(jax.vmap(transforms.heading_odometry))
+  return np.asarray(fn(np.asarray(frames["quat"], np.float32), np.asarray(frames["vel"], np.float32),
+                       np.asarray(frames["ang_vel"], np.float32)), np.float32)
+
+
 def follows_previous(episode: np.ndarray, step: np.ndarray) -> np.ndarray:
   """(N,) bool: frame i is the step after frame i-1 of the same episode (False for frame 0)."""
   out = np.zeros(episode.shape[0], bool)

@@ -8,6 +8,7 @@ executed actions back through the same simulator.
 from __future__ import annotations
 
 import functools
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -84,25 +85,45 @@ def make_chunk_fn(env: Env, num_steps: int):
   return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0)))
 
 
-def make_flight_fn(env: Env, num_steps: int, policy=expert.act):
-  """jit(models, states, keys, noise_prob) -> per-step outcomes (W, num_steps) of flights
-  without frames.
+class Policy(NamedTuple):
+  """What flies a world: `init(env, model, state) -> carry`, then every control step
+  `act(carry, env, model, state) -> (carry, action () int32)`. Per world (flights vmap it);
+  the carry holds whatever the policy remembers (a learned one: its frame window)."""
+  init: Callable
+  act: Callable
 
-  `policy(env, state) -> action` flies every world (the expert by default; a learned
-  policy plugs in here), with `noise_prob` of its actions replaced by random others (an
+
+def stateless(fn) -> Policy:
+  """A Policy from `fn(env, state) -> action`, which remembers nothing of its own."""
+  return Policy(init=lambda env, model, state: (),
+                act=lambda carry, env, model, state: (carry, fn(env, state)))
+
+
+EXPERT = stateless(expert.act)
+
+
+def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
+  """jit(models, states, keys, noise_prob) -> per-step outcomes (W, num_steps) of flights
+  without stored frames.
+
+  `policy` flies every world (the expert by default; `jaxnav.infer.policy` makes one of a
+  trained model), with `noise_prob` of its actions replaced by random others (an
   argument, so every noise level runs the same compiled program). Nothing is rendered
   unless the policy does, so scoring an expert is cheap.
   """
 
   def one_world(model, state, key, noise_prob):
     def body(carry, _):
-      state, key = carry
-      nxt, key, action = fly_step(env, model, state, key, policy(env, state), noise_prob)
+      state, memory, key = carry
+      memory, chosen = policy.act(memory, env, model, state)
+      nxt, key, action = fly_step(env, model, state, key, chosen, noise_prob)
       bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
-      return (nxt, key), dict(action=action, collision=nxt.collided, bird_collision=bird_hit,
-                              reached=nxt.reached, pos=nxt.data.qpos[:3])
+      return (nxt, memory, key), dict(action=action, collision=nxt.collided,
+                                      bird_collision=bird_hit, reached=nxt.reached,
+                                      pos=nxt.data.qpos[:3])
 
-    return jax.lax.scan(body, (state, key), None, length=num_steps)[1]
+    start = (state, policy.init(env, model, state), key)
+    return jax.lax.scan(body, start, None, length=num_steps)[1]
 
   return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0, None)))
 

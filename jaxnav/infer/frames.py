@@ -124,19 +124,34 @@ def _is_number(s: str) -> bool:
     return False
 
 
-def read_victims(path, num_frames: int) -> np.ndarray:
-  """(N, 4) float32 victim vectors (dx, dy, dz, dist) metres from a CSV with one row per frame."""
+VICTIM_COLUMNS = ("dx_m", "dy_m", "dz_m", "dist_m")
+ODOMETRY_COLUMNS = ("vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps", "wz_radps")
+
+
+def _read_vectors(path, num_frames: int, columns: tuple[str, ...], what: str) -> np.ndarray:
+  """(N, len(columns)) float32 from a CSV with one row per frame ([frame,] then the columns)."""
   rows = _rows(path)
   if len(rows) != num_frames:
-    raise FramesError(f"'{path}' has {len(rows)} victim rows but the folder has {num_frames} "
+    raise FramesError(f"'{path}' has {len(rows)} {what} rows but the folder has {num_frames} "
                       f"frames: one row per frame is needed")
+  k = len(columns)
+  if any(len(r) not in (k, k + 1) for r in rows):
+    raise FramesError(f"'{path}': each row must be [frame,] {', '.join(columns)}")
   try:
-    out = np.asarray([[float(c) for c in r[-4:]] for r in rows], np.float32)
+    return np.asarray([[float(c) for c in r[-k:]] for r in rows], np.float32).reshape(num_frames, k)
   except ValueError as e:
-    raise FramesError(f"'{path}': victim rows must be numbers ({e})") from e
-  if out.shape != (num_frames, 4) or any(len(r) not in (4, 5) for r in rows):
-    raise FramesError(f"'{path}': each row must be [frame,] dx_m, dy_m, dz_m, dist_m")
-  return out
+    raise FramesError(f"'{path}': {what} rows must be numbers ({e})") from e
+
+
+def read_victims(path, num_frames: int) -> np.ndarray:
+  """(N, 4) float32 victim vectors (dx, dy, dz, dist) metres from a CSV with one row per frame."""
+  return _read_vectors(path, num_frames, VICTIM_COLUMNS, "victim")
+
+
+def read_odometry(path, num_frames: int) -> np.ndarray:
+  """(N, 6) float32 odometry (velocity m/s, angular velocity rad/s, heading frame: x forward,
+  y left, z up) from a CSV with one row per frame."""
+  return _read_vectors(path, num_frames, ODOMETRY_COLUMNS, "odometry")
 
 
 def read_labels(path, num_frames: int, action_names: list[str]) -> np.ndarray:
@@ -162,8 +177,8 @@ def read_labels(path, num_frames: int, action_names: list[str]) -> np.ndarray:
 
 
 def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathlib.Path:
-  """Writes one episode of a generated dataset as 16-bit PNGs + victims.csv + labels.csv +
-  actions.csv (the action flown after each frame, the flight log)."""
+  """Writes one episode of a generated dataset as 16-bit PNGs + victims.csv + odometry.csv +
+  labels.csv + actions.csv (the action flown after each frame, the flight log)."""
   from jaxnav.data import dataset
   data = dataset.load_split(dataset_dir, split)
   sel = np.flatnonzero(data["episode"] == episode)
@@ -172,13 +187,16 @@ def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathl
                       f"(it has {sorted(set(int(e) for e in data['episode']))})")
   sel = sel[np.argsort(data["step"][sel], kind="stable")]
   names = list(dataset.manifest(dataset_dir)["action_names"])
+  odometry = dataset.odometry({k: data[k][sel] for k in ("quat", "vel", "ang_vel")})
   out = pathlib.Path(out_dir)
   out.mkdir(parents=True, exist_ok=True)
   with open(out / "victims.csv", "w", newline="") as fv, \
+       open(out / "odometry.csv", "w", newline="") as fo, \
        open(out / "labels.csv", "w", newline="") as fl, \
        open(out / "actions.csv", "w", newline="") as fa:
-    wv, wl, wa = csv.writer(fv), csv.writer(fl), csv.writer(fa)
-    wv.writerow(["frame", "dx_m", "dy_m", "dz_m", "dist_m"])
+    wv, wo, wl, wa = csv.writer(fv), csv.writer(fo), csv.writer(fl), csv.writer(fa)
+    wv.writerow(["frame", *VICTIM_COLUMNS])
+    wo.writerow(["frame", *ODOMETRY_COLUMNS])
     wl.writerow(["frame", "label", "action"])
     wa.writerow(["frame", "label", "action"])
     for k, i in enumerate(sel):
@@ -186,6 +204,7 @@ def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathl
       if not cv2.imwrite(str(out / f"frame_{k:05d}.png"), depth):
         raise FramesError(f"could not write '{out / f'frame_{k:05d}.png'}'")
       wv.writerow([k] + [f"{float(x):.6f}" for x in data["victim"][i]])
+      wo.writerow([k] + [f"{float(x):.6f}" for x in odometry[k]])
       lab = int(data["label"][i])
       wl.writerow([k, lab, names[lab]])
       flown = int(data["executed"][i])

@@ -3,6 +3,8 @@
 from jaxnav.models.backbones import MobileNetV3Small, SmallCNN, make_backbone
 from jaxnav.models.convlstm import ConvLSTM, ConvLSTMCell, zero_carry
 from jaxnav.models.net import (
+    ODOMETRY_DIM,
+    ODOMETRY_SCALE,
     VICTIM_SCALE_M,
     DroneActionNet,
     build_model,
@@ -19,6 +21,8 @@ __all__ = [
     'ConvLSTMCell',
     'DroneActionNet',
     'MobileNetV3Small',
+    'ODOMETRY_DIM',
+    'ODOMETRY_SCALE',
     'SmallCNN',
     'VICTIM_SCALE_M',
     'build_model',

@@ -13,6 +13,10 @@ from jaxnav.models import convlstm
 # The victim vector (dx, dy, dz, distance) in metres, heading frame, is divided by this
 # inside the model, so a victim 20 m away has unit distance.
 VICTIM_SCALE_M = 20.0
+# The odometry (vx, vy, vz m/s, wx, wy, wz rad/s, heading frame) is divided by this: about
+# the largest speed and turn rate the default action table commands.
+ODOMETRY_SCALE = 2.0
+ODOMETRY_DIM = 6
 
 DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
 FEATURE_STRIDES = (8, 16)
@@ -33,6 +37,7 @@ def default_model_config() -> ml_collections.ConfigDict:
       forget_bias=1.0,             # added to the forget-gate pre-activation
       victim_embed_dim=32,
       prev_action_embed_dim=16,    # embedding of the action flown last (0: not an input)
+      odometry_embed_dim=0,        # embedding of the drone's velocity and turn rate (0: not an input)
       head_hidden=128,
       dropout=0.1,                 # on the fused vector and the head's hidden layer, train only
       dtype='float32',             # compute dtype: 'float32' | 'bfloat16'; params stay float32
@@ -62,9 +67,10 @@ def validate_model_config(cfg) -> None:
     raise ValueError(f"model.coord_channels={cfg['coord_channels']!r}: must be True or False")
   if not cfg['width'] > 0:
     raise ValueError(f"model.width={cfg['width']!r}: must be > 0")
-  v = cfg['prev_action_embed_dim']
-  if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-    raise ValueError(f'model.prev_action_embed_dim={v!r}: must be an int >= 0 (0: no input)')
+  for field in ('prev_action_embed_dim', 'odometry_embed_dim'):
+    v = cfg[field]
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+      raise ValueError(f'model.{field}={v!r}: must be an int >= 0 (0: no input)')
   for field in ('convlstm_features', 'convlstm_kernel', 'victim_embed_dim', 'head_hidden',
                 'num_actions'):
     v = cfg[field]
@@ -88,6 +94,12 @@ class DroneActionNet(nn.Module):
   aligned, strafe to the gap chosen), so what was flown last tells which side of a
   hysteresis band the drone is on; a real drone knows its own last command. With
   `prev_action_embed_dim = 0` the input is ignored (the paper's model).
+
+  odometry (B, 6) float32 is the drone's velocity (m/s) and angular velocity (rad/s) in the
+  heading frame at the last frame (`Env.odometry`, `dataset.odometry`): what its state
+  estimator reports. Unlike the action flown last it is a measurement, the same in a
+  recorded flight and in the policy's own, so it gives the model the drone's motion
+  without handing it the expert's decisions. Used when `odometry_embed_dim > 0`.
   """
 
   backbone: str = 'small_cnn'
@@ -101,6 +113,7 @@ class DroneActionNet(nn.Module):
   forget_bias: float = 1.0
   victim_embed_dim: int = 32
   prev_action_embed_dim: int = 16
+  odometry_embed_dim: int = 0
   head_hidden: int = 128
   dropout: float = 0.1
   dtype: str = 'float32'
@@ -122,6 +135,8 @@ class DroneActionNet(nn.Module):
     if self.prev_action_embed_dim:
       self.prev_action_embed = nn.Embed(self.num_actions + 1, self.prev_action_embed_dim,
                                         dtype=cdtype)                   # row 0: none
+    if self.odometry_embed_dim:
+      self.odometry_embed = nn.Dense(self.odometry_embed_dim, dtype=cdtype)
     self.head_fc = nn.Dense(self.head_hidden, dtype=cdtype)
     self.head_out = nn.Dense(self.num_actions, dtype=cdtype)
     self.drop = nn.Dropout(self.dropout)
@@ -141,8 +156,9 @@ class DroneActionNet(nn.Module):
     return self.convlstm.step(carry, features_t)
 
   def readout(self, h_last: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
-              train: bool = False) -> jax.Array:
-    """Last hidden state (B, h, w, F) + victim (B, 4) metres + prev_action (B,) -> logits (B, K)."""
+              odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
+    """Last hidden state (B, h, w, F) + victim (B, 4) metres + prev_action (B,) + odometry
+    (B, 6) -> logits (B, K)."""
     pooled = jnp.mean(h_last, axis=(1, 2))
     emb = self.victim_embed(victim.astype(jnp.float32) / VICTIM_SCALE_M)
     parts = [pooled.astype(emb.dtype), emb]
@@ -151,6 +167,11 @@ class DroneActionNet(nn.Module):
         prev_action = jnp.full(victim.shape[:1], -1, jnp.int32)
       index = jnp.clip(jnp.asarray(prev_action, jnp.int32) + 1, 0, self.num_actions)
       parts.append(self.prev_action_embed(index).astype(emb.dtype))
+    if self.odometry_embed_dim:
+      if odometry is None:
+        raise ValueError('this model takes the drone\'s odometry (model.odometry_embed_dim > 0): '
+                         'pass odometry (B, 6)')
+      parts.append(self.odometry_embed(odometry.astype(jnp.float32) / ODOMETRY_SCALE).astype(emb.dtype))
     x = jnp.concatenate(parts, axis=-1)
     x = self.drop(x, deterministic=not train)
     x = nn.relu(self.head_fc(x))
@@ -158,13 +179,14 @@ class DroneActionNet(nn.Module):
     return self.head_out(x).astype(jnp.float32)
 
   def classify(self, features: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
-               train: bool = False) -> jax.Array:
-    """Cached features (B, T, h, w, C) + victim (B, 4) + prev_action (B,) -> logits (B, K) float32."""
+               odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
+    """Cached features (B, T, h, w, C) + victim (B, 4) + prev_action (B,) + odometry (B, 6)
+    -> logits (B, K) float32."""
     _, hs = self.convlstm(features)
-    return self.readout(hs[:, -1], victim, prev_action, train)
+    return self.readout(hs[:, -1], victim, prev_action, odometry, train)
 
   def __call__(self, depth: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
-               train: bool = False) -> jax.Array:
+               odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
     """Depth (B, T, H, W, 1) in [0, 1] + victim (B, 4) + prev_action (B,) -> logits (B, K) float32.
 
     Dropout (train=True, dropout > 0) needs `rngs={'dropout': key}`.
@@ -172,7 +194,7 @@ class DroneActionNet(nn.Module):
     b, t = depth.shape[:2]
     feats = self.encode(depth.reshape((b * t,) + depth.shape[2:]))
     feats = feats.reshape((b, t) + feats.shape[1:])
-    return self.classify(feats, victim, prev_action, train)
+    return self.classify(feats, victim, prev_action, odometry, train)
 
 
 def with_coordinates(frames: jax.Array) -> jax.Array:

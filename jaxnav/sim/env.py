@@ -221,6 +221,12 @@ class Env:
     delta = state.victims[state.victim_index] - state.data.qpos[:3]
     return jnp.concatenate([tf.rot_z(yaw).T @ delta, jnp.linalg.norm(delta)[None]])
 
+  def odometry(self, state: EnvState) -> jnp.ndarray:
+    """(6,) velocity (m/s) and angular velocity (rad/s) in the heading frame: a real drone's
+    state estimate (`tf.heading_odometry`), the same as `dataset.odometry` of a stored frame."""
+    data = state.data
+    return tf.heading_odometry(data.qpos[3:7], data.qvel[:3], data.qvel[3:6])
+
   @full_precision
   def observe(self, model: mjx.Model, state: EnvState) -> Observation:
     data = state.data

@@ -44,3 +44,11 @@ def rot_z(yaw):
 
 def wrap_angle(a):
   return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def heading_odometry(q, vel, ang_vel):
+  """(6,) what a state estimator (VIO + IMU) reports, in the heading frame (x forward, y left,
+  z up; yaw only, like the victim vector): velocity (m/s) from a world-frame `vel`, then
+  angular velocity (rad/s) from a body-frame `ang_vel` (MuJoCo's free-joint qvel layout)."""
+  to_heading = rot_z(quat_yaw(q)).T
+  return jnp.concatenate([to_heading @ vel, to_heading @ (quat_to_mat(q) @ ang_vel)])

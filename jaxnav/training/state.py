@@ -49,8 +49,8 @@ def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: 
   """Model parameters from train.seed (the same seed always gives the same parameters)."""
   key = jax.random.fold_in(make_key(seed), 0)
   depth = jnp.zeros((1, seq_len, height, width, 1), jnp.float32)
-  victim = jnp.zeros((1, 4), jnp.float32)
-  return jax.jit(lambda k: model.init(k, depth, victim))(key)["params"]
+  victim, odometry = jnp.zeros((1, 4), jnp.float32), jnp.zeros((1, models.ODOMETRY_DIM), jnp.float32)
+  return jax.jit(lambda k: model.init(k, depth, victim, odometry=odometry))(key)["params"]
 
 
 def create_train_state(model, tx, seq_len: int, height: int, width: int, seed: int) -> TrainState:
@@ -64,7 +64,9 @@ def abstract_params(model, seq_len: int, height: int, width: int):
   """Shapes/dtypes of the params pytree without computing it (for restoring checkpoints)."""
   depth = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), jnp.float32)
   victim = jax.ShapeDtypeStruct((1, 4), jnp.float32)
-  return jax.eval_shape(model.init, make_key(0), depth, victim)["params"]
+  odometry = jax.ShapeDtypeStruct((1, models.ODOMETRY_DIM), jnp.float32)
+  return jax.eval_shape(lambda k, d, v, o: model.init(k, d, v, odometry=o),
+                        make_key(0), depth, victim, odometry)["params"]
 
 
 def weighted_cross_entropy(logits, labels, weights, sample_weights=None):
@@ -78,7 +80,7 @@ def weighted_cross_entropy(logits, labels, weights, sample_weights=None):
   return jnp.sum(w * ce) / jnp.maximum(jnp.sum(w), 1e-12)
 
 
-def unrolled_logits(module, depth, victim, prev_action=None, train: bool = False):
+def unrolled_logits(module, depth, victim, prev_action=None, odometry=None, train: bool = False):
   """`DroneActionNet.__call__` with the ConvLSTM steps unrolled in Python (same params, same math).
 
   Used through `model.apply(..., method=unrolled_logits)`: XLA:CPU runs the gradient of a
@@ -91,30 +93,38 @@ def unrolled_logits(module, depth, victim, prev_action=None, train: bool = False
   carry = module.initial_carry(feats[:, 0])
   for i in range(t):
     carry, h = module.lstm_step(carry, feats[:, i])
-  return module.readout(h, victim, prev_action, train)
+  return module.readout(h, victim, prev_action, odometry, train)
 
 
 def model_inputs(batch, max_range_m: float):
-  """uint16 depth (B, T, H, W) mm -> float (B, T, H, W, 1) in [0, 1]; victim and prev_action as is."""
+  """uint16 depth (B, T, H, W) mm -> float (B, T, H, W, 1) in [0, 1]; victim, prev_action and
+  odometry as is."""
   return (models.normalize_depth(batch["depth_mm"], max_range_m)[..., None], batch["victim"],
-          batch["prev_action"])
+          batch["prev_action"], batch["odometry"])
 
 
-def mirror_batch(key, depth, victim, prev_action, label, perm, prob: float):
+# y -> -y: velocity (vx, -vy, vz); angular velocity, a pseudovector, (-wx, wy, -wz)
+MIRROR_ODOMETRY = (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
+
+
+def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: float):
   """Each window, with probability prob, as seen in the left-right mirror world: frames
-  flipped, the victim's dy negated, actions (label and the one flown last) mirrored by perm."""
+  flipped, the victim's dy negated, odometry mirrored, actions (label and the one flown
+  last) mirrored by perm."""
   flip = jax.random.uniform(key, label.shape) < prob
   perm = jnp.asarray(perm)
   depth = jnp.where(flip[:, None, None, None, None], depth[:, :, :, ::-1], depth)
   victim = jnp.where(flip[:, None], victim * jnp.array([1.0, -1.0, 1.0, 1.0]), victim)
   prev_action = jnp.where(flip & (prev_action >= 0), perm[jnp.maximum(prev_action, 0)], prev_action)
-  return depth, victim, prev_action, jnp.where(flip, perm[label], label)
+  odometry = jnp.where(flip[:, None], odometry * jnp.array(MIRROR_ODOMETRY), odometry)
+  return depth, victim, prev_action, odometry, jnp.where(flip, perm[label], label)
 
 
 def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
                logit_prior=None, change_weight: float = 1.0):
-  """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,), label (B,)}.
+  """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,),
+  odometry (B,6), label (B,)}.
 
   mirror: (K,) the mirror permutation of the actions, used on mirror_prob of the windows.
   logit_prior: (K,) log class frequencies added to the logits inside the loss only (logit-
@@ -126,7 +136,7 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
   """
   rng, dropout_key, hide_key = jax.random.split(
       jax.random.wrap_key_data(state.rng, impl=KEY_IMPL), 3)
-  depth, victim, prev_action = model_inputs(batch, max_range_m)
+  depth, victim, prev_action, odometry = model_inputs(batch, max_range_m)
   label = batch["label"]
   changes = None
   if change_weight != 1.0:   # before the flown action is hidden; mirroring keeps (in)equality
@@ -135,11 +145,12 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
     hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
     prev_action = jnp.where(hide, -1, prev_action)
   if mirror is not None and mirror_prob > 0:
-    depth, victim, prev_action, label = mirror_batch(
-        jax.random.fold_in(hide_key, 1), depth, victim, prev_action, label, mirror, mirror_prob)
+    depth, victim, prev_action, odometry, label = mirror_batch(
+        jax.random.fold_in(hide_key, 1), depth, victim, prev_action, odometry, label, mirror,
+        mirror_prob)
 
   def loss_fn(params):
-    logits = model.apply({"params": params}, depth, victim, prev_action, train=True,
+    logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=True,
                          rngs={"dropout": dropout_key}, method=unrolled_logits)
     fitted = logits if logit_prior is None else logits + logit_prior
     return weighted_cross_entropy(fitted, label, class_weights, changes), logits
@@ -174,8 +185,8 @@ def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True):
   """Jitted logits: predict(params, data, idx) (device split) or predict(params, batch)."""
 
   def logits_of(params, batch):
-    depth, victim, prev_action = model_inputs(batch, max_range_m)
-    return model.apply({"params": params}, depth, victim, prev_action, train=False,
+    depth, victim, prev_action, odometry = model_inputs(batch, max_range_m)
+    return model.apply({"params": params}, depth, victim, prev_action, odometry, train=False,
                        method=unrolled_logits)
 
   if indexed:
@@ -211,7 +222,7 @@ class EpisodeStreams:
     episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
     row = np.arange(len(col)) - first[col]
     n, width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
-    victim = np.asarray(s.data["victim"])
+    victim, odometry = np.asarray(s.data["victim"]), np.asarray(s.data["odometry"])
     ends = np.asarray(s.ends)
     self.num_windows = len(ends)
     self.blocks = []
@@ -221,16 +232,18 @@ class EpisodeStreams:
       depth[row[sel], col[sel] - start] = s.host_depth[sel]
       victims = np.zeros((n, width, 4), np.float32)
       victims[row[sel], col[sel] - start] = victim[sel]
+      odo = np.zeros((n, width, odometry.shape[-1]), np.float32)
+      odo[row[sel], col[sel] - start] = odometry[sel]
       here = np.flatnonzero((col[ends] >= start) & (col[ends] < start + width))
-      self.blocks.append((depth, victims, here, row[ends[here]], col[ends[here]] - start))
+      self.blocks.append((depth, victims, odo, here, row[ends[here]], col[ends[here]] - start))
 
   def logits(self, stream_fn, params, max_range_m: float) -> np.ndarray:
     """(W, K) logits at the split's window ends, each stream fed its own predictions
     (`stream_fn` = `streaming.make_stream_fn(model, seq_len)`)."""
     out = None
-    for depth, victims, here, rows, cols in self.blocks:
+    for depth, victims, odo, here, rows, cols in self.blocks:
       logits = np.asarray(stream_fn(params, models.normalize_depth(jnp.asarray(depth), max_range_m),
-                                    victims))
+                                    victims, None, odo))
       if out is None:
         out = np.zeros((self.num_windows, logits.shape[-1]), np.float32)
       out[here] = logits[rows, cols]

@@ -36,6 +36,7 @@ class Split:
     self.data = dict(depth_mm=xp(np.asarray(frames["depth_mm"], np.uint16)),
                      victim=xp(np.asarray(frames["victim"], np.float32)),
                      prev_action=xp(previous_actions(frames)),
+                     odometry=xp(dataset.odometry(frames)),
                      label=xp(self.labels))
     self.host_depth = frames["depth_mm"]
 
@@ -45,9 +46,7 @@ class Split:
 
   def host_batch(self, idx: np.ndarray) -> dict[str, np.ndarray]:
     """The gathered batch on the host (for a split too large for the device)."""
-    return gather(dict(depth_mm=self.host_depth, victim=self.data["victim"],
-                       prev_action=self.data["prev_action"], label=self.data["label"]),
-                  idx, self.seq_len)
+    return gather(dict(self.data, depth_mm=self.host_depth), idx, self.seq_len)
 
 
 def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
@@ -59,19 +58,20 @@ def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
-  """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16, and victim (B, 4), prev_action (B,)
-  and label (B,) of frame i.
+  """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16, and victim (B, 4), prev_action (B,),
+  odometry (B, 6) and label (B,) of frame i.
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
   xp = np if isinstance(data["depth_mm"], np.ndarray) else jnp
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
-  return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][idx],
-              prev_action=data["prev_action"][idx], label=data["label"][idx])
+  return dict(depth_mm=data["depth_mm"][frames],
+              **{k: data[k][idx] for k in ("victim", "prev_action", "odometry", "label")})
 
 
 def split_bytes(frames: dict[str, np.ndarray]) -> int:
-  return int(frames["depth_mm"].nbytes + frames["victim"].nbytes + frames["label"].nbytes)
+  return int(frames["depth_mm"].nbytes + frames["victim"].nbytes + frames["label"].nbytes
+             + frames["vel"].nbytes * 2)                                        # + odometry
 
 
 # ------------------------------------------------------------------------ labels
