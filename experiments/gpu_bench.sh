@@ -35,6 +35,17 @@ for what in "$@"; do
       ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/gpu ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 20 | tee "$OUT/gpu_train.log"
       python -m jaxnav.evaluate --workdir=/tmp/gpu --split=test 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/gpu_eval.log"
       mkdir -p "$OUT/gpu" && cp /tmp/gpu/metrics.jsonl /tmp/gpu/train_info.json "$OUT/gpu/" ;;
+    closed_loop)  # configs/gpu.py with and without the action input, both trained at once, each flown on $CL_SPLITS
+      python -m jaxnav.generate --config=configs/gpu.py --workdir=/tmp/cl_action 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
+      mkdir -p /tmp/cl_none && cp -r /tmp/cl_action/dataset /tmp/cl_none/
+      for v in action none; do
+        flags="--config.train.epochs=${CL_EPOCHS:-15}"; [ $v = none ] && flags="$flags --config.model.prev_action_embed_dim=0"
+        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/cl_$v $flags 2>&1 | grep -v warp | tr '\r' '\n' | grep '^done' | sed "s|^|$v: |" &
+      done; wait
+      for v in action none; do for split in ${CL_SPLITS:-val}; do
+        python -m jaxnav.fly --workdir=/tmp/cl_$v --split=$split 2>&1 | grep -v warp | tr '\r' '\n' | grep '^model\|^expert\|^device' | sed "s|^|$v $split: |" | tee -a "$OUT/closed_loop.log"
+        mkdir -p "$OUT/closed_loop_$v" && cp /tmp/cl_$v/fly/$split.* /tmp/cl_$v/metrics.jsonl "$OUT/closed_loop_$v/"
+      done; done ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes 1000 --worlds 500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
   esac
 done
