@@ -2,11 +2,17 @@
 CNN + ConvLSTM-32 on T = 2 frames, 6 epochs; install + generate + train + evaluate take
 6 minutes on two cores from a fresh clone (340 s; 10-11 minutes with other jobs running).
 
-Why this shape (experiments/results.md, session 3): with the action flown last as an
-input, longer windows did not score higher at equal epochs (ablation: T = 1 and T = 10
-within 0.004 of each other), while every frame of a window costs CPU time. Two frames
-still let the ConvLSTM see motion (birds), and the time saved buys three times the
-scenes, which the rare classes (hover: ~1% of frames) need most.
+Why this shape (experiments/results.md): longer windows did not score higher at equal
+epochs (session 3: T = 1 and T = 10 within 0.004 of each other; session 7, without the
+action input: T = 2 / 5 / 10 at 0.60 / 0.61 / 0.59 on the H100), nor fly better (T = 1 and
+T = 2 both reach a victim in 52% of 54 held-out episodes), while every frame of a window
+costs CPU time. Two frames still let the ConvLSTM see motion (birds), and the time saved
+buys three times the scenes, which the rare classes (hover: ~1% of frames) need most.
+
+The model sees frames and the victim vector only (`model.prev_action_embed_dim = 0`, the
+default since session 7). Given the action flown last it scores 0.797 on val windows
+against 0.60 without, and reaches a victim in closed loop in 28% of the episodes against
+52% (`python -m jaxnav.fly`): it learns to go on with what it flew.
 
   python -m jaxnav.train --config=configs/default.py --workdir=runs/default
   python -m jaxnav.evaluate --workdir=runs/default --split=test

@@ -47,6 +47,7 @@ def tiny_config():
   c.model.head_hidden = 16
   c.model.victim_embed_dim = 8
   c.model.width = 0.5
+  c.model.prev_action_embed_dim = 8      # off by default; on here so its path stays tested
   c.train.seq_len = 4
   c.train.batch_size = 8
   c.train.epochs = 2

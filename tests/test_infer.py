@@ -283,12 +283,15 @@ def test_latency_per_frame_smoke(tiny_model):
 
 @pytest.fixture(scope="module")
 def odometry_workdir(tmp_path_factory):
-  """A workdir whose (untrained) model also takes the drone's odometry."""
+  """A workdir whose (random) model also takes the drone's odometry."""
   cfg = tiny_config()
   cfg.model.odometry_embed_dim = 4
   cfg.train.seq_len, cfg.camera.height, cfg.camera.width = T, H, W
   model = models.build_model(cfg.model)
-  params = tstate.init_params(model, T, H, W, seed=3)
+  # random weights N(0, 0.3^2) everywhere (biases too), so the argmax follows the inputs
+  rng = np.random.default_rng(3)
+  params = jax.tree_util.tree_map(lambda x: jnp.asarray(0.3 * rng.normal(size=x.shape), x.dtype),
+                                  tstate.init_params(model, T, H, W, seed=3))
   wd = tmp_path_factory.mktemp("odometry_run")
   checkpoint.write_run_files(wd, cfg, jconfig.action_names(cfg))
   ck = checkpoint.Checkpointer(wd)

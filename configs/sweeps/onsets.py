@@ -6,7 +6,8 @@ model's errors (experiments/results.md, sessions 3-4).
 
 Two runs on one shared dataset. Measured on the CPU default (session 4): val macro-F1 0.798
 at weight 1 and 0.788 at weight 3, with a noisier curve; the onsets are not a matter of
-how much the loss cares about them.
+how much the loss cares about them. Measured with the action flown last as a model input,
+the default then: add `--config.model.prev_action_embed_dim=16` to run it that way.
 """
 
 

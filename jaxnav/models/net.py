@@ -36,7 +36,8 @@ def default_model_config() -> ml_collections.ConfigDict:
       peepholes=False,             # Shi et al. peepholes; tie params to the feature-map size
       forget_bias=1.0,             # added to the forget-gate pre-activation
       victim_embed_dim=32,
-      prev_action_embed_dim=16,    # embedding of the action flown last (0: not an input)
+      prev_action_embed_dim=0,     # embedding of the action flown last (0: not an input; the
+                                   # paper's model, and the better flier: results.md, session 7)
       odometry_embed_dim=0,        # embedding of the drone's velocity and turn rate (0: not an input)
       head_hidden=128,
       dropout=0.1,                 # on the fused vector and the head's hidden layer, train only
@@ -93,7 +94,9 @@ class DroneActionNet(nn.Module):
   none or unknown, e.g. the first frame). The expert's manoeuvres persist (turn until
   aligned, strafe to the gap chosen), so what was flown last tells which side of a
   hysteresis band the drone is on; a real drone knows its own last command. With
-  `prev_action_embed_dim = 0` the input is ignored (the paper's model).
+  `prev_action_embed_dim = 0` (the default) the input is ignored: the paper's model. Given
+  the input, a model scores higher on recorded windows and flies worse in closed loop: it
+  learns to go on with what it flew (experiments/results.md, session 7).
 
   odometry (B, 6) float32 is the drone's velocity (m/s) and angular velocity (rad/s) in the
   heading frame at the last frame (`Env.odometry`, `dataset.odometry`): what its state
@@ -112,7 +115,7 @@ class DroneActionNet(nn.Module):
   peepholes: bool = False
   forget_bias: float = 1.0
   victim_embed_dim: int = 32
-  prev_action_embed_dim: int = 16
+  prev_action_embed_dim: int = 0
   odometry_embed_dim: int = 0
   head_hidden: int = 128
   dropout: float = 0.1
