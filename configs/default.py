@@ -1,6 +1,6 @@
 """The CPU default: 180 episodes x 195 steps (six times the paper's 5,850 frames), a small
 CNN + ConvLSTM-32 on T = 2 frames, 6 epochs; install + generate + train + evaluate take
-6 minutes on two cores from a fresh clone (340 s; 10-11 minutes with other jobs running).
+7 minutes on two cores from a fresh clone with the closed-loop flight (408 s; more with other jobs running).
 
 Why this shape (experiments/results.md): longer windows did not score higher at equal
 epochs (session 3: T = 1 and T = 10 within 0.004 of each other; session 7, without the
