@@ -19,7 +19,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
 
   Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion, the
   errors at manoeuvre onsets, the copy-the-action-flown-last baseline, and the scores with
-  the model's own previous predictions fed back: `own_predictions`),
+  the model's own previous predictions fed back: `own_predictions`, for a model that takes
+  the action flown last),
   DIR/eval/<split>_predictions.npz and PNGs: accuracy_curves.png (Fig. 4), f1_curve.png
   (Fig. 5), confusion_<split>.png, examples_<split>.png (Figs. 6-8), timeline_<split>.png.
 
@@ -44,8 +45,9 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred,
                                           flown_last)
   report["copy_baseline"] = metrics.copy_baseline(y, flown_last, len(names))
-  own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
-  report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
+  if model.prev_action_embed_dim:   # without the input, fed back = windowed (tested)
+    own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
+    report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
   meta = checkpoint.load_meta(workdir, which) or {}
   report.update(split=split, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
                 checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))

@@ -209,8 +209,13 @@ def train(cfg, workdir, progress: bool = True) -> dict:
                                        train_split.labels[train_split.ends], len(names))
                                    if t.class_balance == "logit_adjust" else None)
   predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
-  stream_fn = streaming.make_stream_fn(model, t.seq_len)
-  val_streams, val_y = tstate.EpisodeStreams(val_split), val_split.true_labels[val_split.ends]
+  # Fed its own predictions as the action flown last, what a policy would have. A model
+  # without that input gets the windowed logits from the stream too (tested), so its fed-
+  # back scores are the windowed ones and the stream is not run.
+  fed_back = bool(model.prev_action_embed_dim)
+  if fed_back:
+    stream_fn = streaming.make_stream_fn(model, t.seq_len)
+    val_streams, val_y = tstate.EpisodeStreams(val_split), val_split.true_labels[val_split.ends]
   best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
   step = saved_step = int(meta["step"])
   last = history[-1] if history else None
@@ -230,9 +235,9 @@ def train(cfg, workdir, progress: bool = True) -> dict:
       train_s = time.time() - t0
       _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
                                                        t.eval_batch_size, len(names))
-      # fed its own predictions instead of the expert's actions: what a policy would have
-      own = metrics.scores(val_y, np.argmax(val_streams.logits(stream_fn, state.params,
-                                                               max_range_m), -1), len(names))
+      own = (metrics.scores(val_y, np.argmax(val_streams.logits(stream_fn, state.params,
+                                                                max_range_m), -1), len(names))
+             if fed_back else dict(accuracy=val_acc, macro_f1=val_f1))
       last = {"epoch": epoch, "step": step, "train/loss": loss, "train/accuracy": acc,
               "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,
               "val/own_accuracy": own["accuracy"], "val/own_macro_f1": own["macro_f1"],
@@ -243,8 +248,9 @@ def train(cfg, workdir, progress: bool = True) -> dict:
       if progress:
         tqdm.write(f"epoch {epoch:3d}  step {step:6d}  train/loss {loss:.4f}  "
                    f"train/accuracy {acc:.3f}  val/accuracy {val_acc:.3f}  "
-                   f"val/macro_f1 {val_f1:.3f}  (fed its own: {own['macro_f1']:.3f})  "
-                   f"({last['train/steps_per_s']:.1f} steps/s)")
+                   f"val/macro_f1 {val_f1:.3f}  "
+                   + (f"(fed its own: {own['macro_f1']:.3f})  " if fed_back else "")
+                   + f"({last['train/steps_per_s']:.1f} steps/s)")
       score = val_f1 if math.isfinite(val_f1) else -math.inf
       if score > best_f1 or meta.get("best") is None:
         best_f1 = score
