@@ -1,7 +1,9 @@
 """Run a sweep: `python -m jaxnav.sweep --config=configs/default.py --sweep=configs/sweeps/ablation.py [--workdir=DIR]`.
 
-Each run trains in DIR/runs/<name> (runs with identical data sections share a dataset);
-DIR/results.md and DIR/results.csv hold the final and best val accuracy / macro-F1 of each.
+Each run trains in DIR/runs/<name> (runs with identical data sections share a dataset),
+then flies the --fly split's episodes in closed loop beside the expert; DIR/results.md and
+DIR/results.csv hold the final and best val accuracy / macro-F1 of each and its flights'
+rates of reaching a victim before any collision (`fly/*`).
 """
 
 import pathlib
@@ -17,6 +19,8 @@ _CONFIG = config_flags.DEFINE_config_file("config", None, "Base config file (con
 _SWEEP = flags.DEFINE_string("sweep", None, "Sweep file (configs/sweeps/<name>.py).")
 _WORKDIR = flags.DEFINE_string("workdir", None,
                                "Sweep directory (default runs/sweeps/<sweep>-<config>).")
+_FLY = flags.DEFINE_enum("fly", "val", ["val", "test", "none"],
+                         "Split whose episodes each run flies in closed loop (none: skip).")
 flags.mark_flags_as_required(["config", "sweep"])
 
 
@@ -28,7 +32,8 @@ def main(argv):
   name = f"{pathlib.Path(_SWEEP.value).stem}-{pathlib.Path(config_flags.get_config_filename(flags.FLAGS['config'])).stem}"
   workdir = _WORKDIR.value or str(pathlib.Path("runs") / "sweeps" / name)
   sys.exit(cli.run_cli(lambda: sweep.run_sweep(
-      _CONFIG.value, sweep.load_sweep(_SWEEP.value), workdir, title=name)))
+      _CONFIG.value, sweep.load_sweep(_SWEEP.value), workdir, title=name,
+      fly_split=None if _FLY.value == "none" else _FLY.value)))
 
 
 if __name__ == "__main__":

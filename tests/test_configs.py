@@ -72,12 +72,15 @@ def test_sweep_of_two_tiny_runs_writes_the_table(tiny_dataset, tmp_path):
   assert [r["run"] for r in table] == ["00_label_noise=0.0", "01_label_noise=0.5,seq_len=2"]
   for r in table:
     assert 0.0 <= float(r["final/val_accuracy"]) <= 1.0 and float(r["best/val_macro_f1"]) >= 0
+    # every run flew the val episodes in closed loop, beside the expert
+    assert 0.0 <= float(r["fly/reached_first"]) <= 1.0 and r["fly/expert_reached_first"] != ""
+  assert table[0]["fly/expert_reached_first"] == table[1]["fly/expert_reached_first"]
   md = (tmp_path / "results.md").read_text()
   assert "| 01_label_noise=0.5,seq_len=2 |" in md and "best/val_macro_f1" in md
   for r in rows:
     run_dir = tmp_path / "runs" / r["run"]
     assert (run_dir / "dataset").resolve() == tiny_dataset.resolve()
-    assert (run_dir / "checkpoints" / "best").is_dir()
+    assert (run_dir / "checkpoints" / "best").is_dir() and (run_dir / "fly" / "val.png").is_file()
   # resuming with another base config is refused before any compute, naming what changed
   cfg.train.learning_rate = 0.5
   with pytest.raises(jconfig.ConfigError, match="train.learning_rate"):

@@ -304,12 +304,12 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
   """Closed loop: every action flown is the argmax of the model on the frames, victim vectors
   and odometry that flight produced, given its own previous action; the expert flies the
   same episodes."""
-  from jaxnav import fly
   from jaxnav.data import dataset, rollout
+  from jaxnav.infer import closed_loop
   from jaxnav.sim.env import Env
 
   wd, cfg, model, params = odometry_workdir
-  report = fly.fly(wd, "val", progress=False)
+  report = closed_loop.fly(wd, "val", progress=False)
   ids = report["episode_ids"]
   assert [r["pilot"] for r in report["rows"]] == ["model", "expert"]
   assert all(r["episodes"] == len(ids) for r in report["rows"])

@@ -2,7 +2,9 @@
 
 A sweep file defines `get_sweep()` returning either a list of runs, each a dict
 {dotted.key: value}, or a grid {dotted.key: [values]} (every combination). Runs whose
-data sections are identical share one dataset in DIR/datasets/<hash>.
+data sections are identical share one dataset in DIR/datasets/<hash>. After training, each
+run's model flies the episodes of a split in closed loop (`jaxnav.fly`), beside the
+expert: the windowed scores alone ranked models backwards (results.md, session 7).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from jaxnav.training import checkpoint, loop, validate_all
 
 COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
            "final/val_macro_f1", "final/val_own_macro_f1", "best/val_accuracy", "best/val_macro_f1",
-           "best/epoch")
+           "best/epoch", "fly/reached_first", "fly/success", "fly/expert_reached_first")
 
 
 def load_sweep(path) -> list[dict]:
@@ -148,8 +150,9 @@ def write_tables(rows: list[dict], workdir: pathlib.Path, title: str) -> None:
 
 
 def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
-              progress: bool = True) -> list[dict]:
-  """Trains every run of the sweep in DIR/runs/<name> (resuming finished or killed ones).
+              progress: bool = True, fly_split: str | None = "val") -> list[dict]:
+  """Trains every run of the sweep in DIR/runs/<name> (resuming finished or killed ones),
+  then flies its best checkpoint over the episodes of `fly_split` (None: no flights).
 
   Returns:
     One row per run (the columns of DIR/results.csv / results.md).
@@ -184,6 +187,11 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
     except loop.TrainingDiverged as e:
       row["status"] = f"diverged: {e}".split(";")[0]
     row.update(summarize(loop.read_metrics(run_dir / loop.METRICS_FILE)))
+    if fly_split and row["status"] == "done":
+      from jaxnav.infer import closed_loop  # pylint: disable=import-outside-toplevel
+      ours, theirs = closed_loop.fly(run_dir, fly_split, progress=progress)["rows"]
+      row.update({"fly/reached_first": ours["reached_first"], "fly/success": ours["success"],
+                  "fly/expert_reached_first": theirs["reached_first"]})
     rows.append(row)
     write_tables(rows, workdir, title)
   if progress:

@@ -1,0 +1,55 @@
+"""Closed-loop flights of a trained run: its model and the expert over the episodes of a split.
+
+The CLI is `python -m jaxnav.fly`; sweeps call `fly` after each run.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import time
+
+import numpy as np
+
+from jaxnav.benchmarks import device_name, print_table, write_results
+from jaxnav.benchmarks import expert as flights
+from jaxnav.data.generate import split_of_episodes
+from jaxnav.data.shards import DataError
+from jaxnav.infer import policy
+from jaxnav.training import checkpoint
+
+
+def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
+        progress: bool = True) -> dict:
+  """Flies the model of `workdir` and the expert over the split's episodes.
+
+  Returns the report written to DIR/fly/<split>.json, plus `flights`: {'model', 'expert'}
+  dicts of per-step arrays (episodes, steps) (`rollout.make_flight_fn`'s outputs).
+  """
+  model, params, cfg, _ = checkpoint.load_model(workdir, which)
+  ids = np.asarray(split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)[split])
+  if not ids.size:
+    raise DataError(f"the run's config gives the '{split}' split no episodes "
+                    f"(data.split_fractions={tuple(cfg.data.split_fractions)})")
+  ids = ids[:episodes]
+  worlds = min(cfg.data.worlds_per_batch, ids.size)
+  pilot = policy.learned_policy(model, params, cfg.train.seq_len, cfg.camera.max_range_m)
+  t = time.time()
+  ours = flights.fly(cfg, ids, [0.0], worlds, progress, policy=pilot, desc="model flights")[0]
+  seconds = time.time() - t
+  theirs = flights.fly(cfg, ids, [0.0], worlds, progress, desc="expert flights")[0]
+  dt = cfg.sim.control_dt_s
+  rows = [flights.summary(ours, dt, pilot="model"), flights.summary(theirs, dt, pilot="expert")]
+  if progress:
+    print(f"device: {device_name()}; {ids.size} '{split}' episodes of {workdir}, checkpoint "
+          f"'{which}', no action noise ({seconds:.0f} s of model flights)")
+    print_table(rows)
+  out = pathlib.Path(workdir) / "fly"
+  out.mkdir(parents=True, exist_ok=True)
+  flights.plot(out / f"{split}.png", rows, ["model", "expert"], ours,
+               f"closed loop, {split} split of {workdir} ({which})", under=theirs,
+               caption=" flown by the model (dotted grey: the expert's)")
+  report = dict(split=split, which=which, episode_ids=ids.tolist(), model_flight_seconds=seconds)
+  path = write_results(out, split, rows, report)
+  if progress:
+    print(f"wrote {path} and {out / (split + '.png')}")
+  return dict(rows=rows, flights=dict(model=ours, expert=theirs), **report)
