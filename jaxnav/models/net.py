@@ -101,8 +101,9 @@ class DroneActionNet(nn.Module):
   odometry (B, 6) float32 is the drone's velocity (m/s) and angular velocity (rad/s) in the
   heading frame at the last frame (`Env.odometry`, `dataset.odometry`): what its state
   estimator reports. Unlike the action flown last it is a measurement, the same in a
-  recorded flight and in the policy's own, so it gives the model the drone's motion
-  without handing it the expert's decisions. Used when `odometry_embed_dim > 0`.
+  recorded flight and in the policy's own. Used when `odometry_embed_dim > 0`; measured, it
+  makes the model worse than the action input does: at rest at the start, it hovers
+  (experiments/results.md, session 7).
   """
 
   backbone: str = 'small_cnn'
@@ -190,7 +191,8 @@ class DroneActionNet(nn.Module):
 
   def __call__(self, depth: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
                odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
-    """Depth (B, T, H, W, 1) in [0, 1] + victim (B, 4) + prev_action (B,) -> logits (B, K) float32.
+    """Depth (B, T, H, W, 1) in [0, 1] + victim (B, 4) + prev_action (B,) + odometry (B, 6)
+    -> logits (B, K) float32.
 
     Dropout (train=True, dropout > 0) needs `rngs={'dropout': key}`.
     """
