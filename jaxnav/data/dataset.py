@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import pathlib
 
 import numpy as np
@@ -33,14 +34,18 @@ def load_split(dataset_dir: str | pathlib.Path, split: str) -> dict[str, np.ndar
   return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+@functools.cache
+def _heading_odometry():
+  import jax  # pylint: disable=import-outside-toplevel
+  from jaxnav.sim import transforms  # pylint: disable=import-outside-toplevel
+  return jax.jit(jax.vmap(transforms.heading_odometry))   # compiled once per frame count
+
+
 def odometry(frames: dict[str, np.ndarray]) -> np.ndarray:
   """(N, 6) float32 velocity (m/s) and angular velocity (rad/s) of each stored frame in the
   heading frame (`Env.odometry` of the state it was recorded in)."""
-  import jax  # pylint: disable=import-outside-toplevel
-  from jaxnav.sim import transforms  # pylint: disable=import-outside-toplevel
-  fn = jax.jit(jax.vmap(transforms.heading_odometry))
-  return np.asarray(fn(np.asarray(frames["quat"], np.float32), np.asarray(frames["vel"], np.float32),
-                       np.asarray(frames["ang_vel"], np.float32)), np.float32)
+  return np.asarray(_heading_odometry()(*(np.asarray(frames[k], np.float32)
+                                          for k in ("quat", "vel", "ang_vel"))), np.float32)
 
 
 def follows_previous(episode: np.ndarray, step: np.ndarray) -> np.ndarray:

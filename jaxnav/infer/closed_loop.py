@@ -19,9 +19,12 @@ from jaxnav.training import checkpoint
 
 
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
-        progress: bool = True) -> dict:
+        progress: bool = True, expert_flights: dict | None = None) -> dict:
   """Flies the model of `workdir` and the expert over the split's episodes.
 
+  expert_flights: the `flights['expert']` of an earlier call on a run with the same data
+  config, split and episodes (a sweep's runs sharing a dataset): the expert's flights depend
+  on nothing else, so they are reused instead of flown again.
   Returns the report written to DIR/fly/<split>.json, plus `flights`: {'model', 'expert'}
   dicts of per-step arrays (episodes, steps) (`rollout.make_flight_fn`'s outputs).
   """
@@ -36,7 +39,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   t = time.time()
   ours = flights.fly(cfg, ids, [0.0], worlds, progress, policy=pilot, desc="model flights")[0]
   seconds = time.time() - t
-  theirs = flights.fly(cfg, ids, [0.0], worlds, progress, desc="expert flights")[0]
+  theirs = expert_flights or flights.fly(cfg, ids, [0.0], worlds, progress, desc="expert flights")[0]
   dt = cfg.sim.control_dt_s
   rows = [flights.summary(ours, dt, pilot="model"), flights.summary(theirs, dt, pilot="expert")]
   if progress:

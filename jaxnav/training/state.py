@@ -222,20 +222,19 @@ class EpisodeStreams:
     episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
     row = np.arange(len(col)) - first[col]
     n, width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
-    victim, odometry = np.asarray(s.data["victim"]), np.asarray(s.data["odometry"])
+    per_frame = (s.host_depth, np.asarray(s.data["victim"]), np.asarray(s.data["odometry"]))
     ends = np.asarray(s.ends)
     self.num_windows = len(ends)
     self.blocks = []
     for start in range(0, len(episodes), width):
       sel = np.flatnonzero((col >= start) & (col < start + width))
-      depth = np.zeros((n, width) + s.host_depth.shape[1:], np.uint16)
-      depth[row[sel], col[sel] - start] = s.host_depth[sel]
-      victims = np.zeros((n, width, 4), np.float32)
-      victims[row[sel], col[sel] - start] = victim[sel]
-      odo = np.zeros((n, width, odometry.shape[-1]), np.float32)
-      odo[row[sel], col[sel] - start] = odometry[sel]
+      streams = []
+      for values in per_frame:        # (N, ...) -> (steps, width, ...), zeros where no frame
+        laid = np.zeros((n, width) + values.shape[1:], values.dtype)
+        laid[row[sel], col[sel] - start] = values[sel]
+        streams.append(laid)
       here = np.flatnonzero((col[ends] >= start) & (col[ends] < start + width))
-      self.blocks.append((depth, victims, odo, here, row[ends[here]], col[ends[here]] - start))
+      self.blocks.append((*streams, here, row[ends[here]], col[ends[here]] - start))
 
   def logits(self, stream_fn, params, max_range_m: float) -> np.ndarray:
     """(W, K) logits at the split's window ends, each stream fed its own predictions

@@ -170,7 +170,7 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
   _check_resume(workdir, record, base_cfg)
   workdir.mkdir(parents=True, exist_ok=True)
   (workdir / "sweep.json").write_text(json.dumps(record, indent=1))
-  rows = []
+  rows, expert_flights = [], {}   # dataset key -> the expert's flights (runs sharing data)
   for i, (overrides, cfg) in enumerate(zip(runs, cfgs)):
     name = run_name(i, overrides)
     if progress:
@@ -189,7 +189,11 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
     row.update(summarize(loop.read_metrics(run_dir / loop.METRICS_FILE)))
     if fly_split and row["status"] == "done":
       from jaxnav.infer import closed_loop  # pylint: disable=import-outside-toplevel
-      ours, theirs = closed_loop.fly(run_dir, fly_split, progress=progress)["rows"]
+      key = dataset_key(cfg)
+      flown = closed_loop.fly(run_dir, fly_split, progress=progress,
+                              expert_flights=expert_flights.get(key))
+      expert_flights[key] = flown["flights"]["expert"]
+      ours, theirs = flown["rows"]
       row.update({"fly/reached_first": ours["reached_first"], "fly/success": ours["success"],
                   "fly/expert_reached_first": theirs["reached_first"]})
     rows.append(row)
