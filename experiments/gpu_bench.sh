@@ -46,6 +46,16 @@ for what in "$@"; do
         python -m jaxnav.fly --workdir=/tmp/cl_$v --split=$split 2>&1 | grep -v warp | tr '\r' '\n' | grep '^model\|^expert\|^device' | sed "s|^|$v $split: |" | tee -a "$OUT/closed_loop.log"
         mkdir -p "$OUT/closed_loop_$v" && cp /tmp/cl_$v/fly/$split.* /tmp/cl_$v/metrics.jsonl "$OUT/closed_loop_$v/"
       done; done ;;
+    dagger)  # configs/gpu.py with and without the action input: trained, then DAgger rounds, every round flown on val
+      python -m jaxnav.generate --config=configs/gpu.py --workdir=runs/dg_action 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
+      mkdir -p runs/dg_none && [ -e runs/dg_none/dataset ] || ln -s ../dg_action/dataset runs/dg_none/dataset
+      for v in action none; do
+        flags="--config.train.epochs=${CL_EPOCHS:-15} --config.dagger.rounds=${DAGGER_ROUNDS:-3} --config.dagger.epochs=${DAGGER_EPOCHS:-3}"
+        [ $v = action ] && flags="$flags --config.model.prev_action_embed_dim=16"
+        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/dg_$v $flags 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^epoch\|rror' | sed "s|^|$v: |" >> "$OUT/dagger.log" &
+      done; wait
+      for v in action none; do mkdir -p "$OUT/dagger_$v" && cp runs/dg_$v/dagger/rounds.* "$OUT/dagger_$v/" 2>/dev/null; done
+      tail -n 40 "$OUT/dagger.log"; cat "$OUT"/dagger_*/rounds.md 2>/dev/null ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes 1000 --worlds 500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
   esac
 done

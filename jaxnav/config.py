@@ -178,6 +178,14 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.seed = 0                       # model init, dropout, data order, label noise
   c.train.device_data_max_mb = 4096      # a split larger than this is gathered on the host
   c.train.checkpoint_every_epochs = 1    # latest checkpoint cadence (best is kept on every gain)
+
+  # --- DAgger after training (`python -m jaxnav.dagger`; jaxnav/training/dagger.py) ---
+  c.dagger = ml_collections.ConfigDict()
+  c.dagger.rounds = 3                    # each: the model flies the train scenes, the expert labels them
+  c.dagger.episodes = 0                  # train scenes flown per round (0: all of them)
+  c.dagger.expert_prob = 0.0             # each step flies the expert's label instead with this probability
+  c.dagger.epochs = 2                    # epochs per round over all the frames so far (warm start)
+  c.dagger.fly_split = "val"             # whose scenes score every round in closed loop ("none": skip)
   return c
 
 
@@ -355,7 +363,9 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "train.change_weight": 1.0, "expert.route_cell_m": 0.0,
                 "expert.route_margin_m": 0.5,   # no effect without the map
                 "expert.escape_by_room": False, "expert.memory": "flown",
-                "model.odometry_embed_dim": 0}
+                "model.odometry_embed_dim": 0, "dagger.rounds": 3, "dagger.episodes": 0,
+                "dagger.expert_prob": 0.0, "dagger.epochs": 2, "dagger.fly_split": "val"}
+SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved config predates them
 
 
 def with_added_fields(saved: dict) -> dict:
@@ -364,6 +374,8 @@ def with_added_fields(saved: dict) -> dict:
   out = {k: dict(v) if isinstance(v, dict) else v for k, v in saved.items()}
   for field, value in FIELDS_ADDED.items():
     section, key = field.split(".")
+    if section in SECTIONS_ADDED and section not in out and "train" in out:
+      out[section] = {}
     if isinstance(out.get(section), dict):
       out[section].setdefault(key, value)
   return out

@@ -60,3 +60,11 @@ def print_table(rows: list[dict]) -> None:
   print("-+-".join("-" * w for w in widths))
   for r in rows:
     print(" | ".join(f"{r[k]}".ljust(w) for k, w in zip(keys, widths)))
+
+
+def markdown_table(rows: list[dict], columns: list[str]) -> list[str]:
+  """The lines of a markdown table of rows (floats to 4 decimals, missing values empty)."""
+  def fmt(v):
+    return f"{v:.4f}" if isinstance(v, float) else ("" if v is None else str(v))
+  return (["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+          + ["| " + " | ".join(fmt(r.get(c)) for c in columns) + " |" for r in rows])

@@ -37,7 +37,7 @@ def run(args):
     t = time.perf_counter()                                  # scenes, reset, the expert's map
     models, states, keys = jax.block_until_ready(init(jnp.arange(worlds)))
     init_s = time.perf_counter() - t
-    compile_s, best = timed(lambda: chunk(models, states, keys)[2]["label"])
+    compile_s, best = timed(lambda: chunk(models, states, (), keys)[3]["label"])
     rows.append(dict(worlds=worlds, steps=args.steps, objects=env.layout.num_objects,
                      resolution=f"{cfg.camera.width}x{cfg.camera.height}",
                      labelled_fps=round(worlds * args.steps / best), compile_s=round(compile_s, 1),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import pathlib
 
 import numpy as np
@@ -11,6 +12,19 @@ from jaxnav.data.shards import DataError, read_json, read_npz
 
 MANIFEST = "manifest.json"
 SPLITS = ("train", "val", "test")
+
+
+def link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
+  """run_dir/dataset as a relative link to a dataset that run shares (a sweep's, DAgger's)."""
+  link = run_dir / "dataset"
+  run_dir.mkdir(parents=True, exist_ok=True)
+  target = os.path.relpath(data_dir, run_dir)
+  if link.is_symlink() and os.readlink(link) == target:
+    return
+  if link.exists() or link.is_symlink():
+    raise DataError(f"'{link}' exists and is not a link to the shared dataset {data_dir}; "
+                    "move it away or use a new --workdir")
+  link.symlink_to(target, target_is_directory=True)
 
 
 def manifest(dataset_dir: str | pathlib.Path) -> dict:
@@ -32,6 +46,21 @@ def load_split(dataset_dir: str | pathlib.Path, split: str) -> dict[str, np.ndar
     raise DataError(f"dataset '{dataset_dir}' has no '{split}' episodes "
                     f"(data.split_fractions gives it none)")
   return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def concat_recordings(parts: list[dict[str, np.ndarray]], num_episodes: int) -> dict[str, np.ndarray]:
+  """Frames of several recordings of the same scenes (a dataset split, DAgger rounds) as one
+  split. The episode ids of part i are offset by i * num_episodes, so windows and streams
+  never join frames of two recordings; every part must hold the fields of the first."""
+  keys = list(parts[0])
+  for i, p in enumerate(parts[1:], 1):
+    missing = [k for k in keys if k not in p]
+    if missing:
+      raise DataError(f"recording {i} lacks the fields {missing} of the dataset it joins")
+  out = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+  out["episode"] = np.concatenate([np.asarray(p["episode"], np.int64) + i * num_episodes
+                                   for i, p in enumerate(parts)]).astype(np.int32)
+  return out
 
 
 @functools.cache

@@ -96,6 +96,58 @@ def _with_intrinsics(flat: dict, camera) -> dict:
   return flat
 
 
+def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict, init, run_chunk,
+                   chunk: int, progress: bool = True, desc: str = "generate") -> tuple[list, int]:
+  """Records episodes `ids` in batches of `data.worlds_per_batch` worlds, each written as one
+  verified shard per split (`{split}-{batch:05d}.npz`) and a batch record; batches already
+  written and intact are kept (resume).
+
+  split_of: episode id -> split name. init(ids (W,)) -> (models, states, memories, keys);
+  run_chunk(models, states, memories, keys) -> the same and frames of `chunk` steps
+  (`rollout.make_chunk_fn`). Returns (shard records, episodes dropped as too short).
+  """
+  dcfg = env.cfg.data
+  width = min(dcfg.worlds_per_batch, ids.size)
+  shards, dropped = [], 0
+  bar = tqdm(total=ids.size * dcfg.steps_per_episode, unit="frame", disable=not progress,
+             desc=desc, smoothing=0.1)
+  t0 = time.time()
+  for b in range(-(-ids.size // width)):
+    batch = ids[b * width:(b + 1) * width]
+    real = batch.size
+    done = _batch_done(out, b)
+    if done is not None:
+      shards.extend(done)
+      bar.update(real * dcfg.steps_per_episode)
+      continue
+    padded = np.concatenate([batch, np.full(width - real, batch[-1])])
+    models, *carry = init(jnp.asarray(padded, jnp.int32))
+    parts = []
+    for _ in range(dcfg.steps_per_episode // chunk):
+      *carry, frames = run_chunk(models, *carry)
+      parts.append(jax.device_get(frames))
+      bar.update(real * chunk)
+      bar.set_postfix(worlds=width, fps=f"{bar.n / max(time.time() - t0, 1e-9):.0f}")
+    frames = {k: np.concatenate([p[k] for p in parts], axis=1)[:real] for k in parts[0]}
+    flat, keep = _episode_frames(frames, batch, dcfg.min_episode_frames)
+    flat = _with_intrinsics(flat, env.camera)
+    dropped += int((~keep).sum())
+    names = np.array([split_of[int(e)] for e in flat["episode"]], dtype=object)
+    info = []
+    for split in SPLITS:
+      sel = names == split
+      if not sel.any():
+        continue
+      name = f"{split}-{b:05d}.npz"
+      digest = write_npz(out / name, {k: v[sel] for k, v in flat.items()})
+      info.append(dict(file=name, split=split, sha256=digest, frames=int(sel.sum()),
+                       episodes=sorted(int(e) for e in np.unique(flat["episode"][sel]))))
+    write_json(out / f"batch-{b:05d}.json", info)
+    shards.extend(info)
+  bar.close()
+  return shards, dropped
+
+
 def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress: bool = True) -> dict:
   """Generates (or resumes) the dataset of cfg in out_dir; returns the manifest."""
   jconfig.validate(cfg)
@@ -108,53 +160,20 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
   env = Env(cfg)
   dcfg = cfg.data
   splits = split_of_episodes(dcfg.num_episodes, dcfg.split_fractions)
-  split_names = np.empty(dcfg.num_episodes, dtype=object)
-  for name, r in splits.items():
-    split_names[list(r)] = name
-  width = min(dcfg.worlds_per_batch, dcfg.num_episodes)
-  num_batches = -(-dcfg.num_episodes // width)
+  split_of = {e: name for name, r in splits.items() for e in r}
   chunk = _chunk_length(dcfg.steps_per_episode)
-  init = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))
-  run_chunk = rollout.make_chunk_fn(env, chunk)
 
-  shards, dropped = [], 0
-  total = dcfg.num_episodes * dcfg.steps_per_episode
-  bar = tqdm(total=total, unit="frame", disable=not progress, desc="generate", smoothing=0.1)
+  def init(ids):
+    models, states, keys = rollout.init_batch(env, cfg.seed, ids)
+    return models, states, (), keys
+
   t0 = time.time()
-  for b in range(num_batches):
-    ids = np.arange(b * width, (b + 1) * width)
-    real = ids < dcfg.num_episodes
-    done = _batch_done(out, b)
-    if done is not None:
-      shards.extend(done)
-      bar.update(int(real.sum()) * dcfg.steps_per_episode)
-      continue
-    models, states, keys = init(jnp.asarray(np.minimum(ids, dcfg.num_episodes - 1), jnp.int32))
-    parts = []
-    for _ in range(dcfg.steps_per_episode // chunk):
-      states, keys, frames = run_chunk(models, states, keys)
-      parts.append(jax.device_get(frames))
-      bar.update(int(real.sum()) * chunk)
-      bar.set_postfix(worlds=width, fps=f"{bar.n / max(time.time() - t0, 1e-9):.0f}")
-    frames = {k: np.concatenate([p[k] for p in parts], axis=1)[real] for k in parts[0]}
-    flat, keep = _episode_frames(frames, ids[real], dcfg.min_episode_frames)
-    flat = _with_intrinsics(flat, env.camera)
-    dropped += int((~keep).sum())
-    info = []
-    for split in SPLITS:
-      sel = split_names[flat["episode"]] == split
-      if not sel.any():
-        continue
-      name = f"{split}-{b:05d}.npz"
-      digest = write_npz(out / name, {k: v[sel] for k, v in flat.items()})
-      info.append(dict(file=name, split=split, sha256=digest, frames=int(sel.sum()),
-                       episodes=sorted(int(e) for e in np.unique(flat["episode"][sel]))))
-    write_json(out / f"batch-{b:05d}.json", info)
-    shards.extend(info)
-  bar.close()
+  shards, dropped = record_batches(env, out, np.arange(dcfg.num_episodes), split_of,
+                                   jax.jit(init), rollout.make_chunk_fn(env, chunk), chunk,
+                                   progress)
   seconds = time.time() - t0
 
-  man = _manifest(cfg, env, out, shards, splits, dropped)
+  man = manifest_of(cfg, env, out, shards, splits, dropped)
   write_json(out / MANIFEST, man)
   try:
     from jaxnav.data import overview
@@ -170,7 +189,10 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
   return man
 
 
-def _manifest(cfg, env: Env, out: pathlib.Path, shards, splits, dropped) -> dict:
+def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
+                pilot: str = "expert") -> dict:
+  """The manifest of recorded shards: config, splits, label counts, shards + sha256, and the
+  outcomes of the recorded flights under `pilot` (who flew them)."""
   names = env.action_names
   counts = np.zeros(len(names), np.int64)
   executed = np.zeros(len(names), np.int64)
@@ -197,10 +219,10 @@ def _manifest(cfg, env: Env, out: pathlib.Path, shards, splits, dropped) -> dict
                   max_range_m=env.camera.max_range_m, fx=fx, fy=fy, cx=cx, cy=cy,
                   depth_units="uint16 millimetres, 0 = no return"),
       num_objects=env.layout.num_objects,
-      expert=dict(success_rate=float(np.mean(success)) if success else 0.0,
-                  collision_rate=float(np.mean([v["collided"] for v in episodes.values()]))
-                  if episodes else 0.0,
-                  victims_reached=int(sum(v["reached"] for v in episodes.values()))),
+      **{pilot: dict(success_rate=float(np.mean(success)) if success else 0.0,
+                     collision_rate=float(np.mean([v["collided"] for v in episodes.values()]))
+                     if episodes else 0.0,
+                     victims_reached=int(sum(v["reached"] for v in episodes.values())))},
       shards=sorted(shards, key=lambda s: s["file"]))
 
 

@@ -58,31 +58,53 @@ def record(env: Env, model, state: EnvState) -> tuple[dict, jnp.ndarray]:
   return frame, expert.act(env, state)
 
 
-def fly_step(env: Env, model, state: EnvState, key, chosen, noise_prob):
+def fly_step(env: Env, model, state: EnvState, key, chosen, noise_prob, plan=None):
   """One control step of the chosen action, replaced by a random other one with probability
-  noise_prob: (next state with the expert's memory of the step, key, the action flown)."""
+  noise_prob: (next state with the expert's memory of the step, key, the action flown).
+  plan: what the expert would have flown (its memory with `expert.memory = "plan"`); the
+  chosen action when None."""
   key, sub = jax.random.split(key)
   executed = expert.perturb(sub, chosen, env.actions.shape[0], noise_prob)
-  return expert.remember(env, env.step(model, state, executed), chosen), key, executed
+  stepped = env.step(model, state, executed)
+  return expert.remember(env, stepped, chosen if plan is None else plan), key, executed
 
 
-def _control_step(env: Env, model, carry, _):
-  state, key = carry
+def _control_step(env: Env, model, policy, expert_prob, carry, _):
+  """One recorded step. Without a policy the expert flies its label with the config's
+  executed-action noise (the dataset); with one, the policy flies (the expert's label with
+  probability expert_prob instead) and the expert only labels (DAgger)."""
+  state, memory, key = carry
   frame, label = record(env, model, state)
-  nxt, key, executed = fly_step(env, model, state, key, label, env.cfg.expert.action_noise_prob)
+  if policy is None:
+    chosen, noise = label, env.cfg.expert.action_noise_prob
+  else:
+    memory, own = policy.act(memory, env, model, state)
+    key, sub = jax.random.split(key)
+    chosen, noise = jnp.where(jax.random.uniform(sub) < expert_prob, label, own), 0.0
+  nxt, key, executed = fly_step(env, model, state, key, chosen, noise, plan=label)
   frame.update(label=label, executed=executed, collision=nxt.collided, reached=nxt.reached)
-  return (nxt, key), frame
+  return (nxt, memory, key), frame
 
 
-def make_chunk_fn(env: Env, num_steps: int):
-  """jit(models, states, keys) -> (states, keys, frames with leading (W, num_steps))."""
+def init_memories(env: Env, models, states, policy=None):
+  """The per-world memories a recording starts from: () for the expert."""
+  if policy is None:
+    return ()
+  return jax.vmap(lambda m, s: policy.init(env, m, s), in_axes=(env.model_in_axes(), 0))(
+      models, states)
 
-  def one_world(model, state, key):
-    (state, key), frames = jax.lax.scan(functools.partial(_control_step, env, model),
-                                        (state, key), None, length=num_steps)
-    return state, key, frames
 
-  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0)))
+def make_chunk_fn(env: Env, num_steps: int, policy=None, expert_prob: float = 0.0):
+  """jit(models, states, memories, keys) -> (states, memories, keys, frames with leading
+  (W, num_steps)): recorded steps, the expert flying (the dataset) or `policy` (DAgger)."""
+
+  def one_world(model, state, memory, key):
+    (state, memory, key), frames = jax.lax.scan(
+        functools.partial(_control_step, env, model, policy, expert_prob),
+        (state, memory, key), None, length=num_steps)
+    return state, memory, key, frames
+
+  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0, 0)))
 
 
 class Policy(NamedTuple):
@@ -131,14 +153,15 @@ def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
 def replay(env: Env, seed: int, episode: int, executed: jnp.ndarray):
   """Re-flies an episode from its seed with the stored executed actions.
 
-  Returns the frames (without labels) that the simulator produces; they must equal
-  the stored ones.
+  Returns the frames that the simulator produces, with the expert's label of each (the
+  action it chooses from that state); they must equal the stored ones. The expert's memory
+  is the action flown (`expert.memory = "flown"`).
   """
   _, model, state, _ = init_world(env, seed, jnp.int32(episode))
 
   def body(state, action):
-    frame, _ = record(env, model, state)
-    return env.step(model, state, action), frame
+    frame, label = record(env, model, state)
+    return env.step(model, state, action), dict(frame, label=label)
 
   _, frames = jax.lax.scan(body, state, executed)
   return frames

@@ -51,7 +51,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   flights.plot(out / f"{split}.png", rows, ["model", "expert"], ours,
                f"closed loop, {split} split of {workdir} ({which})", under=theirs,
                caption=" flown by the model (dotted grey: the expert's)")
-  report = dict(split=split, which=which, episode_ids=ids.tolist(), model_flight_seconds=seconds)
+  report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
+                episode_ids=ids.tolist(), model_flight_seconds=seconds)
   path = write_results(out, split, rows, report)
   if progress:
     print(f"wrote {path} and {out / (split + '.png')}")

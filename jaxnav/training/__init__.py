@@ -9,10 +9,12 @@ from jaxnav import config as jconfig
 CLASS_BALANCE = ("none", "weights", "sampling", "logit_adjust")
 LABEL_NOISE_MODES = ("random", "target_motion")
 LR_SCHEDULES = ("constant", "cosine")
+FLY_SPLITS = ("val", "test", "none")
 
 
 def validate_train_config(cfg) -> None:
-  """Raises ConfigError listing every bad `train` field (the rest is `jaxnav.config.validate`)."""
+  """Raises ConfigError listing every bad `train` and `dagger` field (the rest is
+  `jaxnav.config.validate`)."""
   t = cfg.train
   errors = []
 
@@ -52,6 +54,15 @@ def validate_train_config(cfg) -> None:
        "must be a fraction in [0, 1]")
   need("label_noise_mode", t.label_noise_mode in LABEL_NOISE_MODES,
        f"must be one of {LABEL_NOISE_MODES}")
+  d = cfg.dagger
+  for f in ("rounds", "episodes", "epochs"):
+    if not (is_int(d[f]) and d[f] >= 0):
+      errors.append(f"dagger.{f} = {d[f]!r}: must be an integer >= 0"
+                    + (" (0: every train scene)" if f == "episodes" else ""))
+  if not (is_num(d.expert_prob) and 0.0 <= d.expert_prob <= 1.0):
+    errors.append(f"dagger.expert_prob = {d.expert_prob!r}: must be a probability in [0, 1]")
+  if d.fly_split not in FLY_SPLITS:
+    errors.append(f"dagger.fly_split = {d.fly_split!r}: must be one of {FLY_SPLITS}")
   if errors:
     raise jconfig.ConfigError("invalid config:\n  " + "\n  ".join(errors))
 

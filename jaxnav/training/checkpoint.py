@@ -26,6 +26,7 @@ ACTIONS_FILE = "action_names.json"
 # Fields that may change when a run is resumed: they do not change what is computed.
 RESUMABLE_FIELDS = ("train.epochs", "train.eval_batch_size", "train.device_data_max_mb",
                     "train.checkpoint_every_epochs")
+RESUMABLE_SECTIONS = ("dagger.",)   # what happens after training, not what it computes
 
 
 class CheckpointError(RuntimeError):
@@ -79,7 +80,8 @@ def write_run_files(workdir, cfg, action_names: list[str]) -> None:
   path = d / CONFIG_FILE
   if path.is_file():
     old = config_from_json(path.read_text())
-    diff = [f for f in config_differences(old, cfg) if f not in RESUMABLE_FIELDS]
+    diff = [f for f in config_differences(old, cfg)
+            if f not in RESUMABLE_FIELDS and not f.startswith(RESUMABLE_SECTIONS)]
     if diff:
       raise CheckpointError(
           f"'{workdir}' holds a training run with a different config ({', '.join(diff[:8])}"

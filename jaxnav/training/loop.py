@@ -51,11 +51,19 @@ def action_table(cfg, names: list[str]) -> np.ndarray:
   return table[[order.index(n) for n in names]]
 
 
-def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool = True):
-  """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train."""
+def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool = True,
+                extra_train=()):
+  """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train.
+
+  extra_train: more recordings (DAgger rounds) whose train frames join the train split.
+  """
   out = {}
   for name in splits:
     frames = dataset.load_split(data_dir, name)
+    if name == "train" and extra_train:
+      frames = dataset.concat_recordings(
+          [frames] + [dataset.load_split(d, "train") for d in extra_train],
+          cfg.data.num_episodes)
     labels = None
     if name == "train" and noisy_train:
       labels = windows.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
@@ -142,7 +150,7 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
   return state, sums[0] / batches.shape[0], sums[1] / batches.shape[0]
 
 
-def train(cfg, workdir, progress: bool = True) -> dict:
+def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None) -> dict:
   """Trains (or resumes) the run of cfg in workdir.
 
   Args:
@@ -150,6 +158,10 @@ def train(cfg, workdir, progress: bool = True) -> dict:
     workdir: DIR; the dataset is DIR/dataset (generated first when missing), metrics go to
       DIR/metrics.jsonl, checkpoints to DIR/checkpoints.
     progress: tqdm bars and printed summaries.
+    extra_train: directories of more recorded frames (DAgger rounds, `jaxnav.training.dagger`)
+      whose train split joins DIR/dataset's.
+    init_params: parameters to start from instead of train.seed's initialisation (a warm
+      start); ignored when the run resumes from its own checkpoint.
 
   Returns:
     {'epoch', 'step', 'final': last epoch's metrics, 'best': best epoch's metrics,
@@ -166,7 +178,7 @@ def train(cfg, workdir, progress: bool = True) -> dict:
   t = cfg.train
   max_range_m = float(man["camera"]["max_range_m"])
 
-  splits = load_splits(cfg, data_dir, names)
+  splits = load_splits(cfg, data_dir, names, extra_train=extra_train)
   train_split, val_split = splits["train"], splits["val"]
   for name, s in splits.items():
     if s.num_windows == 0:
@@ -181,7 +193,10 @@ def train(cfg, workdir, progress: bool = True) -> dict:
                              t.epochs * windows.steps_per_epoch(train_split, t.batch_size))
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
+  if init_params is not None:
+    state = state.replace(params=init_params, opt_state=tx.init(init_params))
   info["num_params"] = models.count_params(state.params)
+  info["extra_train"] = [str(d) for d in extra_train]
   (workdir / INFO_FILE).write_text(json.dumps(info, indent=1))
   ckpt = checkpoint.Checkpointer(workdir)
   restored = ckpt.restore_latest(state)

@@ -15,13 +15,13 @@ import importlib.util
 import itertools
 import json
 import math
-import os
 import pathlib
 import re
 
 import ml_collections
 
 from jaxnav import config as jconfig
+from jaxnav.benchmarks import markdown_table
 from jaxnav.data import dataset
 from jaxnav.data.generate import data_config_json, generate
 from jaxnav.training import checkpoint, loop, validate_all
@@ -106,18 +106,6 @@ def dataset_key(cfg) -> str:
   return hashlib.sha256(data_config_json(cfg).encode()).hexdigest()[:12]
 
 
-def _link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
-  link = run_dir / "dataset"
-  run_dir.mkdir(parents=True, exist_ok=True)
-  target = os.path.relpath(data_dir, run_dir)
-  if link.is_symlink() and os.readlink(link) == target:
-    return
-  if link.exists() or link.is_symlink():
-    raise jconfig.ConfigError(f"'{link}' exists and is not the sweep's shared dataset {data_dir}; "
-                              "use a new --workdir")
-  link.symlink_to(target, target_is_directory=True)
-
-
 def summarize(history: list[dict]) -> dict:
   """Final and best (by val/macro_f1) metrics of a run's metrics.jsonl lines."""
   if not history:
@@ -131,10 +119,6 @@ def summarize(history: list[dict]) -> dict:
           "best/val_macro_f1": best["val/macro_f1"], "best/epoch": best["epoch"]}
 
 
-def _fmt(v) -> str:
-  return f"{v:.4f}" if isinstance(v, float) else str(v)
-
-
 def write_tables(rows: list[dict], workdir: pathlib.Path, title: str) -> None:
   with (workdir / "results.csv").open("w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=COLUMNS)
@@ -143,9 +127,7 @@ def write_tables(rows: list[dict], workdir: pathlib.Path, title: str) -> None:
       w.writerow({c: r.get(c, "") for c in COLUMNS})
   lines = [f"# {title}", "", "best/val_accuracy is the highest over epochs; best/* otherwise "
            "refers to the epoch with the highest val/macro_f1.", "",
-           "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-  for r in rows:
-    lines.append("| " + " | ".join(_fmt(r.get(c, "")) for c in COLUMNS) + " |")
+           *markdown_table(rows, COLUMNS)]
   (workdir / "results.md").write_text("\n".join(lines) + "\n")
 
 
@@ -179,7 +161,7 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
     if not (data_dir / dataset.MANIFEST).is_file():
       generate(cfg, data_dir, progress=progress)
     run_dir = workdir / "runs" / name
-    _link_dataset(run_dir, data_dir)
+    dataset.link_dataset(run_dir, data_dir)
     row = {"run": name, "overrides": " ".join(f"{k}={v}" for k, v in overrides.items())}
     try:
       loop.train(cfg, run_dir, progress=progress)

@@ -1,0 +1,193 @@
+"""DAgger (Ross, Gordon and Bagnell, 2011): the trained model flies the training scenes, the
+expert labels every state the model visits, and the model trains again on all the frames so far.
+
+The dataset shows the model only states the expert's drone reached (with its executed-action
+noise). Flying on its own, the model drifts into states the expert never was in, and there it
+has seen no label (session 7: the model fed the action it flew last learnt to keep flying it).
+Each round records where the model actually goes, with the expert's choice from that exact
+state as the label, so what it learns next is how to get back.
+
+Layout of DIR/dagger/ (DIR holds the trained run, round 0):
+  round-01/data/       the model of round 0 flown over the train scenes: shards + manifest
+                       as a dataset's ('label' is the expert's action, 'executed' the model's)
+  round-01/            a training run on DIR/dataset's train split + the data of rounds
+                       1..r, started from the previous round's best parameters; its
+                       `dataset` is a link to DIR/dataset (val and test are never flown here)
+  round-01/fly/        its closed-loop flights over `dagger.fly_split` (`jaxnav.fly`'s output)
+  rounds.json / rounds.md / rounds.png   one row per round: val scores and closed loop
+
+Every step is resumable: recorded batches are verified shards, the trainings resume from
+their checkpoints, and a finished round is not redone.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import jax
+import ml_collections
+import numpy as np
+
+from jaxnav.data import dataset, rollout
+from jaxnav.data import generate as gen
+from jaxnav.data.shards import DataError, read_json, write_json
+from jaxnav.infer import policy as learned
+from jaxnav.sim.env import Env
+from jaxnav.training import checkpoint, loop, validate_all
+
+FORMAT = "jaxnav-dagger-1"
+
+
+def round_dir(workdir, r: int) -> pathlib.Path:
+  return pathlib.Path(workdir) / "dagger" / f"round-{r:02d}"
+
+
+def round_config(cfg) -> ml_collections.ConfigDict:
+  """The config of a round's training run: the base run's with `dagger.epochs` epochs."""
+  out = ml_collections.ConfigDict(cfg.to_dict())
+  out.train.epochs = cfg.dagger.epochs
+  return out
+
+
+def flown_episodes(cfg) -> np.ndarray:
+  """The train scenes a round flies: the first `dagger.episodes` of the train split (all: 0)."""
+  ids = np.asarray(gen.split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)["train"])
+  return ids[:cfg.dagger.episodes] if cfg.dagger.episodes else ids
+
+
+def _recording_config(cfg, r: int, policy_dir: pathlib.Path, policy_step: int) -> dict:
+  return dict(format=FORMAT, round=r, data=json.loads(gen.data_config_json(cfg)),
+              dagger=cfg.dagger.to_dict(), policy=dict(run=policy_dir.name, step=policy_step))
+
+
+def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
+                 progress: bool = True) -> dict:
+  """Flies the best model of `policy_dir` over the train scenes and stores every frame with
+  the expert's label (resumes a killed recording; a finished one is returned as it is)."""
+  model, params, run_cfg, _ = checkpoint.load_model(policy_dir)
+  step = int(checkpoint.load_meta(policy_dir)["step"])
+  want = _recording_config(cfg, r, policy_dir, step)
+  out.mkdir(parents=True, exist_ok=True)
+  cfg_file = out / "config.json"
+  if cfg_file.is_file():
+    if read_json(cfg_file) != want:
+      raise DataError(f"'{out}' holds round {r} recorded with another config or model; refusing "
+                      "to mix them. Delete that folder (and the rounds after it) to redo them.")
+    if (out / dataset.MANIFEST).is_file():
+      return read_json(out / dataset.MANIFEST)
+  elif any(out.iterdir()):
+    raise DataError(f"'{out}' is not empty and is not a DAgger recording; refusing to write there")
+  else:
+    write_json(cfg_file, want)
+
+  env = Env(cfg)
+  pilot = learned.learned_policy(model, params, run_cfg.train.seq_len, cfg.camera.max_range_m)
+  chunk = gen._chunk_length(cfg.data.steps_per_episode)  # pylint: disable=protected-access
+
+  def init(ids):
+    models, states, keys = rollout.init_batch(env, cfg.seed, ids)
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, r))(keys)   # expert_prob draws per round
+    return models, states, rollout.init_memories(env, models, states, pilot), keys
+
+  ids = flown_episodes(cfg)
+  shards, dropped = gen.record_batches(
+      env, out, ids, {int(e): "train" for e in ids}, jax.jit(init),
+      rollout.make_chunk_fn(env, chunk, pilot, cfg.dagger.expert_prob), chunk, progress,
+      desc=f"dagger round {r}: flights")
+  man = gen.manifest_of(cfg, env, out, shards, dict(train=ids.tolist(), val=[], test=[]),
+                        dropped, pilot="model")
+  man.update(format=FORMAT, round=r, policy=want["policy"],
+             expert_agrees=_agreement(out, shards))
+  write_json(out / dataset.MANIFEST, man)
+  return man
+
+
+def _agreement(out: pathlib.Path, shards) -> float:
+  """Fraction of recorded frames where the model flew what the expert would have."""
+  same = total = 0
+  for s in shards:
+    with np.load(out / s["file"], allow_pickle=False) as z:
+      same += int((z["label"] == z["executed"]).sum())
+      total += z["label"].size
+  return same / max(total, 1)
+
+
+def _row(r: int, run: pathlib.Path, flown: dict | None, recorded: dict | None) -> dict:
+  best = (checkpoint.load_meta(run) or {}).get("metrics", {})
+  row = dict(round=r, train_frames=None, val_accuracy=best.get("val/accuracy"),
+             val_macro_f1=best.get("val/macro_f1"))
+  if recorded is not None:
+    row.update(recorded_frames=recorded["num_frames"],
+               recorded_success=round(recorded["model"]["success_rate"], 3),
+               expert_agrees=round(recorded["expert_agrees"], 3))
+  if flown is not None:
+    model, expert = flown["rows"]
+    row.update(fly_reached_first=model["reached_first"], fly_success=model["success"],
+               expert_reached_first=expert["reached_first"])
+  return row
+
+
+def run(cfg, workdir, progress: bool = True) -> list[dict]:
+  """Trains the run of cfg in workdir if needed (round 0), then `dagger.rounds` rounds.
+
+  Returns one row per round (val scores of its best checkpoint, what it recorded, and its
+  closed-loop flights) and writes them to DIR/dagger/rounds.{json,md,png}.
+  """
+  from jaxnav.infer import closed_loop  # pylint: disable=import-outside-toplevel
+  validate_all(cfg)
+  base = pathlib.Path(workdir)
+  d = cfg.dagger
+  loop.train(cfg, base, progress)
+  split = d.fly_split
+
+  ids = gen.split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions).get(split)
+  theirs = None   # the expert's flights, flown once
+
+  def fly(run_path):
+    nonlocal theirs
+    if split == "none":
+      return None
+    saved = run_path / "fly" / f"{split}.json"
+    if saved.is_file():   # this checkpoint flown before (a resumed run): not flown again
+      report = read_json(saved)
+      if (report.get("which") == "best" and report.get("episode_ids") == list(ids)
+          and report.get("step") == checkpoint.load_meta(run_path)["step"]):
+        return report
+    flown = closed_loop.fly(run_path, split, progress=progress, expert_flights=theirs)
+    theirs = flown["flights"]["expert"]
+    return flown
+
+  flown = fly(base)
+  rows = [_row(0, base, flown, None)]
+  rows[0]["train_frames"] = dataset.manifest(base / "dataset")["frames_per_split"]["train"]
+  data_dirs, prev = [], base
+  for r in range(1, d.rounds + 1):
+    run_path = round_dir(base, r)
+    recorded = record_round(cfg, prev, run_path / "data", r, progress)
+    data_dirs.append(run_path / "data")
+    dataset.link_dataset(run_path, base / "dataset")
+    _, params, _, _ = checkpoint.load_model(prev)
+    if progress:
+      print(f"dagger round {r}: the model of {prev.name} reached a victim without collision in "
+            f"{100 * recorded['model']['success_rate']:.1f}% of {recorded['num_episodes']} train "
+            f"scenes; training on {len(data_dirs)} recording(s) + the dataset")
+    loop.train(round_config(cfg), run_path, progress, extra_train=data_dirs, init_params=params)
+    flown = fly(run_path)
+    rows.append(_row(r, run_path, flown, recorded))
+    rows[-1]["train_frames"] = rows[0]["train_frames"] + sum(
+        read_json(p / dataset.MANIFEST)["num_frames"] for p in data_dirs)
+    prev = run_path
+  write_rounds(base / "dagger", rows, f"DAgger rounds of {base}")
+  return rows
+
+
+def write_rounds(out: pathlib.Path, rows: list[dict], title: str) -> None:
+  """rounds.json, a markdown table and a picture of the rounds."""
+  from jaxnav.benchmarks import markdown_table, write_results  # pylint: disable=import-outside-toplevel
+  from jaxnav.training import plots  # pylint: disable=import-outside-toplevel
+  out.mkdir(parents=True, exist_ok=True)
+  write_results(out, "rounds", rows)
+  keys = list(dict.fromkeys(k for r in rows for k in r))
+  (out / "rounds.md").write_text("\n".join([f"# {title}", "", *markdown_table(rows, keys)]) + "\n")
+  plots.plot_rounds(out / "rounds.png", rows, title)

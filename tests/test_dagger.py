@@ -1,0 +1,115 @@
+"""DAgger: the recordings are the model's own flights labelled by the expert, the next round
+trains on them, and every step resumes."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from jaxnav.benchmarks import expert as flights
+from jaxnav.config import ConfigError
+from jaxnav.data import dataset, rollout
+from jaxnav.data.shards import DataError
+from jaxnav.infer import policy
+from jaxnav.sim.env import Env
+from jaxnav.training import checkpoint, dagger, loop, validate_all
+
+
+def _config():
+  cfg = tiny_config()
+  cfg.train.epochs = 1
+  cfg.dagger.rounds = 1
+  cfg.dagger.epochs = 1
+  return cfg
+
+
+@pytest.fixture(scope="module")
+def dagger_run(tmp_path_factory):
+  wd = tmp_path_factory.mktemp("dagger")
+  return wd, dagger.run(_config(), wd, progress=False)
+
+
+def test_round_records_the_models_own_flights_with_the_experts_labels(dagger_run):
+  wd, rows = dagger_run
+  cfg = _config()
+  data = dagger.round_dir(wd, 1) / "data"
+  frames = dataset.load_split(data, "train")
+  man = dataset.manifest(data)
+  assert man["round"] == 1 and man["num_frames"] == frames["label"].shape[0] == rows[1]["recorded_frames"]
+  ids = dagger.flown_episodes(cfg)
+  assert sorted(np.unique(frames["episode"]).tolist()) == ids.tolist()   # train scenes only
+
+  # What was flown is what the round-0 model flies on its own (closed loop, no noise) ...
+  model, params, run_cfg, _ = checkpoint.load_model(wd)
+  pilot = policy.learned_policy(model, params, run_cfg.train.seq_len, cfg.camera.max_range_m)
+  own = flights.fly(cfg, ids, [0.0], len(ids), progress=False, policy=pilot)[0]["action"]
+  env = Env(cfg)
+  replay = jax.jit(lambda e, a: rollout.replay(env, cfg.seed, e, a))
+  for i, e in enumerate(ids):
+    sel = frames["episode"] == e
+    executed = frames["executed"][sel]
+    n = executed.size
+    np.testing.assert_array_equal(executed, own[i, :n])
+    # ... and every label is the expert's choice from exactly the state recorded (replayed
+    # with the flight's actions, padded to one length so it compiles once).
+    again = replay(jnp.int32(e), jnp.asarray(own[i]))
+    np.testing.assert_allclose(np.asarray(again["pos"])[:n], frames["pos"][sel], atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(again["label"])[:n], frames["label"][sel])
+  assert 0.0 <= man["expert_agrees"] <= 1.0
+  assert man["expert_agrees"] == pytest.approx(np.mean(frames["label"] == frames["executed"]))
+
+
+def test_next_round_trains_on_the_dataset_and_the_recording(dagger_run):
+  wd, rows = dagger_run
+  base = json.loads((wd / loop.INFO_FILE).read_text())
+  info = json.loads((dagger.round_dir(wd, 1) / loop.INFO_FILE).read_text())
+  assert info["extra_train"] == [str(dagger.round_dir(wd, 1) / "data")]
+  assert info["windows"]["train"] > base["windows"]["train"]
+  assert info["windows"]["val"] == base["windows"]["val"]           # the same held-out scenes
+  assert rows[1]["train_frames"] == rows[0]["train_frames"] + rows[1]["recorded_frames"]
+  assert [r["round"] for r in rows] == [0, 1]
+  for r in rows:
+    assert 0.0 <= r["fly_reached_first"] <= 1.0 and 0.0 <= r["val_macro_f1"] <= 1.0
+  assert rows[0]["expert_reached_first"] == rows[1]["expert_reached_first"]
+  for name in ("rounds.json", "rounds.md", "rounds.png"):
+    assert (wd / "dagger" / name).stat().st_size > 0
+  # round 1 started from round 0's parameters, not from train.seed's initialisation
+  _, p0, _, _ = checkpoint.load_model(wd)
+  _, p1, _, _ = checkpoint.load_model(dagger.round_dir(wd, 1))
+  diff = jax.tree.leaves(jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()), p0, p1))
+  assert 0 < max(diff) < 1.0
+
+
+def test_rerun_resumes_and_a_changed_recording_is_refused(dagger_run):
+  wd, rows = dagger_run
+  shards = sorted((dagger.round_dir(wd, 1) / "data").glob("*.npz"))
+  stamps = [p.stat().st_mtime_ns for p in shards]
+  assert dagger.run(_config(), wd, progress=False) == rows          # nothing redone
+  assert [p.stat().st_mtime_ns for p in shards] == stamps
+  cfg = _config()
+  cfg.dagger.expert_prob = 0.5
+  with pytest.raises(DataError, match="round 1 recorded with another config"):
+    dagger.run(cfg, wd, progress=False)
+
+
+def test_recordings_join_without_windows_across_them():
+  a = dict(episode=np.array([0, 0, 1, 1]), step=np.array([0, 1, 0, 1]), label=np.arange(4))
+  b = dict(episode=np.array([1, 1]), step=np.array([2, 3]), label=np.arange(2), extra=np.zeros(2))
+  out = dataset.concat_recordings([a, b], num_episodes=10)
+  assert out["episode"].tolist() == [0, 0, 1, 1, 11, 11] and set(out) == set(a)
+  # frame (1, step 1) then (11, step 2): consecutive steps, but not one episode
+  assert dataset.window_ends(out["episode"], out["step"], 2).tolist() == [1, 3, 5]
+  with pytest.raises(DataError, match="lacks the fields"):
+    dataset.concat_recordings([b, a], num_episodes=10)
+
+
+@pytest.mark.parametrize("field,value", [("rounds", -1), ("epochs", -2), ("episodes", -1),
+                                         ("expert_prob", 1.5), ("fly_split", "train")])
+def test_bad_dagger_fields_are_named(field, value):
+  cfg = tiny_config()
+  cfg.dagger[field] = value
+  with pytest.raises(ConfigError, match=f"dagger.{field}"):
+    validate_all(cfg)
