@@ -52,9 +52,13 @@ for what in "$@"; do
       for v in action none; do
         flags="--config.train.epochs=${CL_EPOCHS:-15} --config.dagger.rounds=${DAGGER_ROUNDS:-3} --config.dagger.epochs=${DAGGER_EPOCHS:-3}"
         [ $v = action ] && flags="$flags --config.model.prev_action_embed_dim=16"
-        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/dg_$v $flags 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^epoch\|rror' | sed "s|^|$v: |" >> "$OUT/dagger.log" &
+        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout ${DAGGER_TIMEOUT:-1800} python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/dg_$v $flags 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^epoch\|rror' | sed "s|^|$v: |" >> "$OUT/dagger.log" &
       done; wait
-      for v in action none; do mkdir -p "$OUT/dagger_$v" && cp runs/dg_$v/dagger/rounds.* "$OUT/dagger_$v/" 2>/dev/null; done
+      for v in action none; do   # what finished, also after a timeout (a rerun on the warm machine resumes)
+        mkdir -p "$OUT/dagger_$v"; cp runs/dg_$v/dagger/rounds.* runs/dg_$v/metrics.jsonl "$OUT/dagger_$v/" 2>/dev/null
+        cp runs/dg_$v/fly/val.json "$OUT/dagger_$v/round-00_val.json" 2>/dev/null
+        for r in runs/dg_$v/dagger/round-*/; do n=$(basename $r); cp $r/fly/val.json "$OUT/dagger_$v/${n}_val.json" 2>/dev/null; cp $r/metrics.jsonl "$OUT/dagger_$v/${n}_metrics.jsonl" 2>/dev/null; cp $r/data/manifest.json "$OUT/dagger_$v/${n}_data.json" 2>/dev/null; done
+      done
       tail -n 40 "$OUT/dagger.log"; cat "$OUT"/dagger_*/rounds.md 2>/dev/null ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes 1000 --worlds 500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
   esac
