@@ -185,7 +185,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.dagger.episodes = 0                  # train scenes flown per round (0: all of them)
   c.dagger.expert_prob = 0.0             # each step flies the expert's label instead with this probability
   c.dagger.epochs = 2                    # epochs per round over all the frames so far (warm start)
-  c.dagger.fly_split = "val"             # whose scenes score every round in closed loop ("none": skip)
+  c.dagger.fly_split = "val"             # whose scenes score every round in closed loop: "val", "test",
+                                         # "unseen" (200 scenes in no split) or "none"
   return c
 
 

@@ -19,9 +19,12 @@ from absl import flags
 from absl import logging
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "A directory written by jaxnav.train.")
-_SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Whose episodes to fly.")
+_SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test", "unseen"],
+                          "Whose episodes to fly; 'unseen': scenes after the dataset's last, in no "
+                          "split (200 unless --episodes says otherwise).")
 _WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "Checkpoint: best val F1 or latest.")
-_EPISODES = flags.DEFINE_integer("episodes", None, "Fly only the split's first N episodes.",
+_EPISODES = flags.DEFINE_integer("episodes", None, "Fly only the split's first N episodes "
+                                 "('unseen': N new scenes).",
                                  lower_bound=1)
 flags.mark_flags_as_required(["workdir"])
 

@@ -326,3 +326,15 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
                                    prev[:, None], odometry[:, None])[:, 0]
   np.testing.assert_array_equal(np.asarray(jnp.argmax(logits, -1)), flown)
   assert len(set(flown.tolist())) > 1                    # the check sees the model decide
+
+
+def test_unseen_scenes_are_in_no_split():
+  from jaxnav.data.generate import split_of_episodes
+  from jaxnav.infer import closed_loop
+  cfg = tiny_config()
+  ids = closed_loop.episode_ids(cfg, "unseen", 5)
+  assert ids.tolist() == list(range(cfg.data.num_episodes, cfg.data.num_episodes + 5))
+  splits = split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)
+  assert not set(ids.tolist()) & {e for r in splits.values() for e in r}
+  assert closed_loop.episode_ids(cfg, "unseen").size == closed_loop.UNSEEN_EPISODES
+  assert closed_loop.episode_ids(cfg, "val", 1).tolist() == [splits["val"][0]]

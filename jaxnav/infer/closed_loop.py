@@ -18,9 +18,25 @@ from jaxnav.infer import policy
 from jaxnav.training import checkpoint
 
 
+UNSEEN_EPISODES = 200   # scenes flown for split "unseen" unless told otherwise
+
+
+def episode_ids(cfg, split: str, episodes: int | None = None) -> np.ndarray:
+  """The episode ids a split flies, the first `episodes` of them. "unseen": scenes after the
+  dataset's last (ids num_episodes, num_episodes + 1, ...), in no split: as many held-out
+  scenes as asked for (UNSEEN_EPISODES by default), none of them ever trained or validated on."""
+  if split == "unseen":
+    return np.arange(cfg.data.num_episodes, cfg.data.num_episodes + (episodes or UNSEEN_EPISODES))
+  ids = np.asarray(split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)[split])
+  if not ids.size:
+    raise DataError(f"the run's config gives the '{split}' split no episodes "
+                    f"(data.split_fractions={tuple(cfg.data.split_fractions)})")
+  return ids[:episodes]
+
+
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, expert_flights: dict | None = None) -> dict:
-  """Flies the model of `workdir` and the expert over the split's episodes.
+  """Flies the model of `workdir` and the expert over the split's episodes (`episode_ids`).
 
   expert_flights: the `flights['expert']` of an earlier call on a run with the same data
   config, split and episodes (a sweep's runs sharing a dataset): the expert's flights depend
@@ -29,11 +45,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   dicts of per-step arrays (episodes, steps) (`rollout.make_flight_fn`'s outputs).
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
-  ids = np.asarray(split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)[split])
-  if not ids.size:
-    raise DataError(f"the run's config gives the '{split}' split no episodes "
-                    f"(data.split_fractions={tuple(cfg.data.split_fractions)})")
-  ids = ids[:episodes]
+  ids = episode_ids(cfg, split, episodes)
   worlds = min(cfg.data.worlds_per_batch, ids.size)
   pilot = policy.learned_policy(model, params, cfg.train.seq_len, cfg.camera.max_range_m)
   t = time.time()

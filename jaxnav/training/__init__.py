@@ -9,7 +9,7 @@ from jaxnav import config as jconfig
 CLASS_BALANCE = ("none", "weights", "sampling", "logit_adjust")
 LABEL_NOISE_MODES = ("random", "target_motion")
 LR_SCHEDULES = ("constant", "cosine")
-FLY_SPLITS = ("val", "test", "none")
+FLY_SPLITS = ("val", "test", "unseen", "none")
 
 
 def validate_train_config(cfg) -> None:

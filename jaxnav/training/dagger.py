@@ -141,7 +141,7 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
   loop.train(cfg, base, progress)
   split = d.fly_split
 
-  ids = gen.split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions).get(split)
+  ids = None if split == "none" else closed_loop.episode_ids(cfg, split).tolist()
   theirs = None   # the expert's flights, flown once
 
   def fly(run_path):
@@ -151,7 +151,7 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
     saved = run_path / "fly" / f"{split}.json"
     if saved.is_file():   # this checkpoint flown before (a resumed run): not flown again
       report = read_json(saved)
-      if (report.get("which") == "best" and report.get("episode_ids") == list(ids)
+      if (report.get("which") == "best" and report.get("episode_ids") == ids
           and report.get("step") == checkpoint.load_meta(run_path)["step"]):
         return report
     flown = closed_loop.fly(run_path, split, progress=progress, expert_flights=theirs)
