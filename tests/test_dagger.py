@@ -90,6 +90,8 @@ def test_rerun_resumes_and_a_changed_recording_is_refused(dagger_run):
   assert dagger.run(_config(), wd, progress=False) == rows          # nothing redone
   assert [p.stat().st_mtime_ns for p in shards] == stamps
   cfg = _config()
+  cfg.dagger.fly_split = "none"            # scoring otherwise: the recordings stay valid
+  assert [r["round"] for r in dagger.run(cfg, wd, progress=False)] == [0, 1]
   cfg.dagger.expert_prob = 0.5
   with pytest.raises(DataError, match="round 1 recorded with another config"):
     dagger.run(cfg, wd, progress=False)

@@ -57,8 +57,11 @@ def flown_episodes(cfg) -> np.ndarray:
 
 
 def _recording_config(cfg, r: int, policy_dir: pathlib.Path, policy_step: int) -> dict:
+  """What a recording depends on: the scenes, how it is flown, and by which checkpoint (more
+  rounds or epochs, or another fly_split, leave the recordings made so far valid)."""
   return dict(format=FORMAT, round=r, data=json.loads(gen.data_config_json(cfg)),
-              dagger=cfg.dagger.to_dict(), policy=dict(run=policy_dir.name, step=policy_step))
+              dagger=dict(expert_prob=cfg.dagger.expert_prob, episodes=cfg.dagger.episodes),
+              policy=dict(run=policy_dir.name, step=policy_step))
 
 
 def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
