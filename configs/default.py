@@ -1,6 +1,7 @@
 """The CPU default: 180 episodes x 195 steps (six times the paper's 5,850 frames), a small
-CNN + ConvLSTM-32 on T = 2 frames, 6 epochs; install + generate + train + evaluate take
-7 minutes on two cores from a fresh clone with the closed-loop flight (408 s; more with other jobs running).
+CNN + ConvLSTM-32 on T = 2 frames, 6 epochs, then one DAgger round of 2 epochs; the
+README's first command (install, generate, train, DAgger, flights, evaluate) takes about
+10 minutes on two cores from a fresh clone.
 
 Why this shape (experiments/results.md): longer windows did not score higher at equal
 epochs (session 3: T = 1 and T = 10 within 0.004 of each other; session 7, without the
@@ -14,8 +15,14 @@ default since session 7). Given the action flown last it scores 0.797 on val win
 against 0.60 without, and reaches a victim in closed loop in 28% of the episodes against
 52% (`python -m jaxnav.fly`): it learns to go on with what it flew.
 
-  python -m jaxnav.train --config=configs/default.py --workdir=runs/default
-  python -m jaxnav.evaluate --workdir=runs/default --split=test
+One DAgger round follows (`python -m jaxnav.dagger`, session 8): the trained model flies
+the 126 train scenes, the expert labels every state it reached, and two more epochs run on
+the dataset plus that recording. Over 200 new scenes it lifts the rate of reaching a victim
+before any collision from 55% to 73.5% (the expert: 86%); rounds 2 and 3 add little
+(experiments/results.md). Both models fly the test scenes for the rounds table.
+
+  python -m jaxnav.dagger --config=configs/default.py --workdir=runs/default
+  python -m jaxnav.evaluate --workdir=runs/default/dagger/last --split=test
 """
 
 from jaxnav import config as jconfig
@@ -41,4 +48,7 @@ def get_config():
   # (experiments/results.md, session 3; the full prior, tau = 1, costs the others more).
   c.train.class_balance = "logit_adjust"
   c.train.logit_adjust_tau = 0.5
+  c.dagger.rounds = 1
+  c.dagger.fly_split = "test"            # the README's main job reports the test scenes; no
+                                         # round is chosen on them (each round trains on the last)
   return c

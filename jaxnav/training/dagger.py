@@ -15,6 +15,7 @@ Layout of DIR/dagger/ (DIR holds the trained run, round 0):
                        `dataset` is a link to DIR/dataset (val and test are never flown here)
   round-01/fly/        its closed-loop flights over `dagger.fly_split` (`jaxnav.fly`'s output)
   rounds.json / rounds.md / rounds.png   one row per round: val scores and closed loop
+  last -> round-NN     the last round's run, for `jaxnav.evaluate`, `fly`, `export`, `predict`
 
 Every step is resumable: recorded batches are verified shards, the trainings resume from
 their checkpoints, and a finished round is not redone.
@@ -182,7 +183,18 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
         read_json(p / dataset.MANIFEST)["num_frames"] for p in data_dirs)
     prev = run_path
   write_rounds(base / "dagger", rows, f"DAgger rounds of {base}")
+  if d.rounds:
+    _link_last(base / "dagger", round_dir(base, d.rounds).name)
   return rows
+
+
+def _link_last(out: pathlib.Path, name: str) -> None:
+  """out/last -> the last round's run (what `evaluate`, `fly`, `export` take next)."""
+  last = out / "last"
+  if last.is_symlink():
+    last.unlink()
+  if not last.exists():          # a folder of the user's own is left alone
+    last.symlink_to(name, target_is_directory=True)
 
 
 def write_rounds(out: pathlib.Path, rows: list[dict], title: str) -> None:
