@@ -12,14 +12,16 @@ buys three times the scenes, which the rare classes (hover: ~1% of frames) need 
 
 The model sees frames and the victim vector only (`model.prev_action_embed_dim = 0`, the
 default since session 7). Given the action flown last it scores 0.797 on val windows
-against 0.60 without, and reaches a victim in closed loop in 28% of the episodes against
-52% (`python -m jaxnav.fly`): it learns to go on with what it flew.
+against 0.60 without, and reaches a victim in closed loop in 30.5% of 200 new scenes
+against 55% (`python -m jaxnav.fly`): it learns to go on with what it flew.
 
 One DAgger round follows (`python -m jaxnav.dagger`, session 8): the trained model flies
 the 126 train scenes, the expert labels every state it reached, and two more epochs run on
 the dataset plus that recording. Over 200 new scenes it lifts the rate of reaching a victim
-before any collision from 55% to 73.5% (the expert: 86%); rounds 2 and 3 add little
-(experiments/results.md). Both models fly the test scenes for the rounds table.
+before any collision from 55% to 73.5% (the expert: 86%); rounds 2 and 3 reached 77.5%
+and 64%, for 11 more CPU minutes (experiments/results.md, session 8). With the action input
+as well, DAgger lifts 30.5% to 66.5%: the default still leaves that input out. Both models
+fly the test scenes for the rounds table.
 
   python -m jaxnav.dagger --config=configs/default.py --workdir=runs/default
   python -m jaxnav.evaluate --workdir=runs/default/dagger/last --split=test
