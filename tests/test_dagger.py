@@ -12,7 +12,7 @@ from conftest import tiny_config
 from jaxnav.benchmarks import expert as flights
 from jaxnav.config import ConfigError
 from jaxnav.data import dataset, rollout
-from jaxnav.data.shards import DataError
+from jaxnav.data.shards import DataError, sha256
 from jaxnav.infer import policy
 from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint, dagger, loop, validate_all
@@ -90,6 +90,13 @@ def test_rerun_resumes_and_a_changed_recording_is_refused(dagger_run):
   stamps = [p.stat().st_mtime_ns for p in shards]
   assert dagger.run(_config(), wd, progress=False) == rows          # nothing redone
   assert [p.stat().st_mtime_ns for p in shards] == stamps
+  # a recording killed before its manifest, one shard lost: redone byte for byte
+  data = dagger.round_dir(wd, 1) / "data"
+  digest = sha256(shards[0])
+  shards[0].unlink()
+  (data / dataset.MANIFEST).unlink()
+  assert dagger.run(_config(), wd, progress=False) == rows
+  assert sha256(shards[0]) == digest
   cfg = _config()
   cfg.dagger.fly_split = "none"            # scoring otherwise: the recordings stay valid
   assert [r["round"] for r in dagger.run(cfg, wd, progress=False)] == [0, 1]
