@@ -182,7 +182,7 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
     rows[-1]["train_frames"] = rows[0]["train_frames"] + sum(
         read_json(p / dataset.MANIFEST)["num_frames"] for p in data_dirs)
     prev = run_path
-  write_rounds(base / "dagger", rows, f"DAgger rounds of {base}")
+  write_rounds(base / "dagger", rows, f"DAgger rounds of {base} (flown: {split} scenes)", split)
   if d.rounds:
     _link_last(base / "dagger", round_dir(base, d.rounds).name)
   return rows
@@ -197,7 +197,7 @@ def _link_last(out: pathlib.Path, name: str) -> None:
     last.symlink_to(name, target_is_directory=True)
 
 
-def write_rounds(out: pathlib.Path, rows: list[dict], title: str) -> None:
+def write_rounds(out: pathlib.Path, rows: list[dict], title: str, split: str = "val") -> None:
   """rounds.json, a markdown table and a picture of the rounds."""
   from jaxnav.benchmarks import markdown_table, write_results  # pylint: disable=import-outside-toplevel
   from jaxnav.training import plots  # pylint: disable=import-outside-toplevel
@@ -205,4 +205,4 @@ def write_rounds(out: pathlib.Path, rows: list[dict], title: str) -> None:
   write_results(out, "rounds", rows)
   keys = list(dict.fromkeys(k for r in rows for k in r))
   (out / "rounds.md").write_text("\n".join([f"# {title}", "", *markdown_table(rows, keys)]) + "\n")
-  plots.plot_rounds(out / "rounds.png", rows, title)
+  plots.plot_rounds(out / "rounds.png", rows, title, split)

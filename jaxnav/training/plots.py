@@ -106,17 +106,17 @@ def label_timeline(steps: np.ndarray, gt: np.ndarray, pred: np.ndarray, names: l
   return _save(fig, path)
 
 
-def plot_rounds(path, rows: list[dict], title: str) -> pathlib.Path:
-  """DAgger rounds: closed-loop victims reached before any collision (the expert's as a line)
-  and the val macro-F1 of each round's best checkpoint."""
+def plot_rounds(path, rows: list[dict], title: str, split: str = "val") -> pathlib.Path:
+  """DAgger rounds: closed-loop victims reached before any collision over the `split` scenes
+  (the expert's as a line) and the val macro-F1 of each round's best checkpoint."""
   r = [row["round"] for row in rows]
   fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
   if rows[0].get("fly_reached_first") is not None:
     a.bar(r, [row["fly_reached_first"] for row in rows], color="tab:blue", label="model")
     a.axhline(rows[0]["expert_reached_first"], color="k", ls="--", label="expert")
-    a.legend(loc="lower right")
+    a.legend(loc="upper left", fontsize=8)
   a.set(xlabel="DAgger round (0: trained on the dataset only)", ylabel="victim reached first",
-        ylim=(0, 1.02), xticks=r, title="Closed loop")
+        ylim=(0, 1.12), xticks=r, title=f"Closed loop, {split} scenes")
   b.plot(r, [row["val_macro_f1"] for row in rows], "o-", color="tab:green", label="macro-F1")
   b.plot(r, [row["val_accuracy"] for row in rows], "s-", color="tab:orange", label="accuracy")
   b.set(xlabel="DAgger round", ylim=(0, 1.02), xticks=r, title="Validation windows (best epoch)")
