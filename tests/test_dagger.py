@@ -77,6 +77,8 @@ def test_next_round_trains_on_the_dataset_and_the_recording(dagger_run):
   for name in ("rounds.json", "rounds.md", "rounds.png"):
     assert (wd / "dagger" / name).stat().st_size > 0
   assert (wd / "dagger" / "last").resolve() == dagger.round_dir(wd, 1).resolve()
+  best = max(rows, key=lambda r: r["fly_reached_first"])["round"]     # first of equals
+  assert (wd / "dagger" / "best").resolve() == (dagger.round_dir(wd, 1) if best else wd).resolve()
   # round 1 started from round 0's parameters, not from train.seed's initialisation
   _, p0, _, _ = checkpoint.load_model(wd)
   _, p1, _, _ = checkpoint.load_model(dagger.round_dir(wd, 1))

@@ -16,6 +16,7 @@ Layout of DIR/dagger/ (DIR holds the trained run, round 0):
   round-01/fly/        its closed-loop flights over `dagger.fly_split` (`jaxnav.fly`'s output)
   rounds.json / rounds.md / rounds.png   one row per round: val scores and closed loop
   last -> round-NN     the last round's run, for `jaxnav.evaluate`, `fly`, `export`, `predict`
+  best -> round-NN     with fly_split "val": the round that flew best there (DIR itself for round 0)
 
 Every step is resumable: recorded batches are verified shards, the trainings resume from
 their checkpoints, and a finished round is not redone.
@@ -24,6 +25,7 @@ their checkpoints, and a finished round is not redone.
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 
 import jax
@@ -184,17 +186,21 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
     prev = run_path
   write_rounds(base / "dagger", rows, f"DAgger rounds of {base} (flown: {split} scenes)", split)
   if d.rounds:
-    _link_last(base / "dagger", round_dir(base, d.rounds).name)
+    _link(base / "dagger" / "last", round_dir(base, d.rounds))
+  if split == "val":   # rounds are not monotone (results.md, session 8): pick by flying
+    best = max(rows, key=lambda row: row["fly_reached_first"])["round"]
+    _link(base / "dagger" / "best", round_dir(base, best) if best else base)
+    if progress:
+      print(f"best round by its val flights: {best} ({base / 'dagger' / 'best'})")
   return rows
 
 
-def _link_last(out: pathlib.Path, name: str) -> None:
-  """out/last -> the last round's run (what `evaluate`, `fly`, `export` take next)."""
-  last = out / "last"
-  if last.is_symlink():
-    last.unlink()
-  if not last.exists():          # a folder of the user's own is left alone
-    last.symlink_to(name, target_is_directory=True)
+def _link(link: pathlib.Path, run: pathlib.Path) -> None:
+  """A relative link to a round's run (what `evaluate`, `fly`, `export` take next)."""
+  if link.is_symlink():
+    link.unlink()
+  if not link.exists():          # a folder of the user's own is left alone
+    link.symlink_to(os.path.relpath(run, link.parent), target_is_directory=True)
 
 
 def write_rounds(out: pathlib.Path, rows: list[dict], title: str, split: str = "val") -> None:
