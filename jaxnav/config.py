@@ -184,6 +184,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.dagger.rounds = 3                    # each: the model flies the train scenes, the expert labels them
   c.dagger.episodes = 0                  # train scenes flown per round (0: all of them)
   c.dagger.expert_prob = 0.0             # each step flies the expert's label instead with this probability
+                                         # (0.5 on the CPU default: 57% of unseen scenes reached, 0: 73.5%)
   c.dagger.epochs = 2                    # epochs per round over all the frames so far (warm start)
   c.dagger.fly_split = "val"             # whose scenes score every round in closed loop: "val", "test",
                                          # "unseen" (200 scenes in no split) or "none"
