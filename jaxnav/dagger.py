@@ -11,27 +11,13 @@ md,png}; a killed run resumes where it stopped. Overrides such as `--config.dagg
 work as in `jaxnav.train`.
 """
 
-import sys
-
-from absl import app
-from absl import flags
-from absl import logging
-from ml_collections import config_flags
-
-_CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (configs/<name>.py).",
-                                          lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", None, "Run directory (the trained run is round 0).")
-flags.mark_flags_as_required(["config", "workdir"])
+from jaxnav.training import cli
 
 
-def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  logging.set_verbosity(logging.WARNING)
-  from jaxnav.training import cli, dagger  # pylint: disable=import-outside-toplevel
-  sys.exit(cli.run_cli(lambda: dagger.run(_CONFIG.value, _WORKDIR.value)))
+def _run(cfg, workdir):
+  from jaxnav.training import dagger  # pylint: disable=import-outside-toplevel
+  dagger.run(cfg, workdir)
 
 
 if __name__ == "__main__":
-  from jaxnav.training.cli import parse_flags  # pylint: disable=g-import-not-at-top
-  app.run(main, flags_parser=parse_flags)
+  cli.config_command(_run, "Run directory (the trained run is round 0).")

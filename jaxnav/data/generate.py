@@ -38,7 +38,7 @@ def split_of_episodes(num_episodes: int, fractions) -> dict[str, range]:
           "test": range(n_train + n_val, num_episodes)}
 
 
-def _chunk_length(steps: int, limit: int = 16) -> int:
+def chunk_length(steps: int, limit: int = 16) -> int:
   """The largest divisor of steps up to limit: one compiled chunk, a progress update per chunk."""
   return max(d for d in range(1, min(steps, limit) + 1) if steps % d == 0)
 
@@ -161,7 +161,7 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
   dcfg = cfg.data
   splits = split_of_episodes(dcfg.num_episodes, dcfg.split_fractions)
   split_of = {e: name for name, r in splits.items() for e in r}
-  chunk = _chunk_length(dcfg.steps_per_episode)
+  chunk = chunk_length(dcfg.steps_per_episode)
 
   def init(ids):
     models, states, keys = rollout.init_batch(env, cfg.seed, ids)

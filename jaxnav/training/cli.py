@@ -48,3 +48,23 @@ def train_main(cfg, workdir) -> dict:
         f"{best.get('val/macro_f1', float('nan')):.4f} at epoch {best.get('epoch', '-')}; "
         f"checkpoints in {workdir}/checkpoints")
   return result
+
+
+def config_command(run, workdir_help: str) -> None:
+  """The entry point of a `--config=configs/<name>.py --workdir=DIR` command (`jaxnav.train`,
+  `jaxnav.dagger`): parses the flags (`--config.x.y=v` overrides, unknown fields in one
+  line), then exits with `run_cli(lambda: run(cfg, workdir))`'s status."""
+  from absl import app, flags, logging  # pylint: disable=import-outside-toplevel
+  from ml_collections import config_flags  # pylint: disable=import-outside-toplevel
+  config = config_flags.DEFINE_config_file("config", None, "Config file (configs/<name>.py).",
+                                           lock_config=True)
+  workdir = flags.DEFINE_string("workdir", None, workdir_help)
+  flags.mark_flags_as_required(["config", "workdir"])
+
+  def main(argv):
+    if len(argv) > 1:
+      raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    logging.set_verbosity(logging.WARNING)   # Orbax logs every file it writes at INFO
+    sys.exit(run_cli(lambda: run(config.value, workdir.value)))
+
+  app.run(main, flags_parser=parse_flags)

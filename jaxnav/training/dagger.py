@@ -89,7 +89,7 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
 
   env = Env(cfg)
   pilot = learned.learned_policy(model, params, run_cfg.train.seq_len, cfg.camera.max_range_m)
-  chunk = gen._chunk_length(cfg.data.steps_per_episode)  # pylint: disable=protected-access
+  chunk = gen.chunk_length(cfg.data.steps_per_episode)
 
   def init(ids):
     models, states, keys = rollout.init_batch(env, cfg.seed, ids)
@@ -119,9 +119,10 @@ def _agreement(out: pathlib.Path, shards) -> float:
   return same / max(total, 1)
 
 
-def _row(r: int, run: pathlib.Path, flown: dict | None, recorded: dict | None) -> dict:
+def _row(r: int, run: pathlib.Path, train_frames: int, flown: dict | None,
+         recorded: dict | None) -> dict:
   best = (checkpoint.load_meta(run) or {}).get("metrics", {})
-  row = dict(round=r, train_frames=None, val_accuracy=best.get("val/accuracy"),
+  row = dict(round=r, train_frames=train_frames, val_accuracy=best.get("val/accuracy"),
              val_macro_f1=best.get("val/macro_f1"))
   if recorded is not None:
     row.update(recorded_frames=recorded["num_frames"],
@@ -164,9 +165,8 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
     theirs = flown["flights"]["expert"]
     return flown
 
-  flown = fly(base)
-  rows = [_row(0, base, flown, None)]
-  rows[0]["train_frames"] = dataset.manifest(base / "dataset")["frames_per_split"]["train"]
+  frames = dataset.manifest(base / "dataset")["frames_per_split"]["train"]
+  rows = [_row(0, base, frames, fly(base), None)]
   data_dirs, prev = [], base
   for r in range(1, d.rounds + 1):
     run_path = round_dir(base, r)
@@ -179,10 +179,8 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
             f"{100 * recorded['model']['success_rate']:.1f}% of {recorded['num_episodes']} train "
             f"scenes; training on {len(data_dirs)} recording(s) + the dataset")
     loop.train(round_config(cfg), run_path, progress, extra_train=data_dirs, init_params=params)
-    flown = fly(run_path)
-    rows.append(_row(r, run_path, flown, recorded))
-    rows[-1]["train_frames"] = rows[0]["train_frames"] + sum(
-        read_json(p / dataset.MANIFEST)["num_frames"] for p in data_dirs)
+    frames += recorded["num_frames"]
+    rows.append(_row(r, run_path, frames, fly(run_path), recorded))
     prev = run_path
   write_rounds(base / "dagger", rows, f"DAgger rounds of {base} (flown: {split} scenes)", split)
   if d.rounds:
