@@ -205,6 +205,11 @@ def _flat(cfg: Any, prefix: str = "") -> dict[str, Any]:
   return out
 
 
+def flat_fields(cfg: ml_collections.ConfigDict) -> dict[str, Any]:
+  """{'section.field': value} of every leaf field of cfg (the names `--config.` overrides use)."""
+  return _flat(cfg)
+
+
 def _unknown_fields(cfg: ml_collections.ConfigDict, ref: ml_collections.ConfigDict,
                     prefix: str = "") -> list[str]:
   errors = []

@@ -350,7 +350,7 @@ def run_train_cli(*args, cwd):
 
 
 @pytest.mark.parametrize("override,message", [
-    ("--config.train.lr=0.1", "lr"),                       # unknown key
+    ("--config.train.epoch=3", "'train.epoch' (did you mean 'train.epochs'?)"),   # unknown key
     ("--config.train.epochs=abc", "train.epochs"),          # wrong type
 ])
 def test_bad_overrides_fail_before_any_compute(tmp_path, override, message):

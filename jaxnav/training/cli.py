@@ -23,10 +23,30 @@ def parse_flags(argv: list[str]) -> list[str]:
   except flags.Error as e:
     print(f"error: {e}\nPass --helpshort or --helpfull to see help on flags.", file=sys.stderr)
   except (KeyError, AttributeError) as e:
-    msg = str(e.args[0] if e.args else e).strip("'\"")
-    bad = [a for a in argv[1:] if a.startswith("--config.")]
-    print(f"error: unknown config field in the overrides {bad}: {msg}", file=sys.stderr)
+    print(f"error: {unknown_override(argv, e)}", file=sys.stderr)
   sys.exit(1)
+
+
+def unknown_override(argv: list[str], error: BaseException) -> str:
+  """One line naming the `--config.x.y=v` override(s) whose field the config lacks, with the
+  nearest known field (config_flags raises a KeyError whose text is an escaped repr)."""
+  import difflib  # pylint: disable=import-outside-toplevel
+  from jaxnav import config as jconfig  # pylint: disable=import-outside-toplevel
+  known = list(jconfig.flat_fields(jconfig.defaults()))
+  lines = []
+  for arg in argv[1:]:
+    if not arg.startswith("--config."):
+      continue
+    name = arg[len("--config."):].split("=", 1)[0]
+    if name in known or name.startswith("sim.actions."):
+      continue
+    near = difflib.get_close_matches(name, known, n=1)
+    lines.append(f"{arg}: unknown config field '{name}'"
+                 + (f" (did you mean '{near[0]}'?)" if near else ""))
+  if lines:
+    return "; ".join(lines)
+  text = str(error.args[0] if error.args else error)
+  return "an override names no config field: " + text.encode().decode("unicode_escape").replace("\n", " ")
 
 
 def run_cli(fn) -> int:
