@@ -2,6 +2,7 @@
 trains on them, and every step resumes."""
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -105,6 +106,26 @@ def test_rerun_resumes_and_a_changed_recording_is_refused(dagger_run):
   cfg.dagger.expert_prob = 0.5
   with pytest.raises(DataError, match="round 1 recorded with another config"):
     dagger.run(cfg, wd, progress=False)
+
+
+def test_damaged_round_files_are_rebuilt_or_named(dagger_run):
+  wd, rows = dagger_run
+  data = dagger.round_dir(wd, 1) / "data"
+  man, saved = (data / dataset.MANIFEST).read_bytes(), (data / "config.json").read_bytes()
+  (data / dataset.MANIFEST).write_bytes(man[:len(man) // 2])          # cut short
+  with pytest.raises(DataError, match=re.escape(f"'{data / dataset.MANIFEST}' is damaged")):
+    dataset.manifest(data)
+  assert dagger.run(_config(), wd, progress=False) == rows            # rebuilt from the shards
+  assert (data / dataset.MANIFEST).read_bytes() == man
+  (data / "config.json").write_bytes(b"\x00\xffgarbage")
+  with pytest.raises(DataError, match=re.escape(f"'{data / 'config.json'}' is damaged") + ".*"
+                     + re.escape(f"delete the folder '{data}'")):
+    dagger.run(_config(), wd, progress=False)
+  (data / "config.json").write_bytes(saved)
+  flown = dagger.round_dir(wd, 1) / "fly" / "val.json"
+  flown.write_text(flown.read_text()[:50])                            # a kill inside write_text
+  assert dagger.run(_config(), wd, progress=False) == rows            # flown again
+  assert json.loads(flown.read_text())["which"] == "best"
 
 
 def test_recordings_join_without_windows_across_them():

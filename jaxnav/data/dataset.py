@@ -12,6 +12,7 @@ from jaxnav.data.shards import DataError, read_json, read_npz
 
 MANIFEST = "manifest.json"
 SPLITS = ("train", "val", "test")
+MANIFEST_KEYS = {"format", "action_names", "splits", "shards", "camera"}
 
 
 def link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
@@ -28,11 +29,20 @@ def link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
 
 
 def manifest(dataset_dir: str | pathlib.Path) -> dict:
+  """The manifest of a finished dataset (or DAgger recording); DataError when it is missing
+  or damaged, naming the file."""
   path = pathlib.Path(dataset_dir) / MANIFEST
   if not path.is_file():
     raise DataError(f"no dataset at '{dataset_dir}' ({MANIFEST} missing); create one with "
                     f"`python -m jaxnav.generate --config=configs/default.py --workdir=DIR`")
-  return read_json(path)
+  # The manifest only sums up verified shards, so the command that wrote it rebuilds it.
+  fix = ("delete it and rerun the command that wrote it (`python -m jaxnav.generate`, or "
+         "`jaxnav.dagger` for a DAgger round) with the same config and --workdir: the shards "
+         "are checked against their sha256 and kept, and the manifest is written again")
+  man = read_json(path, fix)
+  if not isinstance(man, dict) or not MANIFEST_KEYS <= set(man):
+    raise DataError(f"'{path}' is damaged (not a jaxnav manifest); {fix}")
+  return man
 
 
 def load_split(dataset_dir: str | pathlib.Path, split: str) -> dict[str, np.ndarray]:

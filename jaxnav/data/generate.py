@@ -20,9 +20,9 @@ import numpy as np
 from tqdm import tqdm
 
 from jaxnav import config as jconfig
-from jaxnav.data import rollout
+from jaxnav.data import dataset, rollout
 from jaxnav.data.dataset import MANIFEST, SPLITS
-from jaxnav.data.shards import DataError, read_json, sha256, write_json, write_npz
+from jaxnav.data.shards import DataError, atomic_write, read_json, sha256, write_json, write_npz
 from jaxnav.render import raycast
 from jaxnav.sim.env import Env
 
@@ -59,13 +59,28 @@ def prepare_dir(out: pathlib.Path, cfg) -> bool:
     if not cfg_file.is_file():
       raise DataError(f"'{out}' is not empty and is not a jaxnav dataset; refusing to write into it. "
                       "Pick an empty or new --workdir.")
-    if jconfig.with_added_fields(json.loads(cfg_file.read_text())) != json.loads(cfg_json):
+    saved = read_json(cfg_file, f"it says which config made '{out}', so nothing there can be "
+                      f"trusted: delete the folder '{out}' and rerun to generate it again")
+    if jconfig.with_added_fields(saved) != json.loads(cfg_json):
       raise DataError(f"'{out}' holds a dataset made with a different config; refusing to overwrite it. "
                       "Use a new --workdir, or delete that folder yourself.")
     return True
   out.mkdir(parents=True, exist_ok=True)
-  (out / "config.json").write_text(cfg_json)
+  atomic_write(out / "config.json", cfg_json.encode())
   return False
+
+
+def finished_manifest(out: pathlib.Path, progress: bool = True) -> dict | None:
+  """The manifest of a finished recording in out; None when there is none yet or when it is
+  damaged: it only sums up the verified shards, so the caller rebuilds it from them."""
+  if not (out / MANIFEST).is_file():
+    return None
+  try:
+    return dataset.manifest(out)
+  except DataError:
+    if progress:
+      print(f"'{out / MANIFEST}' is damaged: writing it again from the verified shards")
+    return None
 
 
 def _batch_done(out: pathlib.Path, b: int):
@@ -152,8 +167,8 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
   """Generates (or resumes) the dataset of cfg in out_dir; returns the manifest."""
   jconfig.validate(cfg)
   out = pathlib.Path(out_dir)
-  if prepare_dir(out, cfg) and (out / MANIFEST).is_file():  # same config, already complete
-    man = read_json(out / MANIFEST)
+  man = finished_manifest(out, progress) if prepare_dir(out, cfg) else None
+  if man is not None:                                       # same config, already complete
     if export_scenes:
       export_scene_files(cfg, out, export_scenes)
     return man

@@ -33,7 +33,8 @@ def sha256(path: str | os.PathLike) -> str:
   return h.hexdigest()
 
 
-def _atomic_write(path: pathlib.Path, payload: bytes) -> None:
+def atomic_write(path: pathlib.Path, payload: bytes) -> None:
+  """Writes payload to path via `NAME.tmp` and a rename: a kill leaves the old file or the new."""
   tmp = path.with_name(path.name + ".tmp")
   with open(tmp, "wb") as f:
     f.write(payload)
@@ -57,7 +58,7 @@ def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:
       info.external_attr = 0o644 << 16
       zf.writestr(info, member.getvalue())
   payload = buf.getvalue()
-  _atomic_write(path, payload)
+  atomic_write(path, payload)
   return hashlib.sha256(payload).hexdigest()
 
 
@@ -77,14 +78,16 @@ def read_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dic
 
 
 def write_json(path: str | os.PathLike, obj) -> None:
-  _atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+  atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
 
 
-def read_json(path: str | os.PathLike):
+def read_json(path: str | os.PathLike, fix: str = "delete it and regenerate"):
+  """The JSON in path; DataError naming the file (and `fix`, how to mend it) when it is
+  missing or damaged: cut short, garbage bytes, not JSON."""
   path = pathlib.Path(path)
   try:
-    return json.loads(path.read_text())
+    return json.loads(path.read_bytes())
   except FileNotFoundError:
     raise DataError(f"'{path}' is missing") from None
-  except json.JSONDecodeError as e:
-    raise DataError(f"'{path}' is damaged ({e}); delete it and regenerate") from e
+  except ValueError as e:        # JSONDecodeError, UnicodeDecodeError
+    raise DataError(f"'{path}' is damaged ({e}); {fix}") from e

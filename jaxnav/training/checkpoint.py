@@ -18,6 +18,7 @@ import orbax.checkpoint as ocp
 
 from jaxnav import config as jconfig
 from jaxnav import models
+from jaxnav.data.shards import atomic_write
 from jaxnav.training import state as tstate
 
 WHICH = ("latest", "best")
@@ -33,13 +34,50 @@ class CheckpointError(RuntimeError):
   """A workdir has no usable checkpoint, or one made with an incompatible config."""
 
 
+# How to mend a damaged checkpoint. `latest` keeps one step, so without it the run starts
+# over; `best` is only written when an epoch improves, so a resume would not redo it.
+_REDO = dict(latest="delete that directory and rerun the same `python -m jaxnav.train` command: "
+                    "the run starts again from epoch 1",
+             best="delete that directory and use the 'latest' checkpoint, or delete the "
+                  "workdir's checkpoints/ folder and rerun the training")
+
+
 def ckpt_dir(workdir) -> pathlib.Path:
   return pathlib.Path(workdir).absolute() / "checkpoints"
 
 
-def _manager(path: pathlib.Path) -> ocp.CheckpointManager:
+def _manager(path: pathlib.Path, keep: int | None = 1) -> ocp.CheckpointManager:
   return ocp.CheckpointManager(path, options=ocp.CheckpointManagerOptions(
-      max_to_keep=1, create=True, enable_async_checkpointing=False))
+      max_to_keep=keep, create=True, enable_async_checkpointing=False))
+
+
+def _restore(mngr: ocp.CheckpointManager, step: int, args, fix: str):
+  """mngr.restore(step); a damaged checkpoint (cut short, garbage bytes, files missing) is a
+  CheckpointError naming its directory and `fix`, not Orbax's or TensorStore's traceback."""
+  try:
+    return mngr.restore(step, args=args)
+  except (ValueError, KeyError, OSError) as e:   # json, tensorstore, a missing item
+    msg = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
+    raise CheckpointError(f"checkpoint '{mngr.directory / str(step)}' cannot be read ({msg}); "
+                          f"{fix}") from e
+
+
+def _run_file(path: pathlib.Path, fix: str) -> str:
+  """The text of a JSON file beside the checkpoints; CheckpointError naming it and `fix` when
+  it is missing or damaged."""
+  try:
+    text = path.read_bytes().decode()
+    json.loads(text)
+  except FileNotFoundError:
+    raise CheckpointError(f"'{path}' is missing; {fix}") from None
+  except ValueError as e:        # JSONDecodeError, UnicodeDecodeError
+    raise CheckpointError(f"'{path}' is damaged ({e}); {fix}") from e
+  return text
+
+
+def _config_fix(d: pathlib.Path) -> str:
+  return (f"it names the config the run was trained with, so the run cannot be resumed or "
+          f"loaded: delete '{d}' to train again from the start, or use a new --workdir")
 
 
 def _tuples(x):
@@ -79,7 +117,7 @@ def write_run_files(workdir, cfg, action_names: list[str]) -> None:
   d.mkdir(parents=True, exist_ok=True)
   path = d / CONFIG_FILE
   if path.is_file():
-    old = config_from_json(path.read_text())
+    old = config_from_json(_run_file(path, _config_fix(d)))
     diff = [f for f in config_differences(old, cfg)
             if f not in RESUMABLE_FIELDS and not f.startswith(RESUMABLE_SECTIONS)]
     if diff:
@@ -87,8 +125,8 @@ def write_run_files(workdir, cfg, action_names: list[str]) -> None:
           f"'{workdir}' holds a training run with a different config ({', '.join(diff[:8])}"
           f"{' ...' if len(diff) > 8 else ''} differ); refusing to mix them. Use a new --workdir, "
           "or pass the same overrides as that run.")
-  path.write_text(jconfig.to_json(cfg))
-  (d / ACTIONS_FILE).write_text(json.dumps(list(action_names)))
+  atomic_write(path, jconfig.to_json(cfg).encode())    # a kill leaves the old file or the new
+  atomic_write(d / ACTIONS_FILE, json.dumps(list(action_names)).encode())
 
 
 def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
@@ -97,7 +135,10 @@ def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
     raise CheckpointError(f"'{workdir}' has no trained model ({d / CONFIG_FILE} missing); train "
                           f"one with `python -m jaxnav.train --config=configs/default.py "
                           f"--workdir={workdir}`")
-  return config_from_json((d / CONFIG_FILE).read_text()), json.loads((d / ACTIONS_FILE).read_text())
+  return (config_from_json(_run_file(d / CONFIG_FILE, _config_fix(d))),
+          json.loads(_run_file(d / ACTIONS_FILE, (
+              f"rerun `python -m jaxnav.train` with the run's config and --workdir={workdir}: "
+              "it writes the file again"))))
 
 
 class Checkpointer:
@@ -106,7 +147,9 @@ class Checkpointer:
   def __init__(self, workdir):
     d = ckpt_dir(workdir)
     self.latest = _manager(d / "latest")
-    self.best = _manager(d / "best")
+    # Best checkpoints are pruned by hand (`_prune_best`): a best newer than the latest one
+    # is dropped on resume, so the best before it must outlive it until latest catches up.
+    self.best = _manager(d / "best", keep=None)
 
   def save_latest(self, state: tstate.TrainState, meta: dict) -> None:
     step = int(meta["step"])
@@ -115,6 +158,13 @@ class Checkpointer:
         params=ocp.args.StandardSave(state.params), train=ocp.args.StandardSave(train),
         meta=ocp.args.JsonSave(meta)))
     self.latest.wait_until_finished()
+    self._prune_best(step)
+
+  def _prune_best(self, upto: int) -> None:
+    """Keeps the newest best checkpoint at or before step `upto` (the one a resume from
+    there knows) and any newer one; deletes the rest."""
+    for s in sorted(s for s in self.best.all_steps() if s <= upto)[:-1]:
+      self.best.delete(s)
 
   def save_best(self, params, meta: dict) -> None:
     step = int(meta["step"])
@@ -131,9 +181,9 @@ class Checkpointer:
       return None
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, fresh)
     train = dict(opt_state=abstract.opt_state, step=abstract.step, rng=abstract.rng)
-    out = self.latest.restore(step, args=ocp.args.Composite(
+    out = _restore(self.latest, step, ocp.args.Composite(
         params=ocp.args.StandardRestore(abstract.params), train=ocp.args.StandardRestore(train),
-        meta=ocp.args.JsonRestore()))
+        meta=ocp.args.JsonRestore()), _REDO["latest"])
     t = out["train"]
     return (tstate.TrainState(params=out["params"], opt_state=t["opt_state"], step=t["step"],
                               rng=t["rng"]), out["meta"])
@@ -172,7 +222,8 @@ def load_model(workdir, which: str = "best"):
   if step is None:
     raise CheckpointError(f"'{workdir}' has no '{which}' checkpoint yet (no finished epoch)")
   abstract = tstate.abstract_params(model, cfg.train.seq_len, cfg.camera.height, cfg.camera.width)
-  out = mngr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(abstract)))
+  out = _restore(mngr, step, ocp.args.Composite(params=ocp.args.StandardRestore(abstract)),
+                 _REDO[which])
   mngr.close()
   return model, out["params"], cfg, names
 
@@ -186,7 +237,8 @@ def load_meta(workdir, which: str = "best") -> dict | None:
   step = mngr.latest_step()
   meta = None
   if step is not None:
-    meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+    meta = _restore(mngr, step, ocp.args.Composite(meta=ocp.args.JsonRestore()),
+                    _REDO[which])["meta"]
   mngr.close()
   return meta
 

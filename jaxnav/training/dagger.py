@@ -77,11 +77,13 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
   out.mkdir(parents=True, exist_ok=True)
   cfg_file = out / "config.json"
   if cfg_file.is_file():
-    if read_json(cfg_file) != want:
+    redo = f"delete the folder '{out}' (and the rounds after it) to record round {r} again"
+    if read_json(cfg_file, f"it says what round {r} was recorded with: {redo}") != want:
       raise DataError(f"'{out}' holds round {r} recorded with another config or model; refusing "
-                      "to mix them. Delete that folder (and the rounds after it) to redo them.")
-    if (out / dataset.MANIFEST).is_file():
-      return read_json(out / dataset.MANIFEST)
+                      f"to mix them. To redo them, {redo}.")
+    man = gen.finished_manifest(out, progress)   # None when damaged: rebuilt below
+    if man is not None:
+      return man
   elif any(out.iterdir()):
     raise DataError(f"'{out}' is not empty and is not a DAgger recording; refusing to write there")
   else:
@@ -157,8 +159,12 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
       return None
     saved = run_path / "fly" / f"{split}.json"
     if saved.is_file():   # this checkpoint flown before (a resumed run): not flown again
-      report = read_json(saved)
-      if (report.get("which") == "best" and report.get("episode_ids") == ids
+      try:
+        report = read_json(saved)
+      except DataError:   # cut short by a kill: flown again
+        report = {}
+      if (isinstance(report, dict) and report.get("which") == "best"
+          and report.get("episode_ids") == ids
           and report.get("step") == checkpoint.load_meta(run_path)["step"]):
         return report
     flown = closed_loop.fly(run_path, split, progress=progress, expert_flights=theirs)

@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from jaxnav import config as jconfig
 from jaxnav import models
-from jaxnav.data import dataset
+from jaxnav.data import dataset, shards
 from jaxnav.data.generate import generate
 from jaxnav.infer import streaming
 from jaxnav.training import checkpoint, metrics, validate_all, windows
@@ -87,10 +87,30 @@ def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_c
 
 
 def read_metrics(path: pathlib.Path) -> list[dict]:
-  """The epochs of a metrics.jsonl file (empty when it does not exist)."""
+  """The epochs of a metrics.jsonl file (empty when it does not exist).
+
+  A last line without its newline was cut by a kill while being written: it is left out (its
+  epoch comes after the last checkpoint, so a resume redoes it). Any other damaged line is a
+  DataError naming the file and line.
+  """
   if not path.is_file():
     return []
-  return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+  lines = path.read_bytes().split(b"\n")
+  out = []
+  for i, line in enumerate(lines, 1):
+    if not line.strip():
+      continue
+    try:
+      record = json.loads(line)
+    except ValueError as e:         # JSONDecodeError, UnicodeDecodeError
+      if i == len(lines):           # no newline after it
+        break
+      raise shards.DataError(f"line {i} of '{path}' is damaged ({e}); delete that line (its epoch's "
+                      "metrics are lost, the checkpoints are not affected) and rerun") from e
+    if not isinstance(record, dict) or "epoch" not in record:
+      raise shards.DataError(f"line {i} of '{path}' is not an epoch's metrics; delete that line and rerun")
+    out.append(record)
+  return out
 
 
 def _print_histogram(info: dict) -> None:
@@ -207,7 +227,8 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   start = int(meta["epoch"])
   metrics_path = workdir / METRICS_FILE
   history = [m for m in read_metrics(metrics_path) if m["epoch"] <= start]
-  metrics_path.write_text("".join(json.dumps(m) + "\n" for m in history))
+  # atomic: a kill while it is rewritten must not lose the epochs already logged
+  shards.atomic_write(metrics_path, "".join(json.dumps(m) + "\n" for m in history).encode())
   if progress:
     print(f"{info['num_params']:,} parameters; {train_split.num_windows} train / "
           f"{val_split.num_windows} val windows of {t.seq_len} frames; "
