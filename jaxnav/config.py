@@ -177,6 +177,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.label_noise_mode = "random"    # "random" | "target_motion" (the paper's labelling)
   c.train.seed = 0                       # model init, dropout, data order, label noise
   c.train.device_data_max_mb = 4096      # a split larger than this is gathered on the host
+  c.train.data_parallel = True           # split each batch over every device (jax.devices()); the
+                                         # batch sizes must then divide by their count (1 device: no-op)
   c.train.checkpoint_every_epochs = 1    # latest checkpoint cadence (best is kept on every gain)
 
   # --- DAgger after training (`python -m jaxnav.dagger`; jaxnav/training/dagger.py) ---
@@ -371,7 +373,8 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "expert.route_margin_m": 0.5,   # no effect without the map
                 "expert.escape_by_room": False, "expert.memory": "flown",
                 "model.odometry_embed_dim": 0, "dagger.rounds": 3, "dagger.episodes": 0,
-                "dagger.expert_prob": 0.0, "dagger.epochs": 2, "dagger.fly_split": "val"}
+                "dagger.expert_prob": 0.0, "dagger.epochs": 2, "dagger.fly_split": "val",
+                "train.data_parallel": False}   # runs before it trained on one device
 SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved run config predates them (a
                                # dataset's config.json, which has no `train`, never gets them)
 

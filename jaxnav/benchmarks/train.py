@@ -1,12 +1,17 @@
 """Training throughput: sequences/s of the jitted Adam step with the split held on the device.
 
   python -m jaxnav.benchmark train --config=configs/paper.py --batch 32 256
+  python -m jaxnav.benchmark train --config=configs/gpu.py --batch 256 1024 --devices 1 2 4 8
 
 The split is synthetic (random depth, labels and victim vectors of the config's shapes, as
 many frames as --frames), so it measures the step, not the data. The step is the one
 `jaxnav.train` runs: window gather on the device, forward, backward, Adam. Reports the
 steady-state step time and, for the config's own batch size, the projected time of
 train.epochs epochs over --frames frames (evaluation excluded).
+
+With several devices it also times the data-parallel step (`jaxnav.training.parallel`) on
+the first n of them for each n of --devices (default 1, 2, 4, ... and all): --batch is the
+global batch, split over the n devices, and `speedup` is sequences/s over one device's.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import numpy as np
 from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.benchmarks import device_name, print_table, write_results
+from jaxnav.training import parallel
 from jaxnav.training import state as tstate
 
 
@@ -30,31 +36,47 @@ def add_arguments(p):
                  help="model.dtype values to time (default: the config's)")
   p.add_argument("--frames", type=int, default=4485, help="synthetic split size (paper: 4,485)")
   p.add_argument("--steps", type=int, default=50, help="timed steps per point")
+  p.add_argument("--devices", type=int, nargs="+", default=None,
+                 help="device counts to time, each on the first n devices (default: 1, 2, 4, "
+                      "... and all of them; just 1 on one device)")
   p.add_argument("--out", default="runs/benchmarks")
 
 
-def synthetic_split(cfg, frames: int, seed: int = 0) -> dict[str, jax.Array]:
+def device_counts(available: int) -> list[int]:
+  """1, 2, 4, ... below the number of devices, and that number."""
+  counts = [1]
+  while counts[-1] * 2 < available:
+    counts.append(counts[-1] * 2)
+  return counts + [available] if available > 1 else counts
+
+
+def synthetic_split(cfg, frames: int, seed: int = 0, mesh=None) -> dict[str, jax.Array]:
+  """Random frames of the config's shapes on the device (on every device of mesh)."""
   rng = np.random.default_rng(seed)
   h, w = cfg.camera.height, cfg.camera.width
-  return dict(depth_mm=jax.device_put(rng.integers(0, 12000, (frames, h, w), dtype=np.uint16)),
-              victim=jax.device_put(rng.normal(size=(frames, 4)).astype(np.float32)),
-              prev_action=jax.device_put(
-                  rng.integers(-1, cfg.model.num_actions, frames).astype(np.int32)),
-              odometry=jax.device_put(rng.normal(size=(frames, models.ODOMETRY_DIM)).astype(np.float32)),
-              label=jax.device_put(rng.integers(0, cfg.model.num_actions, frames).astype(np.int32)))
+  host = dict(depth_mm=rng.integers(0, 12000, (frames, h, w), dtype=np.uint16),
+              victim=rng.normal(size=(frames, 4)).astype(np.float32),
+              prev_action=rng.integers(-1, cfg.model.num_actions, frames).astype(np.int32),
+              odometry=rng.normal(size=(frames, models.ODOMETRY_DIM)).astype(np.float32),
+              label=rng.integers(0, cfg.model.num_actions, frames).astype(np.int32))
+  return jax.device_put(host) if mesh is None else parallel.replicate(host, mesh)
 
 
-def time_step(cfg, data, batch: int, steps: int) -> dict:
+def time_step(cfg, data, batch: int, steps: int, mesh=None) -> dict:
+  """One row: the step's time at this global batch, data-parallel over mesh if given."""
   t = cfg.train
   model = models.build_model(cfg.model)
   tx = tstate.make_optimizer(t.learning_rate)
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
-  step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, t.seq_len)
+  step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, t.seq_len, mesh=mesh)
   n = data["label"].shape[0]
   rng = np.random.default_rng(1)
-  idx = [jnp.asarray(rng.integers(t.seq_len - 1, n, batch).astype(np.int32))
-         for _ in range(steps)]
+  idx = [rng.integers(t.seq_len - 1, n, batch).astype(np.int32) for _ in range(steps)]
+  if mesh is None:
+    idx = [jnp.asarray(i) for i in idx]
+  else:
+    state, idx = parallel.replicate(state, mesh), [parallel.shard_batch(i, mesh) for i in idx]
   t0 = time.perf_counter()
   state, out = step(state, data, idx[0])
   jax.block_until_ready(out)
@@ -74,7 +96,15 @@ def time_step(cfg, data, batch: int, steps: int) -> dict:
 
 def run(args):
   base = jconfig.load_config_file(args.config)
-  data = synthetic_split(base, args.frames)
+  available = jax.device_count()
+  counts = args.devices or device_counts(available)
+  if max(counts) > available or min(counts) < 1:
+    raise SystemExit(f"--devices {counts}: this machine has {available} device(s)")
+  bad = [f"--batch {b} on {n} devices" for b in args.batch for n in counts if b % n]
+  if bad:
+    raise SystemExit(f"each global batch must split evenly over the devices: {', '.join(bad)}")
+  meshes = {n: parallel.data_mesh(devices=jax.devices()[:n]) for n in counts}
+  data = {n: synthetic_split(base, args.frames, mesh=meshes[n]) for n in counts}
   windows = args.frames - base.train.seq_len + 1
   rows = []
   for dtype in args.dtype or [base.model.dtype]:
@@ -82,10 +112,17 @@ def run(args):
       cfg = jconfig.load_config_file(args.config)
       cfg.model.dtype = dtype
       jconfig.validate(cfg)
-      row = time_step(cfg, data, batch, args.steps)
-      steps_per_epoch = windows // batch
-      row["epochs_s"] = round(cfg.train.epochs * steps_per_epoch * row["step_ms"] / 1e3, 1)
-      rows.append(row)
+      for n in counts:
+        row = time_step(cfg, data[n], batch, args.steps, meshes[n])
+        if counts != [1]:   # one device: the table as it always was
+          one = row if n == 1 else next((r for r in rows if r["devices"] == 1
+                                         and r["batch"] == batch and r["dtype"] == dtype), None)
+          row = {**{k: row[k] for k in ("backbone", "dtype", "seq_len", "batch")}, "devices": n,
+                 **row}
+          row["speedup"] = round(row["sequences_per_s"] / one["sequences_per_s"], 2) if one else None
+        steps_per_epoch = windows // batch
+        row["epochs_s"] = round(cfg.train.epochs * steps_per_epoch * row["step_ms"] / 1e3, 1)
+        rows.append(row)
   print(f"device: {device_name()}; {args.config}, {args.frames} frames, "
         f"epochs_s = {base.train.epochs} epochs of {windows} windows (no evaluation)")
   print_table(rows)

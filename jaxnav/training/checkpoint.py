@@ -26,7 +26,8 @@ CONFIG_FILE = "config.json"
 ACTIONS_FILE = "action_names.json"
 # Fields that may change when a run is resumed: they do not change what is computed.
 RESUMABLE_FIELDS = ("train.epochs", "train.eval_batch_size", "train.device_data_max_mb",
-                    "train.checkpoint_every_epochs")
+                    "train.checkpoint_every_epochs",
+                    "train.data_parallel")   # how the step is spread, not what it computes
 RESUMABLE_SECTIONS = ("dagger.",)   # what happens after training, not what it computes
 
 

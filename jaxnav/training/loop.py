@@ -7,6 +7,7 @@ import math
 import pathlib
 import time
 
+import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
@@ -17,7 +18,7 @@ from jaxnav import models
 from jaxnav.data import dataset, shards
 from jaxnav.data.generate import generate
 from jaxnav.infer import streaming
-from jaxnav.training import checkpoint, metrics, validate_all, windows
+from jaxnav.training import checkpoint, metrics, parallel, validate_all, windows
 from jaxnav.training import state as tstate
 
 METRICS_FILE = "metrics.jsonl"
@@ -52,11 +53,13 @@ def action_table(cfg, names: list[str]) -> np.ndarray:
 
 
 def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool = True,
-                extra_train=()):
+                extra_train=(), mesh=None):
   """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train.
 
   extra_train: more recordings (DAgger rounds) whose train frames join the train split.
+  mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
   """
+  put = jax.device_put if mesh is None else lambda x: parallel.replicate(x, mesh)
   out = {}
   for name in splits:
     frames = dataset.load_split(data_dir, name)
@@ -70,13 +73,15 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                                     cfg.train.label_noise, cfg.train.label_noise_mode,
                                     cfg.train.seed)
     on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
-    out[name] = windows.Split(frames, cfg.train.seq_len, labels=labels, on_device=on_device)
+    out[name] = windows.Split(frames, cfg.train.seq_len, labels=labels, on_device=on_device,
+                              put=put)
   return out
 
 
-def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_classes: int):
+def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_classes: int,
+                   mesh=None):
   """(logits, confusion, accuracy, macro-F1, mean CE) on the split's true labels."""
-  logits = tstate.predict_split(predict, params, split, batch_size)
+  logits = tstate.predict_split(predict, params, split, batch_size, mesh)
   y = split.true_labels[split.ends]
   pred = np.argmax(logits, -1)
   cm = metrics.confusion_matrix(y, pred, num_classes)
@@ -138,11 +143,12 @@ def run_info(cfg, names, train_split, val_split, weights) -> dict:
 
 
 def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first_step: int,
-                bar) -> tuple[tstate.TrainState, float, float]:
+                bar, mesh=None) -> tuple[tstate.TrainState, float, float]:
   """Runs the epoch's batches; returns (state, mean loss, mean accuracy).
 
   The metrics of step s are read while step s+1 runs, so the host never stalls the device;
   a non-finite loss raises TrainingDiverged naming its step (1-based, counted over the run).
+  mesh: the one step_fn was made with; each batch is then split over its devices.
   """
   sums = np.zeros(2)
   t0 = time.time()
@@ -156,7 +162,11 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
     return loss, acc
 
   for b in range(batches.shape[0]):
-    if split.on_device:
+    if mesh is not None:
+      state, out = (step_fn(state, split.data, parallel.shard_batch(batches[b], mesh))
+                    if split.on_device
+                    else step_fn(state, parallel.shard_batch(split.host_batch(batches[b]), mesh)))
+    elif split.on_device:
       state, out = step_fn(state, split.data, jnp.asarray(batches[b]))
     else:
       state, out = step_fn(state, split.host_batch(batches[b]))
@@ -188,6 +198,8 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
      'state': the final TrainState}.
   """
   validate_all(cfg)
+  mesh = parallel.data_mesh(cfg.train.data_parallel)
+  parallel.check_batch_sizes(cfg.train, parallel.num_devices(mesh))
   workdir = pathlib.Path(workdir)
   workdir.mkdir(parents=True, exist_ok=True)
   data_dir = prepare_dataset(cfg, workdir, progress)
@@ -198,7 +210,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   t = cfg.train
   max_range_m = float(man["camera"]["max_range_m"])
 
-  splits = load_splits(cfg, data_dir, names, extra_train=extra_train)
+  splits = load_splits(cfg, data_dir, names, extra_train=extra_train, mesh=mesh)
   train_split, val_split = splits["train"], splits["val"]
   for name, s in splits.items():
     if s.num_windows == 0:
@@ -217,12 +229,15 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
     state = state.replace(params=init_params, opt_state=tx.init(init_params))
   info["num_params"] = models.count_params(state.params)
   info["extra_train"] = [str(d) for d in extra_train]
+  info["devices"] = parallel.num_devices(mesh)
   (workdir / INFO_FILE).write_text(json.dumps(info, indent=1))
   ckpt = checkpoint.Checkpointer(workdir)
   restored = ckpt.restore_latest(state)
   meta = dict(epoch=0, step=0, best_epoch=0, best=None)
   if restored is not None:
     state, meta = restored
+  if mesh is not None:
+    state = parallel.replicate(state, mesh)
   ckpt.drop_best_after(int(meta["step"]))
   start = int(meta["epoch"])
   metrics_path = workdir / METRICS_FILE
@@ -232,7 +247,8 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   if progress:
     print(f"{info['num_params']:,} parameters; {train_split.num_windows} train / "
           f"{val_split.num_windows} val windows of {t.seq_len} frames; "
-          f"{'resuming after epoch ' + str(start) if start else 'from scratch'}")
+          f"{'resuming after epoch ' + str(start) if start else 'from scratch'}"
+          + (f"; data-parallel over {mesh.size} devices" if mesh is not None else ""))
     _print_histogram(info)
 
   step_fn = tstate.make_train_step(model, tx, max_range_m, t.seq_len,
@@ -243,8 +259,10 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
                                    change_weight=t.change_weight,
                                    logit_prior=t.logit_adjust_tau * windows.log_prior(
                                        train_split.labels[train_split.ends], len(names))
-                                   if t.class_balance == "logit_adjust" else None)
-  predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device)
+                                   if t.class_balance == "logit_adjust" else None,
+                                   mesh=mesh)
+  predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device,
+                                mesh=mesh)
   # Fed its own predictions as the action flown last, what a policy would have. A model
   # without that input gets the windowed logits from the stream too (tested), so its fed-
   # back scores are the windowed ones and the stream is not run.
@@ -262,7 +280,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
       with tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
                 leave=False, unit="step") as bar:
         try:
-          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar)
+          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar, mesh)
         except TrainingDiverged as e:
           raise TrainingDiverged(f"{e} (epoch {epoch}); stopping. The last good checkpoint "
                                  f"(step {saved_step}) is kept in {checkpoint.ckpt_dir(workdir)}"
@@ -270,9 +288,9 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
       step += batches.shape[0]
       train_s = time.time() - t0
       _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
-                                                       t.eval_batch_size, len(names))
+                                                       t.eval_batch_size, len(names), mesh)
       own = (metrics.scores(val_y, np.argmax(val_streams.logits(stream_fn, state.params,
-                                                                max_range_m), -1), len(names))
+                                                                max_range_m, mesh), -1), len(names))
              if fed_back else dict(accuracy=val_acc, macro_f1=val_f1))
       last = {"epoch": epoch, "step": step, "train/loss": loss, "train/accuracy": acc,
               "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,

@@ -13,7 +13,7 @@ import optax
 
 from jaxnav import models, training
 from jaxnav.infer import streaming
-from jaxnav.training import windows
+from jaxnav.training import parallel, windows
 
 KEY_IMPL = "rbg"   # threefry init of a conv net compiles ~5x slower on CPU
 
@@ -166,43 +166,78 @@ def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class
 
 def make_train_step(model, tx, max_range_m: float, seq_len: int, class_weights=None,
                     indexed: bool = True, prev_action_dropout: float = 0.0, mirror=None,
-                    mirror_prob: float = 0.0, logit_prior=None, change_weight: float = 1.0):
+                    mirror_prob: float = 0.0, logit_prior=None, change_weight: float = 1.0,
+                    mesh=None):
   """The jitted step. indexed=True: step(state, data, idx) gathers the windows on the device
-  from a split held there; indexed=False: step(state, batch) on a host-gathered batch."""
+  from a split held there; indexed=False: step(state, batch) on a host-gathered batch.
+
+  mesh: a `parallel.data_mesh`; the state and data then come replicated and idx / batch
+  sharded on 'data' (`parallel.replicate`, `parallel.shard_batch`), and each device gathers
+  and runs its share of the windows. None: one device, as before.
+  """
   cw = None if class_weights is None else jnp.asarray(class_weights, jnp.float32)
   step = functools.partial(train_step, model=model, tx=tx, max_range_m=max_range_m,
                            class_weights=cw, prev_action_dropout=float(prev_action_dropout),
                            mirror=None if mirror is None else np.asarray(mirror, np.int32),
                            mirror_prob=float(mirror_prob), change_weight=float(change_weight),
                            logit_prior=None if logit_prior is None else jnp.asarray(logit_prior, jnp.float32))
+  if mesh is None:
+    if indexed:
+      return jax.jit(lambda state, data, idx: step(state, windows.gather(data, idx, seq_len)),
+                     donate_argnums=0)
+    return jax.jit(step, donate_argnums=0)
+  repl, rows = parallel.replicated(mesh), parallel.batch_sharded(mesh)
   if indexed:
-    return jax.jit(lambda state, data, idx: step(state, windows.gather(data, idx, seq_len)),
-                   donate_argnums=0)
-  return jax.jit(step, donate_argnums=0)
+    return jax.jit(lambda state, data, idx: step(state, _gather_rows(data, idx, seq_len, rows)),
+                   in_shardings=(repl, repl, rows), out_shardings=(repl, repl), donate_argnums=0)
+  return jax.jit(step, in_shardings=(repl, rows), out_shardings=(repl, repl), donate_argnums=0)
 
 
-def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True):
-  """Jitted logits: predict(params, data, idx) (device split) or predict(params, batch)."""
+def _gather_rows(data, idx, seq_len: int, rows):
+  """The windows of idx, kept split along the batch like idx (where each device gathers)."""
+  return jax.lax.with_sharding_constraint(windows.gather(data, idx, seq_len), rows)
+
+
+def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True, mesh=None):
+  """Jitted logits: predict(params, data, idx) (device split) or predict(params, batch).
+
+  mesh: as in `make_train_step` (params and data replicated, idx / batch sharded); the
+  logits come back replicated, readable on every process.
+  """
 
   def logits_of(params, batch):
     depth, victim, prev_action, odometry = model_inputs(batch, max_range_m)
     return model.apply({"params": params}, depth, victim, prev_action, odometry, train=False,
                        method=unrolled_logits)
 
+  if mesh is None:
+    if indexed:
+      return jax.jit(lambda params, data, idx: logits_of(params, windows.gather(data, idx, seq_len)))
+    return jax.jit(logits_of)
+  repl, rows = parallel.replicated(mesh), parallel.batch_sharded(mesh)
   if indexed:
-    return jax.jit(lambda params, data, idx: logits_of(params, windows.gather(data, idx, seq_len)))
-  return jax.jit(logits_of)
+    return jax.jit(lambda params, data, idx: logits_of(params, _gather_rows(data, idx, seq_len, rows)),
+                   in_shardings=(repl, repl, rows), out_shardings=repl)
+  return jax.jit(logits_of, in_shardings=(repl, rows), out_shardings=repl)
 
 
-def predict_split(predict, params, split: windows.Split, batch_size: int) -> np.ndarray:
-  """(num_windows, K) float32 logits of every window of a split, in window order."""
+def predict_split(predict, params, split: windows.Split, batch_size: int,
+                  mesh=None) -> np.ndarray:
+  """(num_windows, K) float32 logits of every window of a split, in window order.
+
+  mesh: the one `predict` was made with; batches are then a multiple of its device count.
+  """
   if split.num_windows == 0:
     raise ValueError(f"the split has no {split.seq_len}-frame windows")
-  batch_size = min(batch_size, split.num_windows)
+  n = parallel.num_devices(mesh)
+  batch_size = min(batch_size, -(-split.num_windows // n) * n)
   idx, mask = windows.eval_batches(split, batch_size)
   outs = []
   for b in range(idx.shape[0]):
-    if split.on_device:
+    if mesh is not None:
+      outs.append(predict(params, split.data, parallel.shard_batch(idx[b], mesh)) if split.on_device
+                  else predict(params, parallel.shard_batch(split.host_batch(idx[b]), mesh)))
+    elif split.on_device:
       outs.append(predict(params, split.data, jnp.asarray(idx[b])))
     else:
       outs.append(predict(params, split.host_batch(idx[b])))
@@ -236,11 +271,17 @@ class EpisodeStreams:
       here = np.flatnonzero((col[ends] >= start) & (col[ends] < start + width))
       self.blocks.append((*streams, here, row[ends[here]], col[ends[here]] - start))
 
-  def logits(self, stream_fn, params, max_range_m: float) -> np.ndarray:
+  def logits(self, stream_fn, params, max_range_m: float, mesh=None) -> np.ndarray:
     """(W, K) logits at the split's window ends, each stream fed its own predictions
-    (`stream_fn` = `streaming.make_stream_fn(model, seq_len)`)."""
+    (`stream_fn` = `streaming.make_stream_fn(model, seq_len)`).
+
+    mesh: params replicated on it; the streams are then replicated too and every device
+    runs them all (cheap next to training, and readable on every process).
+    """
     out = None
     for depth, victims, odo, here, rows, cols in self.blocks:
+      if mesh is not None:
+        depth, victims, odo = parallel.replicate((depth, victims, odo), mesh)
       logits = np.asarray(stream_fn(params, models.normalize_depth(jnp.asarray(depth), max_range_m),
                                     victims, None, odo))
       if out is None:

@@ -24,7 +24,8 @@ class Split:
   """One split: depth/victim/labels of every frame, window ends, on the device or the host."""
 
   def __init__(self, frames: dict[str, np.ndarray], seq_len: int, labels: np.ndarray | None = None,
-               on_device: bool = True):
+               on_device: bool = True, put=jax.device_put):
+    """put: places each on-device array (`parallel.replicate` puts it on every device)."""
     self.seq_len = seq_len
     self.ends = dataset.window_ends(frames["episode"], frames["step"], seq_len).astype(np.int32)
     self.labels = np.asarray(frames["label"] if labels is None else labels, np.int32)
@@ -32,7 +33,7 @@ class Split:
     self.episode = frames["episode"]
     self.step = frames["step"]
     self.on_device = on_device
-    xp = jax.device_put if on_device else np.asarray
+    xp = put if on_device else np.asarray
     self.data = dict(depth_mm=xp(np.asarray(frames["depth_mm"], np.uint16)),
                      victim=xp(np.asarray(frames["victim"], np.float32)),
                      prev_action=xp(previous_actions(frames)),

@@ -1,0 +1,79 @@
+"""Data parallelism with `jax.sharding`: a 1-D ('data',) mesh, state replicated, batches split.
+
+The train step is jitted with the state and the on-device split replicated on every device
+and the batch (or its window-end indices) sharded along its leading axis; XLA's partitioner
+then gathers and runs each device's share of the windows and all-reduces the loss and the
+gradients, so the step computes the same global-batch mean as on one device (up to the
+order of float sums). With one device (or train.data_parallel=False) there is no mesh and
+the single-device code runs unchanged.
+
+Several hosts, by design but never run: every process calls `jax.distributed.initialize()`
+before anything else touches JAX, then runs the same `python -m jaxnav.train ...`.
+`jax.devices()` is then every process's devices, the mesh spans them all, and the helpers
+below build each global array from a host value that every process holds identically (the
+dataset, the state from train.seed, the batch indices from (train.seed, epoch)): each
+process fills only its own devices' shards, and the replicated outputs (loss, logits) can
+be read on each. Not handled: every process writes the workdir's JSON files, and Orbax's
+multi-process checkpointing (a directory all processes share) has not been tried.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
+
+from jaxnav import config as jconfig
+
+AXIS = "data"
+
+
+def data_mesh(enabled: bool = True, devices=None) -> Mesh | None:
+  """The ('data',) mesh over devices (default: `jax.devices()`, all processes'), or None when
+  disabled or there is only one device: callers then take the single-device path."""
+  devices = list(jax.devices() if devices is None else devices)
+  if not enabled or len(devices) == 1:
+    return None
+  return Mesh(np.asarray(devices), (AXIS,), axis_types=(AxisType.Auto,))
+
+
+def num_devices(mesh: Mesh | None) -> int:
+  return 1 if mesh is None else mesh.size
+
+
+def replicated(mesh: Mesh) -> NamedSharding:
+  return NamedSharding(mesh, PartitionSpec())
+
+
+def batch_sharded(mesh: Mesh) -> NamedSharding:
+  """Leading axis split over 'data', the rest whole: a batch's rows spread over the devices."""
+  return NamedSharding(mesh, PartitionSpec(AXIS))
+
+
+def put(x, sharding: NamedSharding) -> jax.Array:
+  """The global array of host value x (the same on every process), each process filling
+  only the shards of its own devices (works across hosts, unlike a plain device_put)."""
+  x = np.asarray(x)
+  return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+
+def replicate(tree, mesh: Mesh):
+  """Every leaf of tree (host or single-device arrays) whole on every device of the mesh."""
+  return jax.tree.map(lambda x: put(x, replicated(mesh)), tree)
+
+
+def shard_batch(tree, mesh: Mesh):
+  """Every leaf of tree (a global batch, or its (B,) indices) split along its leading axis."""
+  return jax.tree.map(lambda x: put(x, batch_sharded(mesh)), tree)
+
+
+def check_batch_sizes(train_cfg, devices: int) -> None:
+  """Raises ConfigError naming each batch size a data-parallel step over devices cannot split."""
+  if devices <= 1:
+    return
+  errors = [f"train.{f} = {train_cfg[f]!r}: must be divisible by the {devices} devices it is "
+            f"split over (train.data_parallel=True); use a multiple of {devices} or "
+            "train.data_parallel=False"
+            for f in ("batch_size", "eval_batch_size") if train_cfg[f] % devices]
+  if errors:
+    raise jconfig.ConfigError("invalid config:\n  " + "\n  ".join(errors))
