@@ -2,14 +2,15 @@
 
 The trained model of DIR flies the held-out episodes of its split on its own: every control
 step the camera is rendered, the frame goes through the model, and the action it predicts
-is flown (it is also the action it is told it flew last). The expert flies the same
-episodes (same scenes, birds, start and victims, from the run's config and seed), both
-without executed-action noise, for `data.steps_per_episode` steps. An episode succeeds
+is flown (it is also the action it is told it flew last). The rule-based pilot (the
+expert's rules on the depth frame and victim vector alone, `jaxnav/infer/baseline.py`) and
+the expert fly the same episodes (same scenes, birds, start and victims, from the run's
+config and seed), all without executed-action noise, for `data.steps_per_episode` steps. An episode succeeds
 when the drone reaches a victim and never collides; `reached_first` counts a victim
 reached before any collision.
 
-Prints a table and writes DIR/fly/<split>.json and DIR/fly/<split>.png (outcomes of both,
-and the model's paths over the expert's, seen from above).
+Prints a table and writes DIR/fly/<split>.json and DIR/fly/<split>.png (outcomes of the
+three, and the model's paths over the expert's, seen from above).
 """
 
 import sys

@@ -311,7 +311,7 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
   wd, cfg, model, params = odometry_workdir
   report = closed_loop.fly(wd, "val", progress=False)
   ids = report["episode_ids"]
-  assert [r["pilot"] for r in report["rows"]] == ["model", "expert"]
+  assert [r["pilot"] for r in report["rows"]] == ["model", "rules", "expert"]
   assert all(r["episodes"] == len(ids) for r in report["rows"])
   assert (wd / "fly" / "val.png").is_file()
   written = json.loads((wd / "fly" / "val.json").read_text())

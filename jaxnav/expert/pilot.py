@@ -52,10 +52,21 @@ from jaxnav.sim import transforms as tf
 from jaxnav.sim.env import Env, EnvState
 
 
-def _limits(table: np.ndarray) -> np.ndarray:
+def limits(table: np.ndarray) -> np.ndarray:
   """(4,) the largest magnitude of each command component in the table (1 where none)."""
   m = np.max(np.abs(table), axis=0)
   return np.where(m > 0, m, 1.0)
+
+
+def similarity(table: np.ndarray, want: jnp.ndarray) -> jnp.ndarray:
+  """(A,) how close each action's command is to the wanted one (0 = equal; each component
+  scaled by the table's largest magnitude of it)."""
+  return -jnp.sum(jnp.square((jnp.asarray(table) - want) / jnp.asarray(limits(table))), axis=1)
+
+
+def nearest_action(table: np.ndarray, want: jnp.ndarray) -> jnp.ndarray:
+  """() int32, the configured action whose command is nearest to `want`."""
+  return jnp.argmax(similarity(table, want)).astype(jnp.int32)
 
 
 def corridor(env: Env, state: EnvState, seen, prims) -> dict[str, jnp.ndarray]:
@@ -119,7 +130,7 @@ def manoeuvre(env: Env, state: EnvState, prims, crash: jnp.ndarray,
   """
   ecfg = env.cfg.expert
   table = np.asarray(env.actions)
-  vmax = _limits(table)
+  vmax = limits(table)
   ahead, backs = int(np.argmax(table[:, 0])), int(np.argmin(table[:, 0]))
   stay = int(np.argmin(np.sum(np.abs(table) / vmax, axis=1)))   # the action nearest to hovering
   # detour directions: left, right, up, down (the configured actions closest to each)
@@ -209,10 +220,7 @@ def scores(env: Env, state: EnvState) -> jnp.ndarray:
   soon = t <= ecfg.crash_horizon_s + 1e-6
   bird_room = jnp.min(jnp.where(soon, birds, jnp.inf), axis=1)
   want = manoeuvre(env, state, prims, crash, margin, bird_room)
-  table = np.asarray(env.actions)
-  scale = jnp.asarray(_limits(table))
-  similarity = -jnp.sum(jnp.square((jnp.asarray(table) - want) / scale), axis=1)
-  score = similarity - ecfg.collision_penalty * crash + 1e-3 * margin
+  score = similarity(np.asarray(env.actions), want) - ecfg.collision_penalty * crash + 1e-3 * margin
   if not ecfg.escape_by_room:
     return score
   # every action predicted to hit something (a bird closing in): the one with the most room

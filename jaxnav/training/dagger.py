@@ -131,9 +131,10 @@ def _row(r: int, run: pathlib.Path, train_frames: int, flown: dict | None,
                recorded_success=round(recorded["model"]["success_rate"], 3),
                expert_agrees=round(recorded["expert_agrees"], 3))
   if flown is not None:
-    model, expert = flown["rows"]
-    row.update(fly_reached_first=model["reached_first"], fly_success=model["success"],
-               expert_reached_first=expert["reached_first"])
+    by = {x["pilot"]: x for x in flown["rows"]}    # a report flown before session 9 has no rules row
+    row.update(fly_reached_first=by["model"]["reached_first"], fly_success=by["model"]["success"],
+               rules_reached_first=by.get("rules", {}).get("reached_first"),
+               expert_reached_first=by["expert"]["reached_first"])
   return row
 
 
@@ -151,7 +152,7 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
   split = d.fly_split
 
   ids = None if split == "none" else closed_loop.episode_ids(cfg, split).tolist()
-  theirs = None   # the expert's flights, flown once
+  theirs = None   # the rule-based pilot's and the expert's flights, flown once
 
   def fly(run_path):
     nonlocal theirs
@@ -167,8 +168,8 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
           and report.get("episode_ids") == ids
           and report.get("step") == checkpoint.load_meta(run_path)["step"]):
         return report
-    flown = closed_loop.fly(run_path, split, progress=progress, expert_flights=theirs)
-    theirs = flown["flights"]["expert"]
+    flown = closed_loop.fly(run_path, split, progress=progress, reference_flights=theirs)
+    theirs = {k: flown["flights"][k] for k in ("rules", "expert")}
     return flown
 
   frames = dataset.manifest(base / "dataset")["frames_per_split"]["train"]

@@ -108,12 +108,15 @@ def label_timeline(steps: np.ndarray, gt: np.ndarray, pred: np.ndarray, names: l
 
 def plot_rounds(path, rows: list[dict], title: str, split: str = "val") -> pathlib.Path:
   """DAgger rounds: closed-loop victims reached before any collision over the `split` scenes
-  (the expert's as a line) and the val macro-F1 of each round's best checkpoint."""
+  (the expert's and the rule-based pilot's as lines) and the val macro-F1 of each round's best checkpoint."""
   r = [row["round"] for row in rows]
   fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
   if rows[0].get("fly_reached_first") is not None:
     a.bar(r, [row["fly_reached_first"] for row in rows], color="tab:blue", label="model")
     a.axhline(rows[0]["expert_reached_first"], color="k", ls="--", label="expert")
+    if rows[0].get("rules_reached_first") is not None:
+      a.axhline(rows[0]["rules_reached_first"], color="tab:red", ls=":",
+                label="rule-based (depth only)")
     a.legend(loc="upper left", fontsize=8)
   a.set(xlabel="DAgger round (0: trained on the dataset only)", ylabel="victim reached first",
         ylim=(0, 1.12), xticks=r, title=f"Closed loop, {split} scenes")

@@ -28,7 +28,8 @@ from jaxnav.training import checkpoint, loop, validate_all
 
 COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
            "final/val_macro_f1", "final/val_own_macro_f1", "best/val_accuracy", "best/val_macro_f1",
-           "best/epoch", "fly/reached_first", "fly/success", "fly/expert_reached_first")
+           "best/epoch", "fly/reached_first", "fly/success", "fly/rules_reached_first",
+           "fly/expert_reached_first")
 
 
 def load_sweep(path) -> list[dict]:
@@ -152,7 +153,7 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
   _check_resume(workdir, record, base_cfg)
   workdir.mkdir(parents=True, exist_ok=True)
   (workdir / "sweep.json").write_text(json.dumps(record, indent=1))
-  rows, expert_flights = [], {}   # dataset key -> the expert's flights (runs sharing data)
+  rows, references = [], {}   # dataset key -> the rules' and the expert's flights (runs sharing data)
   for i, (overrides, cfg) in enumerate(zip(runs, cfgs)):
     name = run_name(i, overrides)
     if progress:
@@ -173,11 +174,12 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
       from jaxnav.infer import closed_loop  # pylint: disable=import-outside-toplevel
       key = dataset_key(cfg)
       flown = closed_loop.fly(run_dir, fly_split, progress=progress,
-                              expert_flights=expert_flights.get(key))
-      expert_flights[key] = flown["flights"]["expert"]
-      ours, theirs = flown["rows"]
-      row.update({"fly/reached_first": ours["reached_first"], "fly/success": ours["success"],
-                  "fly/expert_reached_first": theirs["reached_first"]})
+                              reference_flights=references.get(key))
+      references[key] = {k: flown["flights"][k] for k in ("rules", "expert")}
+      by = {x["pilot"]: x for x in flown["rows"]}
+      row.update({"fly/reached_first": by["model"]["reached_first"], "fly/success": by["model"]["success"],
+                  "fly/rules_reached_first": by["rules"]["reached_first"],
+                  "fly/expert_reached_first": by["expert"]["reached_first"]})
     rows.append(row)
     write_tables(rows, workdir, title)
   if progress:

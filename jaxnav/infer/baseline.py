@@ -1,0 +1,114 @@
+"""A rule-based pilot that sees what the model sees: the yardstick a learned policy must beat.
+
+The expert's rules (`jaxnav/expert/pilot.py`: turn toward the victim, climb to its height,
+fly on while the tube ahead is open, back off when the scenery is close, detour to the
+nearest open gap) run here on the current depth frame alone, back-projected to points in
+the heading frame with the drone's attitude (what its IMU reports), plus the victim vector.
+Nothing privileged: no obstacle list, no bird positions or velocities, no map, no safety
+rollout. What it cannot see (beside and behind the camera, birds arriving from the side) it
+flies into, as a hand-written reactive controller on a real drone would. Flights of it, of
+the model and of the expert over the same scenes (`jaxnav.fly`) tell how much of the
+expert's success a depth camera can explain with rules, and how much the model learned.
+
+It reuses the expert's thresholds (`expert.turn_enter_deg`, `tube_length_m`,
+`free_margin_m`, `backoff_m`, `gap_search_m`, ...), so the two differ in what they know,
+not in how they are tuned, and its memory is the action it flew last (the hysteresis bands).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.data import rollout
+from jaxnav.expert import pilot
+from jaxnav.render import raycast
+from jaxnav.sim import transforms as tf
+
+
+def points(env, obs, pos, quat) -> tuple[jnp.ndarray, jnp.ndarray]:
+  """The depth frame as (H*W, 3) points in the heading frame (x forward, y left, z up, from
+  the drone's centre `pos`; yaw only, the tilt taken out) and (H*W,) whether the pixel has a
+  return. quat: the drone's attitude (what its IMU reports)."""
+  rays = raycast.ray_directions(env.camera)                           # MuJoCo camera frame
+  z = obs.depth_m.reshape(-1)                                         # along the optical axis
+  cam = jnp.asarray(rays) * (z / -rays[:, 2])[:, None]
+  world = obs.cam_pos + cam @ obs.cam_mat.T
+  yaw = tf.quat_yaw(quat)
+  c, s = jnp.cos(yaw), jnp.sin(yaw)
+  rel = world - pos
+  heading = jnp.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
+  return heading, z > 0
+
+
+def tubes(env, pts, seen, lateral: np.ndarray, heights: np.ndarray, length: float):
+  """For each offset (lateral y, height z) of the straight forward tube: the distance (m) to
+  the first point inside it within `length` (inf: open as far as the camera shows)."""
+  radius = env.cfg.expert.free_margin_m + env.cfg.sim.collision_radius_m
+  off = jnp.asarray(np.stack([lateral, heights], -1), jnp.float32)            # (K, 2)
+  d2 = jnp.sum(jnp.square(pts[None, :, 1:] - off[:, None]), axis=-1)          # (K, N)
+  inside = seen & (d2 < radius ** 2) & (pts[None, :, 0] > 0) & (pts[None, :, 0] < length)
+  return jnp.min(jnp.where(inside, pts[None, :, 0], jnp.inf), axis=1)
+
+
+def command(env, obs, pos, quat, prev: jnp.ndarray) -> jnp.ndarray:
+  """(4,) the command the rules want from the frame `obs` (an `Observation`: depth, victim
+  vector, camera pose) seen from pose (pos, quat): vx, vy, vz (m/s), yaw rate (rad/s).
+
+  prev: (4,) the command of the action flown last (zeros at first)."""
+  ecfg = env.cfg.expert
+  vmax = pilot.limits(np.asarray(env.actions))
+  victim = obs.victim
+  bearing = jnp.arctan2(victim[1], victim[0])
+  height_error = victim[2] + env.cfg.sim.goal_height_m
+  turning = ((jnp.abs(bearing) > jnp.radians(jnp.where(
+      jnp.sign(prev[3]) == jnp.sign(bearing), ecfg.turn_exit_deg, ecfg.turn_enter_deg)))
+             & (jnp.linalg.norm(victim[:2]) > env.cfg.sim.goal_radius_m))
+  climbing = jnp.abs(height_error) > jnp.where(jnp.sign(prev[2]) == jnp.sign(height_error),
+                                              ecfg.climb_exit_m, ecfg.climb_enter_m)
+
+  pts, seen = points(env, obs, pos, quat)
+  n = int(round(ecfg.gap_search_m / ecfg.gap_step_m))
+  m = int(round(ecfg.vertical_search_m / ecfg.gap_step_m))
+  side = ecfg.gap_step_m * np.arange(1, n + 1)
+  up = ecfg.gap_step_m * np.arange(1, m + 1)
+  zeros_n, zeros_m = np.zeros(n), np.zeros(m)
+  lateral = np.concatenate([[0.0], side, -side, zeros_m, zeros_m])
+  heights = np.concatenate([[0.0], zeros_n, zeros_n, up, -up])
+  ahead = tubes(env, pts, seen, lateral, heights, max(ecfg.tube_length_m, ecfg.gap_depth_m))
+  blocked_at = ahead[0]
+  free = blocked_at > ecfg.tube_length_m
+  gap_open = ahead[1:] > ecfg.gap_depth_m                                    # (2n + 2m,)
+  offset = np.concatenate([side, side, up, up])
+  groups = np.repeat(np.arange(4), [n, n, m, m])                             # left, right, up, down
+  # nearest open offset per direction (inf: none), in seconds at that direction's top speed
+  dist = jnp.stack([jnp.min(jnp.where(gap_open & (groups == g), offset, jnp.inf)) for g in range(4)])
+  cost = dist / vmax[[1, 1, 2, 2]] + 1e-3 * jnp.where(bearing >= 0, jnp.array([0., 1, 1, 1]),
+                                                      jnp.array([1., 0, 1, 1]))
+  detour_cmd = jnp.zeros((4, 4)).at[jnp.arange(4), jnp.array([1, 1, 2, 2])].set(
+      jnp.asarray([vmax[1], -vmax[1], vmax[2], -vmax[2]]))
+  # a detour flown last goes on while the tube ahead stays blocked (a wall is followed)
+  flown = jnp.all(jnp.sign(prev) == jnp.sign(detour_cmd), axis=1) & jnp.isfinite(dist)
+  cost = jnp.where(flown, -1.0, cost)
+  zero = jnp.zeros(4)
+  cruise = jnp.select(
+      [free, blocked_at < ecfg.backoff_m, jnp.any(jnp.isfinite(cost))],
+      [zero.at[0].set(vmax[0]), zero.at[0].set(-vmax[0]), detour_cmd[jnp.argmin(cost)]],
+      zero.at[3].set(jnp.where(bearing >= 0, 1.0, -1.0) * vmax[3]))           # boxed in: turn
+  climb = zero.at[2].set(jnp.sign(height_error) * vmax[2])
+  turn = zero.at[3].set(jnp.sign(bearing) * vmax[3])
+  return jnp.where(turning, turn, jnp.where(climbing, climb, cruise))
+
+
+def reactive_policy() -> rollout.Policy:
+  """The rules as a `rollout.Policy`: renders the camera each step and flies the configured
+  action nearest to `command`; its carry is the action flown last (-1 at first)."""
+
+  def act(flown, env, model, state):
+    table = np.asarray(env.actions)
+    prev = jnp.where(flown >= 0, jnp.asarray(table)[jnp.maximum(flown, 0)], jnp.zeros(4))
+    want = command(env, env.observe(model, state), state.data.qpos[:3], state.data.qpos[3:7], prev)
+    action = pilot.nearest_action(table, want)
+    return action, action
+
+  return rollout.Policy(init=lambda env, model, state: jnp.int32(-1), act=act)

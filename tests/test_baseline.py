@@ -1,0 +1,95 @@
+"""The rule-based pilot (jaxnav/infer/baseline.py): closed-form depth frames give the
+manoeuvre its rules name, and `jaxnav.fly` flies it beside the model and the expert."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import config as jconfig
+from jaxnav.data import rollout
+from jaxnav.expert import pilot
+from jaxnav.infer import baseline
+from jaxnav.render import raycast
+from jaxnav.sim import transforms as tf
+from jaxnav.sim.env import Env
+
+
+@pytest.fixture(scope="module")
+def view(tiny_cfg):
+  """The tiny config's env, a drone at rest after reset, and what its camera sees."""
+  env = Env(tiny_cfg)
+  _, model, state, _ = rollout.init_world(env, tiny_cfg.seed, jnp.int32(0))
+  obs = jax.jit(env.observe)(model, state)
+  names = jconfig.action_names(tiny_cfg)
+  want = jax.jit(lambda obs, prev: pilot.nearest_action(
+      np.asarray(env.actions), baseline.command(env, obs, state.data.qpos[:3],
+                                                state.data.qpos[3:7], prev)))
+  return env, state, obs, names, want
+
+
+def frame_of(env, state, obs, inside):
+  """A z-depth frame (m) whose pixels see a point of the heading frame where
+  `inside(x, y, z)` holds at the z-depth the camera has for it; elsewhere no return."""
+  rays = raycast.ray_directions(env.camera)                         # camera frame, (N, 3)
+  world_dirs = np.asarray(rays) @ np.asarray(obs.cam_mat).T
+  z_axis = -np.asarray(obs.cam_mat)[:, 2]                          # optical axis in the world
+  yaw = float(tf.quat_yaw(state.data.qpos[3:7]))
+  c, s = np.cos(yaw), np.sin(yaw)
+  depth = np.zeros(rays.shape[0], np.float32)
+  for t in np.linspace(0.3, 12.0, 600):                               # march every ray outward
+    p = np.asarray(obs.cam_pos) + t * world_dirs - np.asarray(state.data.qpos[:3])
+    x, y, z = c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]
+    hit = (depth == 0) & inside(x, y, z)
+    depth[hit] = (t * world_dirs @ z_axis)[hit]
+  return depth.reshape(env.camera.height, env.camera.width)
+
+
+def victim_at(bearing_deg: float, dist: float = 10.0) -> jnp.ndarray:
+  """A victim vector `dist` m away at this bearing (left +), at the inspection height."""
+  b = np.radians(bearing_deg)
+  return jnp.array([dist * np.cos(b), dist * np.sin(b), -2.0, np.hypot(dist, 2.0)], jnp.float32)
+
+
+def chosen(view, depth, bearing_deg, prev="hover"):
+  env, state, obs, names, want = view
+  table = np.asarray(env.actions)
+  o = obs._replace(depth_m=jnp.asarray(depth), victim=victim_at(bearing_deg))
+  return names[int(want(o, jnp.asarray(table[names.index(prev)])))]
+
+
+def test_open_view_flies_toward_the_victim(view):
+  env, state, obs, _, _ = view
+  empty = np.zeros((env.camera.height, env.camera.width), np.float32)
+  assert chosen(view, empty, 0.0) == "forward"
+  assert chosen(view, empty, 90.0) == "yaw_left"
+  assert chosen(view, empty, -90.0) == "yaw_right"
+  assert chosen(view, empty, 10.0) == "forward"                    # inside the turn band
+  assert chosen(view, empty, 10.0, prev="yaw_left") == "yaw_left"  # hysteresis: keeps turning
+
+
+def test_blocked_ahead_backs_off_detours_or_turns(view):
+  env, state, obs, _, _ = view
+  near_wall = frame_of(env, state, obs, lambda x, y, z: x > 1.0)
+  assert chosen(view, near_wall, 0.0) == "backward"                # closer than backoff_m
+  post = frame_of(env, state, obs, lambda x, y, z: (x > 2.5) & (x < 3.0) & (np.abs(y) < 0.5)
+                  & (np.abs(z) < 0.5))
+  assert chosen(view, post, 5.0) == "left"                         # the nearer gap, on the victim's side
+  assert chosen(view, post, -5.0) == "right"
+  assert chosen(view, post, -5.0, prev="left") == "left"           # a detour flown goes on
+  # a wall across the whole view: beyond its edges the camera sees nothing, which the rules
+  # (like the expert's camera tests) take as open, so they strafe along it
+  far_wall = frame_of(env, state, obs, lambda x, y, z: x > 2.5)
+  assert chosen(view, far_wall, 5.0) == "left"
+  assert chosen(view, far_wall, -5.0) == "right"
+
+
+def test_the_rules_fly_deterministically_and_decide(view, tiny_cfg):
+  """The rules fly `jaxnav.fly`'s flight function on their own frames: several different
+  actions, the same ones every time."""
+  from jaxnav.benchmarks import expert as flights
+  ids = np.arange(2)
+  a = flights.fly(tiny_cfg, ids, [0.0], 2, False, policy=baseline.reactive_policy())[0]
+  b = flights.fly(tiny_cfg, ids, [0.0], 2, False, policy=baseline.reactive_policy())[0]
+  np.testing.assert_array_equal(a["action"], b["action"])
+  assert len(np.unique(a["action"])) > 1
