@@ -1,7 +1,8 @@
 """Run a sweep: `python -m jaxnav.sweep --config=configs/default.py --sweep=configs/sweeps/ablation.py [--workdir=DIR]`.
 
 Each run trains in DIR/runs/<name> (runs with identical data sections share a dataset),
-then flies the --fly split's episodes in closed loop beside the expert; DIR/results.md and
+then flies the --fly split's episodes in closed loop beside the rule-based pilot and the
+expert (--fly=unseen: 200 scenes in no split, the closest estimate); DIR/results.md and
 DIR/results.csv hold the final and best val accuracy / macro-F1 of each and its flights'
 rates of reaching a victim before any collision (`fly/*`).
 """
@@ -19,7 +20,7 @@ _CONFIG = config_flags.DEFINE_config_file("config", None, "Base config file (con
 _SWEEP = flags.DEFINE_string("sweep", None, "Sweep file (configs/sweeps/<name>.py).")
 _WORKDIR = flags.DEFINE_string("workdir", None,
                                "Sweep directory (default runs/sweeps/<sweep>-<config>).")
-_FLY = flags.DEFINE_enum("fly", "val", ["val", "test", "none"],
+_FLY = flags.DEFINE_enum("fly", "val", ["val", "test", "unseen", "none"],
                          "Split whose episodes each run flies in closed loop (none: skip).")
 flags.mark_flags_as_required(["config", "sweep"])
 
