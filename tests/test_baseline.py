@@ -93,3 +93,16 @@ def test_the_rules_fly_deterministically_and_decide(view, tiny_cfg):
   b = flights.fly(tiny_cfg, ids, [0.0], 2, False, policy=baseline.reactive_policy())[0]
   np.testing.assert_array_equal(a["action"], b["action"])
   assert len(np.unique(a["action"])) > 1
+
+
+def test_the_rules_on_stored_frames_are_what_they_flew(view, tiny_cfg):
+  """`label_frames` (the windowed score in `jaxnav.evaluate`) on the frames of a rules flight
+  replayed from its seed gives back the actions flown, from the mm-rounded stored depth."""
+  from jaxnav.benchmarks import expert as flights
+  env = view[0]
+  flown = flights.fly(tiny_cfg, np.arange(1), [0.0], 1, False,
+                      policy=baseline.reactive_policy())[0]["action"][0]
+  frames = {k: np.asarray(v) for k, v in
+            rollout.replay(env, tiny_cfg.seed, 0, jnp.asarray(flown)).items()}
+  prev = np.concatenate([[-1], flown[:-1]]).astype(np.int32)
+  np.testing.assert_array_equal(baseline.label_frames(env, frames, prev, batch=16), flown)

@@ -17,6 +17,7 @@ not in how they are tuned, and its memory is the action it flew last (the hyster
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -24,6 +25,7 @@ from jaxnav.data import rollout
 from jaxnav.expert import pilot
 from jaxnav.render import raycast
 from jaxnav.sim import transforms as tf
+from jaxnav.sim.env import Observation
 
 
 def points(env, obs, pos, quat) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -112,3 +114,28 @@ def reactive_policy() -> rollout.Policy:
     return action, action
 
   return rollout.Policy(init=lambda env, model, state: jnp.int32(-1), act=act)
+
+
+def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
+                 batch: int = 512) -> np.ndarray:
+  """(N,) int32 the rules' action on every stored frame (a dataset split's fields: depth_mm,
+  victim, cam_pos, cam_mat, pos, quat), given the action flown before each (-1: none), as a
+  windowed score of the rules needs: `jaxnav.evaluate` prints it beside the model's."""
+  table = np.asarray(env.actions)
+  prev = np.where(flown_last[:, None] >= 0, table[np.maximum(flown_last, 0)], 0.0).astype(np.float32)
+
+  @jax.jit
+  def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev):
+    def one(d, v, cp, cm, p, q, pr):
+      obs = Observation(raycast.mm_to_depth(d), v, cp, cm.reshape(3, 3))
+      return pilot.nearest_action(table, command(env, obs, p, q, pr))
+    return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev)
+
+  keys = ("depth_mm", "victim", "cam_pos", "cam_mat", "pos", "quat")
+  n = len(flown_last)
+  out = np.zeros(n, np.int32)
+  for i in range(0, n, batch):   # padded to whole batches: one compiled program
+    idx = np.minimum(np.arange(i, i + batch), n - 1)
+    got = act(*(np.asarray(frames[k])[idx] for k in keys), prev[idx])
+    out[i:i + batch] = np.asarray(got)[:min(batch, n - i)]
+  return out

@@ -18,7 +18,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   """Evaluates checkpoint `which` of workdir on `split` of DIR/dataset (true expert labels).
 
   Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion, the
-  errors at manoeuvre onsets, the copy-the-action-flown-last baseline, and the scores with
+  errors at manoeuvre onsets, the copy-the-action-flown-last baseline, the rule-based pilot's
+  scores on the same windows (`jaxnav.infer.baseline`), and the scores with
   the model's own previous predictions fed back: `own_predictions`, for a model that takes
   the action flown last),
   DIR/eval/<split>_predictions.npz and PNGs: accuracy_curves.png (Fig. 4), f1_curve.png
@@ -45,6 +46,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred,
                                           flown_last)
   report["copy_baseline"] = metrics.copy_baseline(y, flown_last, len(names))
+  report["rules_baseline"] = rules_scores(cfg, data_dir, split, s, y, len(names))
   if model.prev_action_embed_dim:   # without the input, fed back = windowed (tested)
     own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
     report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
@@ -65,6 +67,16 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
     print(metrics.format_report(report))
     print(f"wrote {out / (split + '.json')} and {len(figures)} figures in {out}")
   return report
+
+
+def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: int) -> dict:
+  """Accuracy and macro-F1 of the rule-based pilot on the windows' last frames: what the
+  expert's rules make of the depth frame, the victim vector and the action flown last."""
+  from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
+  from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
+  frames = dataset.load_split(data_dir, split)
+  rules = baseline.label_frames(Env(cfg), frames, windows.previous_actions(frames))
+  return metrics.scores(y, rules[s.ends], k)
 
 
 def pick_examples(y: np.ndarray, pred: np.ndarray, count: int) -> np.ndarray:

@@ -143,6 +143,10 @@ def format_report(report: dict) -> str:
     b = report["copy_baseline"]
     lines.append(f"baseline, copying the action flown last: accuracy {b['accuracy']:.4f}   "
                  f"macro-F1 {b['macro_f1']:.4f}")
+  if "rules_baseline" in report:
+    b = report["rules_baseline"]
+    lines.append(f"baseline, the rule-based pilot (depth frame, victim vector, action flown last): "
+                 f"accuracy {b['accuracy']:.4f}   macro-F1 {b['macro_f1']:.4f}")
   lines.append("")
   lines.append("confusion (rows = ground truth, columns = prediction):")
   short = [n[:6] for n in names]
