@@ -8,7 +8,6 @@ import pathlib
 import time
 
 import jax
-import jax.numpy as jnp
 import ml_collections
 import numpy as np
 from tqdm import tqdm
@@ -161,15 +160,12 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
     sums[:] += (loss, acc)
     return loss, acc
 
+  place = parallel.batch_placer(mesh)
   for b in range(batches.shape[0]):
-    if mesh is not None:
-      state, out = (step_fn(state, split.data, parallel.shard_batch(batches[b], mesh))
-                    if split.on_device
-                    else step_fn(state, parallel.shard_batch(split.host_batch(batches[b]), mesh)))
-    elif split.on_device:
-      state, out = step_fn(state, split.data, jnp.asarray(batches[b]))
+    if split.on_device:
+      state, out = step_fn(state, split.data, place(batches[b]))
     else:
-      state, out = step_fn(state, split.host_batch(batches[b]))
+      state, out = step_fn(state, place(split.host_batch(batches[b])))
     if pending is not None:
       loss, acc = consume(*pending)
       bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.3f}",

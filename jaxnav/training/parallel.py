@@ -20,6 +20,7 @@ multi-process checkpointing (a directory all processes share) has not been tried
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
@@ -65,6 +66,14 @@ def replicate(tree, mesh: Mesh):
 def shard_batch(tree, mesh: Mesh):
   """Every leaf of tree (a global batch, or its (B,) indices) split along its leading axis."""
   return jax.tree.map(lambda x: put(x, batch_sharded(mesh)), tree)
+
+
+def batch_placer(mesh: Mesh | None):
+  """How each step's batch (or its window-end indices) goes to the devices: split along its
+  rows over mesh (`shard_batch`), or whole to the one device."""
+  if mesh is None:
+    return lambda tree: jax.tree.map(jnp.asarray, tree)
+  return lambda tree: shard_batch(tree, mesh)
 
 
 def check_batch_sizes(train_cfg, devices: int) -> None:

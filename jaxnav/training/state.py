@@ -232,15 +232,9 @@ def predict_split(predict, params, split: windows.Split, batch_size: int,
   n = parallel.num_devices(mesh)
   batch_size = min(batch_size, -(-split.num_windows // n) * n)
   idx, mask = windows.eval_batches(split, batch_size)
-  outs = []
-  for b in range(idx.shape[0]):
-    if mesh is not None:
-      outs.append(predict(params, split.data, parallel.shard_batch(idx[b], mesh)) if split.on_device
-                  else predict(params, parallel.shard_batch(split.host_batch(idx[b]), mesh)))
-    elif split.on_device:
-      outs.append(predict(params, split.data, jnp.asarray(idx[b])))
-    else:
-      outs.append(predict(params, split.host_batch(idx[b])))
+  place = parallel.batch_placer(mesh)
+  outs = [predict(params, split.data, place(idx[b])) if split.on_device
+          else predict(params, place(split.host_batch(idx[b]))) for b in range(idx.shape[0])]
   logits = np.concatenate([np.asarray(o) for o in outs])
   return logits[mask.ravel()]
 
