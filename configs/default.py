@@ -1,7 +1,7 @@
 """The CPU default: 180 episodes x 195 steps (six times the paper's 5,850 frames), a small
 CNN + ConvLSTM-32 on T = 2 frames, 6 epochs, then one DAgger round of 2 epochs; the
 README's first command (install, generate, train, DAgger, flights, evaluate) takes about
-10 minutes on two cores from a fresh clone.
+11-12 minutes on two cores from a fresh clone.
 
 Why this shape (experiments/results.md): longer windows did not score higher at equal
 epochs (session 3: T = 1 and T = 10 within 0.004 of each other; session 7, without the
