@@ -92,6 +92,12 @@ for field, value in (("batch_size", 7), ("eval_batch_size", 255)):
     facts[field] = None
   except jconfig.ConfigError as e:
     facts[field] = [str(e), (out / f"bad-{field}").exists()]
+from jaxnav.training import sweep         # a sweep refuses such a run before its first one starts
+try:
+  sweep.run_sweep(tiny_config(), [{}, {"train.batch_size": 7}], out / "bad-sweep", progress=False)
+  facts["sweep"] = None
+except jconfig.ConfigError as e:
+  facts["sweep"] = [str(e), (out / "bad-sweep").exists()]
 (out / "facts.json").write_text(json.dumps(facts))
 """
 
@@ -146,6 +152,12 @@ def test_state_is_replicated_and_the_batch_split(two_devices):
 def test_a_batch_size_that_does_not_split_is_refused_before_compute(two_devices, field):
   message, made_workdir = two_devices[field]
   assert f"train.{field}" in message and "divisible by the 2 devices" in message, message
+  assert not made_workdir
+
+
+def test_a_sweep_refuses_a_run_that_does_not_split_before_any_run_starts(two_devices):
+  message, made_workdir = two_devices["sweep"]
+  assert "sweep run {'train.batch_size': 7}" in message and "divisible by the 2 devices" in message
   assert not made_workdir
 
 

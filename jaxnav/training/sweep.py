@@ -24,7 +24,7 @@ from jaxnav import config as jconfig
 from jaxnav.benchmarks import markdown_table
 from jaxnav.data import dataset
 from jaxnav.data.generate import data_config_json, generate
-from jaxnav.training import checkpoint, loop, validate_all
+from jaxnav.training import checkpoint, loop, parallel, validate_all
 
 COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
            "final/val_macro_f1", "final/val_own_macro_f1", "best/val_accuracy", "best/val_macro_f1",
@@ -145,6 +145,8 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
   for o, c in zip(runs, cfgs):   # every point checked before any compute
     try:
       validate_all(c)
+      devices = parallel.num_devices(parallel.data_mesh(c.train.data_parallel))
+      parallel.check_batch_sizes(c.train, devices)
     except jconfig.ConfigError as e:
       raise jconfig.ConfigError(f"sweep run {o}: {e}") from e
   record = dict(title=title, base_config=json.loads(jconfig.to_json(base_cfg)),
