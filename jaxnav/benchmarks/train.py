@@ -19,7 +19,6 @@ from __future__ import annotations
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import config as jconfig
@@ -59,7 +58,7 @@ def synthetic_split(cfg, frames: int, seed: int = 0, mesh=None) -> dict[str, jax
               prev_action=rng.integers(-1, cfg.model.num_actions, frames).astype(np.int32),
               odometry=rng.normal(size=(frames, models.ODOMETRY_DIM)).astype(np.float32),
               label=rng.integers(0, cfg.model.num_actions, frames).astype(np.int32))
-  return jax.device_put(host) if mesh is None else parallel.replicate(host, mesh)
+  return parallel.replicate(host, mesh)
 
 
 def time_step(cfg, data, batch: int, steps: int, mesh=None) -> dict:
@@ -72,11 +71,9 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None) -> dict:
   step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, t.seq_len, mesh=mesh)
   n = data["label"].shape[0]
   rng = np.random.default_rng(1)
-  idx = [rng.integers(t.seq_len - 1, n, batch).astype(np.int32) for _ in range(steps)]
-  if mesh is None:
-    idx = [jnp.asarray(i) for i in idx]
-  else:
-    state, idx = parallel.replicate(state, mesh), [parallel.shard_batch(i, mesh) for i in idx]
+  state = parallel.replicate(state, mesh)
+  idx = [parallel.shard_batch(rng.integers(t.seq_len - 1, n, batch).astype(np.int32), mesh)
+         for _ in range(steps)]
   t0 = time.perf_counter()
   state, out = step(state, data, idx[0])
   jax.block_until_ready(out)

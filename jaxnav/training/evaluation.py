@@ -75,8 +75,9 @@ def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: 
   from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
   from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
   frames = dataset.load_split(data_dir, split)
-  rules = baseline.label_frames(Env(cfg), frames, windows.previous_actions(frames))
-  return metrics.scores(y, rules[s.ends], k)
+  flown_last = windows.previous_actions(frames)[s.ends]
+  ends = {key: v[s.ends] for key, v in frames.items()}   # only the frames that are scored
+  return metrics.scores(y, baseline.label_frames(Env(cfg), ends, flown_last), k)
 
 
 def pick_examples(y: np.ndarray, pred: np.ndarray, count: int) -> np.ndarray:

@@ -7,7 +7,6 @@ import math
 import pathlib
 import time
 
-import jax
 import ml_collections
 import numpy as np
 from tqdm import tqdm
@@ -58,7 +57,6 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
   extra_train: more recordings (DAgger rounds) whose train frames join the train split.
   mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
   """
-  put = jax.device_put if mesh is None else lambda x: parallel.replicate(x, mesh)
   out = {}
   for name in splits:
     frames = dataset.load_split(data_dir, name)
@@ -73,7 +71,7 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                                     cfg.train.seed)
     on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
     out[name] = windows.Split(frames, cfg.train.seq_len, labels=labels, on_device=on_device,
-                              put=put)
+                              put=lambda x: parallel.replicate(x, mesh))
   return out
 
 
@@ -160,12 +158,11 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
     sums[:] += (loss, acc)
     return loss, acc
 
-  place = parallel.batch_placer(mesh)
   for b in range(batches.shape[0]):
     if split.on_device:
-      state, out = step_fn(state, split.data, place(batches[b]))
+      state, out = step_fn(state, split.data, parallel.shard_batch(batches[b], mesh))
     else:
-      state, out = step_fn(state, place(split.host_batch(batches[b])))
+      state, out = step_fn(state, parallel.shard_batch(split.host_batch(batches[b]), mesh))
     if pending is not None:
       loss, acc = consume(*pending)
       bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.3f}",
@@ -232,8 +229,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   meta = dict(epoch=0, step=0, best_epoch=0, best=None)
   if restored is not None:
     state, meta = restored
-  if mesh is not None:
-    state = parallel.replicate(state, mesh)
+  state = parallel.replicate(state, mesh)
   ckpt.drop_best_after(int(meta["step"]))
   start = int(meta["epoch"])
   metrics_path = workdir / METRICS_FILE

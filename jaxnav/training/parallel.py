@@ -58,22 +58,20 @@ def put(x, sharding: NamedSharding) -> jax.Array:
   return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
 
-def replicate(tree, mesh: Mesh):
-  """Every leaf of tree (host or single-device arrays) whole on every device of the mesh."""
+def replicate(tree, mesh: Mesh | None):
+  """Every leaf of tree (host or single-device arrays) whole on every device of the mesh
+  (mesh None, one device: `jax.device_put`)."""
+  if mesh is None:
+    return jax.device_put(tree)
   return jax.tree.map(lambda x: put(x, replicated(mesh)), tree)
 
 
-def shard_batch(tree, mesh: Mesh):
-  """Every leaf of tree (a global batch, or its (B,) indices) split along its leading axis."""
-  return jax.tree.map(lambda x: put(x, batch_sharded(mesh)), tree)
-
-
-def batch_placer(mesh: Mesh | None):
-  """How each step's batch (or its window-end indices) goes to the devices: split along its
-  rows over mesh (`shard_batch`), or whole to the one device."""
+def shard_batch(tree, mesh: Mesh | None):
+  """Every leaf of tree (a global batch, or its (B,) indices) split along its leading axis
+  over the mesh (mesh None: whole on the one device)."""
   if mesh is None:
-    return lambda tree: jax.tree.map(jnp.asarray, tree)
-  return lambda tree: shard_batch(tree, mesh)
+    return jax.tree.map(jnp.asarray, tree)
+  return jax.tree.map(lambda x: put(x, batch_sharded(mesh)), tree)
 
 
 def check_batch_sizes(train_cfg, devices: int) -> None:

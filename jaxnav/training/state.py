@@ -232,9 +232,9 @@ def predict_split(predict, params, split: windows.Split, batch_size: int,
   n = parallel.num_devices(mesh)
   batch_size = min(batch_size, -(-split.num_windows // n) * n)
   idx, mask = windows.eval_batches(split, batch_size)
-  place = parallel.batch_placer(mesh)
-  outs = [predict(params, split.data, place(idx[b])) if split.on_device
-          else predict(params, place(split.host_batch(idx[b]))) for b in range(idx.shape[0])]
+  outs = [predict(params, split.data, parallel.shard_batch(idx[b], mesh)) if split.on_device
+          else predict(params, parallel.shard_batch(split.host_batch(idx[b]), mesh))
+          for b in range(idx.shape[0])]
   logits = np.concatenate([np.asarray(o) for o in outs])
   return logits[mask.ravel()]
 
@@ -274,8 +274,7 @@ class EpisodeStreams:
     """
     out = None
     for depth, victims, odo, here, rows, cols in self.blocks:
-      if mesh is not None:
-        depth, victims, odo = parallel.replicate((depth, victims, odo), mesh)
+      depth, victims, odo = parallel.replicate((depth, victims, odo), mesh)
       logits = np.asarray(stream_fn(params, models.normalize_depth(jnp.asarray(depth), max_range_m),
                                     victims, None, odo))
       if out is None:
