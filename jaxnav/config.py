@@ -374,7 +374,8 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "expert.escape_by_room": False, "expert.memory": "flown",
                 "model.odometry_embed_dim": 0, "dagger.rounds": 3, "dagger.episodes": 0,
                 "dagger.expert_prob": 0.0, "dagger.epochs": 2, "dagger.fly_split": "val",
-                "train.data_parallel": False}   # runs before it trained on one device
+                "train.data_parallel": False,   # runs before it trained on one device
+                "model.victim_change": False}
 SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved run config predates them (a
                                # dataset's config.json, which has no `train`, never gets them)
 

@@ -3,17 +3,17 @@
   python -m jaxnav.export --workdir=runs/default --out=exported/ [--which=best]
 
 Writes to the --out folder (params are baked in as constants, batch 1, float32):
-  stream_step.jaxexport  (buffer (1,T,h,w,C), count (1,) int32, frame (1,H,W,1) in [0,1],
-                          victim (1,4) m, prev_action (1,) int32, odometry (1,6))
-                          -> (buffer, count, logits (1,K))
-  window.jaxexport       (depth (1,T,H,W,1) in [0,1], victim (1,4) m, prev_action (1,) int32,
-                          odometry (1,6)) -> logits (1,K)
+  stream_step.jaxexport  (buffer (1,T,h,w,C), victims (1,T,4), count (1,) int32,
+                          frame (1,H,W,1) in [0,1], victim (1,4) m, prev_action (1,) int32,
+                          odometry (1,6)) -> (buffer, victims, count, logits (1,K))
+  window.jaxexport       (depth (1,T,H,W,1) in [0,1], victims (1,T,4) m (one per frame),
+                          prev_action (1,) int32, odometry (1,6)) -> logits (1,K)
   (prev_action: the action flown since the previous frame, -1 when unknown; odometry: the
   drone's velocity m/s and angular velocity rad/s in the heading frame, ignored by a model
   trained without it: export.json says which)
   export.json            shapes, dtypes, action names, max_range_m for normalising depth
 Use: `exp = jax.export.deserialize(open(f, 'rb').read()); exp.call(*args)`; start the stream
-with a zero buffer and count 0 (the first frame fills the window, see jaxnav.infer.streaming).
+with zero buffers and count 0 (the first frame fills the window, see jaxnav.infer.streaming).
 """
 
 from __future__ import annotations
@@ -44,29 +44,33 @@ def export_model(model, params, seq_len: int, height: int, width: int):
   step = streaming.make_step(model, "stream")
   state = streaming.init_state(model, params, "stream", seq_len, height, width, batch=1)
 
-  def stream_fn(buffer, count, frame, victim, prev_action, odometry):
-    s, logits = step(params, streaming.StreamState(buffer=buffer, count=count), frame, victim,
-                     prev_action, odometry)
-    return s.buffer, s.count, logits
+  def stream_fn(buffer, victims, count, frame, victim, prev_action, odometry):
+    s, logits = step(params, streaming.StreamState(buffer=buffer, victims=victims, count=count),
+                     frame, victim, prev_action, odometry)
+    return s.buffer, s.victims, s.count, logits
 
-  def window_fn(depth, victim, prev_action, odometry):
-    return model.apply({"params": params}, depth, victim, prev_action, odometry)
+  def window_fn(depth, victims, prev_action, odometry):
+    return model.apply({"params": params}, depth, victims, prev_action, odometry)
 
   f32 = jnp.float32
   frame = jax.ShapeDtypeStruct((1, height, width, 1), f32)
   victim = jax.ShapeDtypeStruct((1, 4), f32)
   buf = jax.ShapeDtypeStruct(state.buffer.shape, state.buffer.dtype)
+  victims = jax.ShapeDtypeStruct((1, seq_len, 4), f32)
   cnt = jax.ShapeDtypeStruct((1,), jnp.int32)
   prev = jax.ShapeDtypeStruct((1,), jnp.int32)
   odo = jax.ShapeDtypeStruct((1, models.ODOMETRY_DIM), f32)
   window = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), f32)
-  ex_stream = jax.export.export(jax.jit(stream_fn))(buf, cnt, frame, victim, prev, odo)
-  ex_window = jax.export.export(jax.jit(window_fn))(window, victim, prev, odo)
+  ex_stream = jax.export.export(jax.jit(stream_fn))(buf, victims, cnt, frame, victim, prev, odo)
+  ex_window = jax.export.export(jax.jit(window_fn))(window, victims, prev, odo)
   meta = dict(seq_len=seq_len, height=height, width=width,
-              stream_inputs=dict(buffer=list(buf.shape), count=[1], frame=list(frame.shape),
-                                 victim=[1, 4], prev_action=[1], odometry=list(odo.shape)),
-              window_inputs=dict(depth=list(window.shape), victim=[1, 4], prev_action=[1],
+              stream_inputs=dict(buffer=list(buf.shape), victims=list(victims.shape), count=[1],
+                                 frame=list(frame.shape), victim=[1, 4], prev_action=[1],
                                  odometry=list(odo.shape)),
+              window_inputs=dict(depth=list(window.shape), victims=list(victims.shape),
+                                 prev_action=[1], odometry=list(odo.shape)),
+              victims="the victim vector (dx, dy, dz, distance) m, heading frame, of each frame",
+              uses_victim_change=bool(model.victim_change),
               prev_action="int32 action id flown since the previous frame, -1 when unknown",
               odometry="velocity (m/s) and angular velocity (rad/s) in the heading frame",
               uses_odometry=bool(model.odometry_embed_dim),

@@ -31,17 +31,22 @@ def tiny_model():
   return model, params
 
 
-@pytest.fixture(scope="module")
-def workdir(tmp_path_factory, tiny_model):
-  """A workdir with a 'best' checkpoint of the tiny model, written with the Checkpointer."""
+def _write_run(wd, params, victim_change=False):
+  """wd as a workdir with a 'best' checkpoint of params, written with the Checkpointer."""
   cfg = tiny_config()
   cfg.train.seq_len, cfg.camera.height, cfg.camera.width = T, H, W
-  wd = tmp_path_factory.mktemp("run")
+  cfg.model.victim_change = victim_change
   checkpoint.write_run_files(wd, cfg, jconfig.action_names(cfg))
   ck = checkpoint.Checkpointer(wd)
-  ck.save_best(tiny_model[1], dict(step=1, epoch=1))
+  ck.save_best(params, dict(step=1, epoch=1))
   ck.close()
   return wd
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory, tiny_model):
+  """A workdir with a 'best' checkpoint of the tiny model."""
+  return _write_run(tmp_path_factory.mktemp("run"), tiny_model[1])
 
 
 def _window(frames, i):
@@ -49,8 +54,18 @@ def _window(frames, i):
   return frames[jnp.array([max(0, j) for j in range(i - T + 1, i + 1)])]
 
 
-def test_stream_and_window_equal_recomputed_window(tiny_model):
-  model, params = tiny_model
+@pytest.fixture(scope="module")
+def change_model():
+  """The tiny model reading the victim vector's change as well (`model.victim_change`)."""
+  cfg = tiny_config()
+  cfg.model.victim_change = True
+  model = models.build_model(cfg.model)
+  return model, tstate.init_params(model, T, H, W, seed=0)
+
+
+@pytest.mark.parametrize("which", ["tiny_model", "change_model"])
+def test_stream_and_window_equal_recomputed_window(which, request):
+  model, params = request.getfixturevalue(which)
   n, b = 7, 2
   frames = jax.random.uniform(jax.random.key(1), (n, b, H, W, 1))
   victims = jax.random.normal(jax.random.key(2), (n, b, 4)) * 5.0
@@ -62,8 +77,8 @@ def test_stream_and_window_equal_recomputed_window(tiny_model):
     state, logits = run(state, frames, victims, prev)
     assert logits.shape == (n, b, 9)
     for i in range(n):
-      ref = model.apply({"params": params}, jnp.swapaxes(_window(frames, i), 0, 1), victims[i],
-                        prev[i])
+      ref = model.apply({"params": params}, jnp.swapaxes(_window(frames, i), 0, 1),
+                        jnp.swapaxes(_window(victims, i), 0, 1), prev[i])
       np.testing.assert_allclose(logits[i], ref, atol=1e-5, err_msg=f"{mode} frame {i}")
     assert int(state.count[0]) == n
     # without given actions the stream flies its own argmax: frame i sees argmax(logits[i-1])
@@ -230,38 +245,47 @@ w = jax.export.deserialize(bytearray(open(d + '/window.jaxexport', 'rb').read())
 meta = json.load(open(d + '/export.json'))
 x = np.load(d + '/inputs.npz')
 buf = np.zeros(meta['stream_inputs']['buffer'], np.float32); cnt = np.zeros((1,), np.int32)
+vic = np.zeros(meta['stream_inputs']['victims'], np.float32)
 outs = []
 for i in range(x['frames'].shape[0]):
-  buf, cnt, lg = s.call(buf, cnt, x['frames'][i], x['victim'], x['prev'], x['odo'])
+  buf, vic, cnt, lg = s.call(buf, vic, cnt, x['frames'][i], x['victim'][i], x['prev'], x['odo'])
   outs.append(np.asarray(lg))
 np.savez(d + '/child.npz', stream=np.stack(outs),
-         window=np.asarray(w.call(x['window'], x['victim'], x['prev'], x['odo'])))
+         window=np.asarray(w.call(x['window'], x['victims'], x['prev'], x['odo'])))
 assert not [m for m in sys.modules if m == 'jaxnav' or m.startswith('jaxnav.')]
 """
 
 
-def test_export_runs_without_jaxnav(workdir, tiny_model, tmp_path):
+def test_export_runs_without_jaxnav(change_model, tmp_path):
   pytest.importorskip("flatbuffers", reason="jax.export serialization needs flatbuffers")
-  model, params = tiny_model
-  out = jexport.export_workdir(workdir, tmp_path / "exp")
+  # the model that reads the victim vector's change: the exported stream must carry the
+  # vectors of the window (the vector moves here, so a stream without them would differ)
+  model, params = change_model
+  out = jexport.export_workdir(_write_run(tmp_path / "run", params, victim_change=True),
+                               tmp_path / "exp")
   frames = np.asarray(jax.random.uniform(jax.random.key(5), (6, 1, H, W, 1)))
   victim = np.array([[1.0, -2.0, 0.3, 2.3]], np.float32)
+  victims = victim + np.arange(6, dtype=np.float32)[:, None, None] * np.float32([0.3, 0.1, 0, -0.2])
   window = frames[-T:, 0][None]
   prev = np.array([4], np.int32)
   odo = np.array([[1.5, 0.2, 0.0, 0.0, 0.0, 0.3]], np.float32)
-  np.savez(out / "inputs.npz", frames=frames, victim=victim, window=window, prev=prev, odo=odo)
+  np.savez(out / "inputs.npz", frames=frames, victim=victims, window=window,
+           victims=np.swapaxes(victims[-T:], 0, 1), prev=prev, odo=odo)
   subprocess.run([sys.executable, "-c", _CHILD, str(out)], check=True, cwd=tmp_path)
   child = np.load(out / "child.npz")
   step = jax.jit(streaming.make_step(model, "stream"))
   state = streaming.init_state(model, params, "stream", T, H, W, batch=1)
   for i in range(len(frames)):
-    state, lg = step(params, state, frames[i], victim, prev)
+    state, lg = step(params, state, frames[i], victims[i], prev)
     np.testing.assert_allclose(child["stream"][i], lg, atol=1e-5)
-  np.testing.assert_allclose(child["window"],
-                             model.apply({"params": params}, window, victim, prev), atol=1e-5)
+  np.testing.assert_allclose(child["window"], model.apply(
+      {"params": params}, window, np.swapaxes(victims[-T:], 0, 1), prev), atol=1e-5)
   np.testing.assert_allclose(child["window"], child["stream"][-1], atol=1e-5)
   meta = json.loads((out / "export.json").read_text())
   assert meta["action_names"][0] and meta["uses_odometry"] is False
+  assert meta["uses_victim_change"] is True
+  assert not np.allclose(child["stream"][-1], model.apply(      # the change is read
+      {"params": params}, window, np.repeat(victims[-1:], T, 0).swapaxes(0, 1), prev), atol=1e-4)
 
   (out / jexport.WINDOW_FILE).write_bytes(b"garbage")
   with pytest.raises(jexport.ExportError, match="not a valid"):

@@ -222,6 +222,33 @@ def test_odometry_input_is_used_and_required():
   assert 'odometry_embed' not in p0['params']
 
 
+def test_victim_change_input():
+  m = models.build_model(tiny_config(victim_change=True))
+  depth, _ = random_inputs(0, b=2, t=3)
+  rng = np.random.default_rng(3)
+  victims = jnp.asarray(10.0 * rng.normal(size=(2, 3, 4)), jnp.float32)     # one per frame
+  params = randomize(jax.jit(m.init)(key(0), depth, victims), 2)
+  assert params['params']['victim_embed']['kernel'].shape == (8, 8)         # [v_T, gain dv]
+  got = m.apply(params, victims, method=m.victim_input)
+  change = models.VICTIM_CHANGE_GAIN * (victims[:, -1] - victims[:, -2])
+  want = np.concatenate([victims[:, -1], change], -1)
+  np.testing.assert_allclose(got, want, rtol=1e-6)
+  fwd = jax.jit(m.apply)
+  older = victims.at[:, 0].add(5.0)          # frames before the last two do not matter
+  np.testing.assert_allclose(fwd(params, depth, victims), fwd(params, depth, older), atol=1e-6)
+  before = victims.at[:, 1].add(1.0)         # the frame before the last does
+  assert not np.allclose(fwd(params, depth, victims), fwd(params, depth, before), atol=1e-4)
+  with pytest.raises(ValueError, match='victim_change.*B, T, 4'):
+    m.apply(params, depth, victims[:, -1])
+  # without the field only the last vector is read: (B, T, 4) and (B, 4) give the same
+  plain = models.build_model(tiny_config())
+  p0 = randomize(jax.jit(plain.init)(key(0), depth, victims), 2)
+  np.testing.assert_allclose(plain.apply(p0, depth, victims),
+                             plain.apply(p0, depth, victims[:, -1]), atol=1e-6)
+  with pytest.raises(ValueError, match='victim_change'):        # a dict config is not type-checked
+    models.build_model(dict(models.default_model_config(), victim_change=1))
+
+
 def test_bfloat16_close_to_float32():
   depth, victim = random_inputs(0, b=2, t=2)
   m32 = models.build_model(tiny_config(peepholes=True))

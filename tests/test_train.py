@@ -51,6 +51,15 @@ def test_validate_train_config_names_the_field(field, value):
     validate_all(cfg)
 
 
+def test_victim_change_needs_two_frames():
+  cfg = tiny_config()
+  cfg.model.victim_change, cfg.train.seq_len = True, 1
+  with pytest.raises(jconfig.ConfigError, match="model.victim_change = True needs train.seq_len >= 2"):
+    validate_all(cfg)
+  cfg.train.seq_len = 2
+  validate_all(cfg)
+
+
 def test_configs_saved_before_a_field_existed_read_with_its_old_value():
   cfg = tiny_config()
   saved = json.loads(jconfig.to_json(cfg))
@@ -103,7 +112,7 @@ def test_gather_builds_consecutive_windows_of_one_episode():
   assert b["depth_mm"].shape == (8, 3, 4, 4) and b["depth_mm"].dtype == np.uint16
   np.testing.assert_array_equal(b["depth_mm"][:, :, 0, 0], s.ends[:, None] + np.arange(-2, 1))
   np.testing.assert_array_equal(b["label"], frames["label"][s.ends])
-  np.testing.assert_array_equal(b["victim"], frames["victim"][s.ends])
+  np.testing.assert_array_equal(b["victim"], frames["victim"][s.ends[:, None] + np.arange(-2, 1)])
   # level and heading along x: the odometry is the stored velocity and angular velocity
   np.testing.assert_allclose(b["odometry"], np.concatenate([frames["vel"], frames["ang_vel"]], 1)[s.ends])
   # the action flown into the window's last frame: the previous frame's executed action
@@ -166,14 +175,14 @@ def test_mirror_swaps_sides_and_is_its_own_inverse():
 
   rng = np.random.default_rng(0)
   depth = jnp.asarray(rng.random((3, 2, 4, 5, 1)), jnp.float32)
-  victim = jnp.asarray(rng.normal(size=(3, 4)), jnp.float32)
+  victim = jnp.asarray(rng.normal(size=(3, 2, 4)), jnp.float32)          # one per frame
   prev, label = jnp.array([-1, 3, 7], jnp.int32), jnp.array([4, 7, 2], jnp.int32)
   odo = jnp.asarray(rng.normal(size=(3, 6)), jnp.float32)
   d, v, p, o, l = tstate.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, odo, label,
                                       perm, 1.0)
   np.testing.assert_array_equal(d, depth[:, :, :, ::-1])                 # columns reversed
-  np.testing.assert_array_equal(v[:, 1], -victim[:, 1])
-  np.testing.assert_array_equal(v[:, [0, 2, 3]], victim[:, [0, 2, 3]])
+  np.testing.assert_array_equal(v[..., 1], -victim[..., 1])
+  np.testing.assert_array_equal(v[..., [0, 2, 3]], victim[..., [0, 2, 3]])
   np.testing.assert_array_equal(p, [-1, perm[3], perm[7]])               # unknown stays unknown
   np.testing.assert_array_equal(l, perm[np.asarray(label)])
   # y -> -y: vy, and the roll and yaw rates, change sign

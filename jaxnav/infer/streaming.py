@@ -1,5 +1,8 @@
 """Per-frame inference (Algorithm 2 as a stream): a ring buffer of the last T inputs, one pure step.
 
+The buffer holds each frame's victim vector beside it, so a model that reads the vector's
+change (`model.victim_change`) gets the same window in a stream as in training.
+
 Two modes share one state layout and give the same logits:
   'stream'  the buffer holds CNN feature maps; each new frame costs one `encode` pass, then
             the ConvLSTM (`classify`) runs over the T cached maps in time order.
@@ -28,6 +31,7 @@ MODES = ('stream', 'window')
 @flax.struct.dataclass
 class StreamState:
   buffer: jax.Array   # (B, T, ...) features ('stream') or frames ('window'); slot = count % T
+  victims: jax.Array  # (B, T, 4) the victim vector of each buffered frame, same slots
   count: jax.Array    # (B,) int32 frames seen so far
 
 
@@ -46,6 +50,7 @@ def init_state(model, params, mode: str, seq_len: int, height: int, width: int,
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
   shape, dtype = _item_shape(model, params, mode, height, width)
   return StreamState(buffer=jnp.zeros((batch, seq_len) + tuple(shape), dtype),
+                     victims=jnp.zeros((batch, seq_len, 4), jnp.float32),
                      count=jnp.zeros((batch,), jnp.int32))
 
 
@@ -59,22 +64,34 @@ def is_padded(state: StreamState) -> jax.Array:
   return state.count < state.buffer.shape[1]
 
 
-def _push(state: StreamState, item: jax.Array) -> StreamState:
-  """Writes item (B, ...) at slot count % T; the first item of a stream fills every slot."""
+def _push(state: StreamState, item: jax.Array, victim: jax.Array) -> StreamState:
+  """Writes item (B, ...) and victim (B, 4) at slot count % T; the first item of a stream
+  fills every slot."""
   t = state.buffer.shape[1]
-  slot = jax.nn.one_hot(state.count % t, t, dtype=jnp.bool_)            # (B, T)
-  first = (state.count == 0)[:, None]
-  mask = (slot | first).reshape(slot.shape + (1,) * (item.ndim - 1))
-  buffer = jnp.where(mask, item[:, None].astype(state.buffer.dtype), state.buffer)
-  return StreamState(buffer=buffer, count=state.count + 1)
+  slot = (jax.nn.one_hot(state.count % t, t, dtype=jnp.bool_)
+          | (state.count == 0)[:, None])                                # (B, T)
+
+  def write(buffer, x):
+    mask = slot.reshape(slot.shape + (1,) * (x.ndim - 1))
+    return jnp.where(mask, x[:, None].astype(buffer.dtype), buffer)
+  return StreamState(buffer=write(state.buffer, item), victims=write(state.victims, victim),
+                     count=state.count + 1)
+
+
+def _in_time_order(buffer: jax.Array, count: jax.Array) -> jax.Array:
+  t = buffer.shape[1]
+  idx = (count[:, None] + jnp.arange(t)[None]) % t                      # oldest slot = count % T
+  return jnp.take_along_axis(buffer, idx.reshape(idx.shape + (1,) * (buffer.ndim - 2)), axis=1)
 
 
 def ordered(state: StreamState) -> jax.Array:
   """The buffer in time order (oldest first): (B, T, ...)."""
-  t = state.buffer.shape[1]
-  idx = (state.count[:, None] + jnp.arange(t)[None]) % t                # oldest slot = count % T
-  return jnp.take_along_axis(
-      state.buffer, idx.reshape(idx.shape + (1,) * (state.buffer.ndim - 2)), axis=1)
+  return _in_time_order(state.buffer, state.count)
+
+
+def ordered_victims(state: StreamState) -> jax.Array:
+  """The buffered victim vectors in time order (oldest first): (B, T, 4)."""
+  return _in_time_order(state.victims, state.count)
 
 
 def _step(model, mode, params, state, frame, victim, prev_action=None, odometry=None):
@@ -86,12 +103,12 @@ def _step(model, mode, params, state, frame, victim, prev_action=None, odometry=
     odometry = None if odometry is None else odometry[None]
   if mode == 'stream':
     feat = model.apply(variables, frame, method=model.encode)           # (B, h, w, C)
-    state = _push(state, feat)
-    logits = model.apply(variables, ordered(state), victim, prev_action, odometry,
-                         method=model.classify)
+    state = _push(state, feat, victim)
+    logits = model.apply(variables, ordered(state), ordered_victims(state), prev_action,
+                         odometry, method=model.classify)
   else:
-    state = _push(state, frame)
-    logits = model.apply(variables, ordered(state), victim, prev_action, odometry)
+    state = _push(state, frame, victim)
+    logits = model.apply(variables, ordered(state), ordered_victims(state), prev_action, odometry)
   return state, (logits[0] if single else logits)
 
 

@@ -5,6 +5,7 @@ from jaxnav.models.convlstm import ConvLSTM, ConvLSTMCell, zero_carry
 from jaxnav.models.net import (
     ODOMETRY_DIM,
     ODOMETRY_SCALE,
+    VICTIM_CHANGE_GAIN,
     VICTIM_SCALE_M,
     DroneActionNet,
     build_model,
@@ -24,6 +25,7 @@ __all__ = [
     'ODOMETRY_DIM',
     'ODOMETRY_SCALE',
     'SmallCNN',
+    'VICTIM_CHANGE_GAIN',
     'VICTIM_SCALE_M',
     'build_model',
     'count_params',

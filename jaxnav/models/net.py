@@ -17,6 +17,9 @@ VICTIM_SCALE_M = 20.0
 # the largest speed and turn rate the default action table commands.
 ODOMETRY_SCALE = 2.0
 ODOMETRY_DIM = 6
+# The victim vector's change between the last two frames is multiplied by this before the
+# common scaling: at 10 frames/s it is then the rate of change per second.
+VICTIM_CHANGE_GAIN = 10.0
 
 DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
 FEATURE_STRIDES = (8, 16)
@@ -36,6 +39,8 @@ def default_model_config() -> ml_collections.ConfigDict:
       peepholes=False,             # Shi et al. peepholes; tie params to the feature-map size
       forget_bias=1.0,             # added to the forget-gate pre-activation
       victim_embed_dim=32,
+      victim_change=False,         # also embed the victim vector's change between the last
+                                   # two frames of the window (needs train.seq_len >= 2)
       prev_action_embed_dim=0,     # embedding of the action flown last (0: not an input; the
                                    # paper's model, and the better flier: results.md, session 7)
       odometry_embed_dim=0,        # embedding of the drone's velocity and turn rate (0: not an input)
@@ -64,8 +69,9 @@ def validate_model_config(cfg) -> None:
     raise ValueError(f"model.norm={cfg['norm']!r}: expected one of {backbones.NORMS}")
   if cfg['dtype'] not in DTYPES:
     raise ValueError(f"model.dtype={cfg['dtype']!r}: expected one of {sorted(DTYPES)}")
-  if not isinstance(cfg['coord_channels'], (bool, np.bool_)):
-    raise ValueError(f"model.coord_channels={cfg['coord_channels']!r}: must be True or False")
+  for field in ('coord_channels', 'victim_change'):
+    if not isinstance(cfg[field], (bool, np.bool_)):
+      raise ValueError(f"model.{field}={cfg[field]!r}: must be True or False")
   if not cfg['width'] > 0:
     raise ValueError(f"model.width={cfg['width']!r}: must be > 0")
   for field in ('prev_action_embed_dim', 'odometry_embed_dim'):
@@ -89,6 +95,12 @@ class DroneActionNet(nn.Module):
   `__call__(depth, victim, prev_action)` is exactly `classify(encode(frames), victim,
   prev_action)`, so a streaming engine can cache `encode` outputs per frame and call
   `classify` on the window.
+
+  victim is the victim vector (dx, dy, dz, distance) in metres, heading frame, of every
+  frame of the window (B, T, 4), or of the last frame only (B, 4). The paper's model reads
+  the last one. With `victim_change` it also reads the change from the frame before, which
+  is what the drone's own motion did to the vector (a turn rotates it, flying on shortens
+  it): the window must then hold both frames.
 
   prev_action (B,) int32 is the action the drone flew during the last control step (-1:
   none or unknown, e.g. the first frame). The expert's manoeuvres persist (turn until
@@ -116,6 +128,7 @@ class DroneActionNet(nn.Module):
   peepholes: bool = False
   forget_bias: float = 1.0
   victim_embed_dim: int = 32
+  victim_change: bool = False
   prev_action_embed_dim: int = 0
   odometry_embed_dim: int = 0
   head_hidden: int = 128
@@ -161,10 +174,10 @@ class DroneActionNet(nn.Module):
 
   def readout(self, h_last: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
               odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
-    """Last hidden state (B, h, w, F) + victim (B, 4) metres + prev_action (B,) + odometry
-    (B, 6) -> logits (B, K)."""
+    """Last hidden state (B, h, w, F) + victim (B, T, 4) or (B, 4) metres + prev_action (B,)
+    + odometry (B, 6) -> logits (B, K)."""
     pooled = jnp.mean(h_last, axis=(1, 2))
-    emb = self.victim_embed(victim.astype(jnp.float32) / VICTIM_SCALE_M)
+    emb = self.victim_embed(self.victim_input(victim) / VICTIM_SCALE_M)
     parts = [pooled.astype(emb.dtype), emb]
     if self.prev_action_embed_dim:
       if prev_action is None:
@@ -182,17 +195,30 @@ class DroneActionNet(nn.Module):
     x = self.drop(x, deterministic=not train)
     return self.head_out(x).astype(jnp.float32)
 
+  def victim_input(self, victim: jax.Array) -> jax.Array:
+    """Victim vectors (B, T, 4) or (B, 4) -> what the model embeds: the last vector (B, 4),
+    and with `victim_change` its change since the frame before as well (B, 8)."""
+    victim = jnp.asarray(victim, jnp.float32)
+    last = victim[:, -1] if victim.ndim == 3 else victim
+    if not self.victim_change:
+      return last
+    if victim.ndim != 3 or victim.shape[1] < 2:
+      raise ValueError(f'this model reads the victim vector\'s change (model.victim_change): pass '
+                       f'the victim vectors of a window of >= 2 frames (B, T, 4), got shape '
+                       f'{tuple(victim.shape)}')
+    return jnp.concatenate([last, VICTIM_CHANGE_GAIN * (last - victim[:, -2])], axis=-1)
+
   def classify(self, features: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
                odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
-    """Cached features (B, T, h, w, C) + victim (B, 4) + prev_action (B,) + odometry (B, 6)
-    -> logits (B, K) float32."""
+    """Cached features (B, T, h, w, C) + victim (B, T, 4) or (B, 4) + prev_action (B,) +
+    odometry (B, 6) -> logits (B, K) float32."""
     _, hs = self.convlstm(features)
     return self.readout(hs[:, -1], victim, prev_action, odometry, train)
 
   def __call__(self, depth: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
                odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
-    """Depth (B, T, H, W, 1) in [0, 1] + victim (B, 4) + prev_action (B,) + odometry (B, 6)
-    -> logits (B, K) float32.
+    """Depth (B, T, H, W, 1) in [0, 1] + victim (B, T, 4) or (B, 4) + prev_action (B,) +
+    odometry (B, 6) -> logits (B, K) float32.
 
     Dropout (train=True, dropout > 0) needs `rngs={'dropout': key}`.
     """

@@ -55,6 +55,9 @@ def validate_train_config(cfg) -> None:
        "must be a fraction in [0, 1]")
   need("label_noise_mode", t.label_noise_mode in LABEL_NOISE_MODES,
        f"must be one of {LABEL_NOISE_MODES}")
+  if cfg.model.get("victim_change") is True and is_int(t.seq_len) and t.seq_len < 2:
+    errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
+                  f"between the window's last two frames), got train.seq_len = {t.seq_len}")
   d = cfg.dagger
   for f in ("rounds", "episodes", "epochs"):
     if not (is_int(d[f]) and d[f] >= 0):

@@ -49,7 +49,8 @@ def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: 
   """Model parameters from train.seed (the same seed always gives the same parameters)."""
   key = jax.random.fold_in(make_key(seed), 0)
   depth = jnp.zeros((1, seq_len, height, width, 1), jnp.float32)
-  victim, odometry = jnp.zeros((1, 4), jnp.float32), jnp.zeros((1, models.ODOMETRY_DIM), jnp.float32)
+  victim = jnp.zeros((1, seq_len, 4), jnp.float32)
+  odometry = jnp.zeros((1, models.ODOMETRY_DIM), jnp.float32)
   return jax.jit(lambda k: model.init(k, depth, victim, odometry=odometry))(key)["params"]
 
 
@@ -63,7 +64,7 @@ def create_train_state(model, tx, seq_len: int, height: int, width: int, seed: i
 def abstract_params(model, seq_len: int, height: int, width: int):
   """Shapes/dtypes of the params pytree without computing it (for restoring checkpoints)."""
   depth = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), jnp.float32)
-  victim = jax.ShapeDtypeStruct((1, 4), jnp.float32)
+  victim = jax.ShapeDtypeStruct((1, seq_len, 4), jnp.float32)
   odometry = jax.ShapeDtypeStruct((1, models.ODOMETRY_DIM), jnp.float32)
   return jax.eval_shape(lambda k, d, v, o: model.init(k, d, v, odometry=o),
                         make_key(0), depth, victim, odometry)["params"]
@@ -114,7 +115,8 @@ def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: f
   flip = jax.random.uniform(key, label.shape) < prob
   perm = jnp.asarray(perm)
   depth = jnp.where(flip[:, None, None, None, None], depth[:, :, :, ::-1], depth)
-  victim = jnp.where(flip[:, None], victim * jnp.array([1.0, -1.0, 1.0, 1.0]), victim)
+  along = (-1,) + (1,) * (victim.ndim - 1)                             # victim (B, [T,] 4)
+  victim = jnp.where(flip.reshape(along), victim * jnp.array([1.0, -1.0, 1.0, 1.0]), victim)
   prev_action = jnp.where(flip & (prev_action >= 0), perm[jnp.maximum(prev_action, 0)], prev_action)
   odometry = jnp.where(flip[:, None], odometry * jnp.array(MIRROR_ODOMETRY), odometry)
   return depth, victim, prev_action, odometry, jnp.where(flip, perm[label], label)
@@ -123,7 +125,7 @@ def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: f
 def train_step(state: TrainState, batch, *, model, tx, max_range_m: float, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
                logit_prior=None, change_weight: float = 1.0):
-  """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,4), prev_action (B,),
+  """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
   odometry (B,6), label (B,)}.
 
   mirror: (K,) the mirror permutation of the actions, used on mirror_prob of the windows.

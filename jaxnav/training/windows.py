@@ -59,15 +59,15 @@ def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
-  """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16, and victim (B, 4), prev_action (B,),
-  odometry (B, 6) and label (B,) of frame i.
+  """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16 and victim (B, T, 4) of the
+  window's frames [i-T+1 .. i], and prev_action (B,), odometry (B, 6) and label (B,) of frame i.
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
   xp = np if isinstance(data["depth_mm"], np.ndarray) else jnp
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
-  return dict(depth_mm=data["depth_mm"][frames],
-              **{k: data[k][idx] for k in ("victim", "prev_action", "odometry", "label")})
+  return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][frames],
+              **{k: data[k][idx] for k in ("prev_action", "odometry", "label")})
 
 
 def split_bytes(frames: dict[str, np.ndarray]) -> int:
