@@ -11,7 +11,8 @@ Writes to the --out folder (params are baked in as constants, batch 1, float32):
   (prev_action: the action flown since the previous frame, -1 when unknown; odometry: the
   drone's velocity m/s and angular velocity rad/s in the heading frame, ignored by a model
   trained without it: export.json says which)
-  export.json            shapes, dtypes, action names, max_range_m for normalising depth
+  export.json            format (2), shapes, dtypes, action names, max_range_m for
+                          normalising depth
 Use: `exp = jax.export.deserialize(open(f, 'rb').read()); exp.call(*args)`; start the stream
 with zero buffers and count 0 (the first frame fills the window, see jaxnav.infer.streaming).
 """
@@ -33,6 +34,8 @@ from jaxnav.training import checkpoint
 STREAM_FILE = "stream_step.jaxexport"
 WINDOW_FILE = "window.jaxexport"
 META_FILE = "export.json"
+# 2: the stream step carries the window's victim vectors (format 1, before it: no `victims`)
+EXPORT_FORMAT = 2
 
 
 class ExportError(RuntimeError):
@@ -63,7 +66,7 @@ def export_model(model, params, seq_len: int, height: int, width: int):
   window = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), f32)
   ex_stream = jax.export.export(jax.jit(stream_fn))(buf, victims, cnt, frame, victim, prev, odo)
   ex_window = jax.export.export(jax.jit(window_fn))(window, victims, prev, odo)
-  meta = dict(seq_len=seq_len, height=height, width=width,
+  meta = dict(format=EXPORT_FORMAT, seq_len=seq_len, height=height, width=width,
               stream_inputs=dict(buffer=list(buf.shape), victims=list(victims.shape), count=[1],
                                  frame=list(frame.shape), victim=[1, 4], prev_action=[1],
                                  odometry=list(odo.shape)),

@@ -283,7 +283,7 @@ def test_export_runs_without_jaxnav(change_model, tmp_path):
   np.testing.assert_allclose(child["window"], child["stream"][-1], atol=1e-5)
   meta = json.loads((out / "export.json").read_text())
   assert meta["action_names"][0] and meta["uses_odometry"] is False
-  assert meta["uses_victim_change"] is True
+  assert meta["uses_victim_change"] is True and meta["format"] == jexport.EXPORT_FORMAT
   assert not np.allclose(child["stream"][-1], model.apply(      # the change is read
       {"params": params}, window, np.repeat(victims[-1:], T, 0).swapaxes(0, 1), prev), atol=1e-4)
 

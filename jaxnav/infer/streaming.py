@@ -1,7 +1,8 @@
 """Per-frame inference (Algorithm 2 as a stream): a ring buffer of the last T inputs, one pure step.
 
 The buffer holds each frame's victim vector beside it, so a model that reads the vector's
-change (`model.victim_change`) gets the same window in a stream as in training.
+change (`model.victim_change`) gets, from the T-th frame on, the same window in a stream as
+in training (before, the padded window's change is 0: a drone that has not moved).
 
 Two modes share one state layout and give the same logits:
   'stream'  the buffer holds CNN feature maps; each new frame costs one `encode` pass, then

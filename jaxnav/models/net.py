@@ -18,7 +18,9 @@ VICTIM_SCALE_M = 20.0
 ODOMETRY_SCALE = 2.0
 ODOMETRY_DIM = 6
 # The victim vector's change between the last two frames is multiplied by this before the
-# common scaling: at 10 frames/s it is then the rate of change per second.
+# common scaling: at 10 frames/s (sim.control_dt_s = 0.1) it is then the rate of change per
+# second. The model learns the change per frame, so it expects frames at the rate it was
+# trained on (as a model reading image motion does).
 VICTIM_CHANGE_GAIN = 10.0
 
 DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
@@ -265,7 +267,8 @@ def normalize_depth(depth_mm, max_range_m: float):
 
 
 def normalize_victim(victim_m):
-  """The internal victim scaling, for inspection: (dx, dy, dz, dist) metres / VICTIM_SCALE_M."""
+  """The internal scaling of a victim vector, for inspection: (dx, dy, dz, dist) metres /
+  VICTIM_SCALE_M (a `victim_change` model embeds `victim_input(...)` / VICTIM_SCALE_M)."""
   return victim_m / VICTIM_SCALE_M
 
 

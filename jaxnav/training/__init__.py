@@ -55,7 +55,7 @@ def validate_train_config(cfg) -> None:
        "must be a fraction in [0, 1]")
   need("label_noise_mode", t.label_noise_mode in LABEL_NOISE_MODES,
        f"must be one of {LABEL_NOISE_MODES}")
-  if cfg.model.get("victim_change") is True and is_int(t.seq_len) and t.seq_len < 2:
+  if bool(cfg.model.get("victim_change")) and is_int(t.seq_len) and t.seq_len < 2:
     errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
                   f"between the window's last two frames), got train.seq_len = {t.seq_len}")
   d = cfg.dagger

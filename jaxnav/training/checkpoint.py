@@ -209,7 +209,7 @@ def load_model(workdir, which: str = "best"):
 
   Returns:
     (model, params, cfg, action_names): a `DroneActionNet`, its float32 params pytree (call
-    `model.apply({'params': params}, depth (B,T,H,W,1) in [0,1], victim (B,4) m)`), the
+    `model.apply({'params': params}, depth (B,T,H,W,1) in [0,1], victim (B,T,4) m)`), the
     run's full ConfigDict (cfg.train.seq_len = T, cfg.camera.max_range_m for
     `normalize_depth`) and the action names indexed by label id.
   """
