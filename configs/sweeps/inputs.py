@@ -4,7 +4,7 @@ velocity in the heading frame), or the victim vector's change between the last t
 
   python -m jaxnav.sweep --config=configs/default.py --sweep=configs/sweeps/inputs.py
 
-Three runs on one shared dataset; each flies the 36 val scenes in closed loop after training
+Four runs on one shared dataset; each flies the 36 val scenes in closed loop after training
 (the table's fly/* columns). Measured on the CPU default (experiments/results.md, session
 7; val and test scenes together, 54 episodes): reaching a victim before any collision in
 52% of them with frames alone, 28% given the action flown last, 0 given the odometry,
