@@ -13,9 +13,9 @@ Judged in closed loop (session 10, frames-only default, 200 unseen scenes): weig
 val macro-F1 (0.558 against 0.606) and raises the share of scenes where a victim is reached
 first (62.5% and 68% over two training seeds, against 55% and 57%); with `model.victim_change=True` as well 0.615 and 63% (the
 change alone: 33%): weighting the onsets undoes the copying that an input telling what the
-drone is doing invites. After one DAgger round: 77.5% (success 64%) without the change,
-68% with it, against the default's 73.5% (62%); standard errors are about 3 points, and
-the weighted model scores 0.549 on val windows (experiments/results.md, session 10).
+drone is doing invites. After one DAgger round: 77.5% and 58.5% (two seeds) without the
+change, 68% with it, against the default's 73.5%, and the weighted model scores 0.549 on
+val windows (experiments/results.md, session 10).
 """
 
 
