@@ -159,10 +159,7 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
     return loss, acc
 
   for b in range(batches.shape[0]):
-    if split.on_device:
-      state, out = step_fn(state, split.data, parallel.shard_batch(batches[b], mesh))
-    else:
-      state, out = step_fn(state, parallel.shard_batch(split.host_batch(batches[b]), mesh))
+    state, out = step_fn(state, *split.batch_args(batches[b], mesh))
     if pending is not None:
       loss, acc = consume(*pending)
       bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.3f}",

@@ -234,9 +234,7 @@ def predict_split(predict, params, split: windows.Split, batch_size: int,
   n = parallel.num_devices(mesh)
   batch_size = min(batch_size, -(-split.num_windows // n) * n)
   idx, mask = windows.eval_batches(split, batch_size)
-  outs = [predict(params, split.data, parallel.shard_batch(idx[b], mesh)) if split.on_device
-          else predict(params, parallel.shard_batch(split.host_batch(idx[b]), mesh))
-          for b in range(idx.shape[0])]
+  outs = [predict(params, *split.batch_args(idx[b], mesh)) for b in range(idx.shape[0])]
   logits = np.concatenate([np.asarray(o) for o in outs])
   return logits[mask.ravel()]
 

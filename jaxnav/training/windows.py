@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.data import dataset
+from jaxnav.training import parallel
 
 NOISE_STREAM = 1      # sub-streams of np.random.default_rng([train.seed, stream, ...])
 ORDER_STREAM = 2
@@ -48,6 +49,14 @@ class Split:
   def host_batch(self, idx: np.ndarray) -> dict[str, np.ndarray]:
     """The gathered batch on the host (for a split too large for the device)."""
     return gather(dict(self.data, depth_mm=self.host_depth), idx, self.seq_len)
+
+  def batch_args(self, idx: np.ndarray, mesh=None) -> tuple:
+    """What a step made with `indexed=self.on_device` takes after its first argument for
+    window ends idx: (data, idx) where the split lives on the device (the step gathers),
+    else (batch,) gathered here; idx or batch split over the mesh (`parallel.shard_batch`)."""
+    if self.on_device:
+      return self.data, parallel.shard_batch(idx, mesh)
+    return (parallel.shard_batch(self.host_batch(idx), mesh),)
 
 
 def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
