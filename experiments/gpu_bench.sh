@@ -61,5 +61,11 @@ for what in "$@"; do
       done
       tail -n 40 "$OUT/dagger.log"; cat "$OUT"/dagger_*/rounds.md 2>/dev/null ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes 1000 --worlds 500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
+    experts)  # the pilot as the default dataset flies it, and with the map and turning birds
+      map="expert.route_cell_m=0.5 expert.escape_by_room=True"; turn="expert.bird_prediction=turning expert.bird_margin_m=0.3"
+      for v in default map turn map_turn; do
+        case $v in default) set_=;; map) set_=$map;; turn) set_=$turn;; map_turn) set_="$map $turn";; esac
+        python -m jaxnav.benchmark expert --config=configs/default.py --episodes 1000 --worlds 500 --set $set_ --out "$OUT/expert_$v" 2>&1 | grep -v warp | tail -n 5 | sed "s|^|$v: |" | tee -a "$OUT/experts.log"
+      done ;;
   esac
 done

@@ -122,6 +122,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.safety_time_s = 0.6           # the penalty fades as exp(-t / this): the expert replans
   c.expert.crash_horizon_s = 0.8         # predicted contacts count as crashes up to here (~stopping time)
   c.expert.bird_margin_m = 0.6           # birds look this much bigger to the expert (unpredictable)
+  c.expert.bird_prediction = "straight"  # how the expert predicts a bird: "straight" on at its velocity, or
+                                         # "turning" on along its current turn (sim/birds.py `predict`)
   c.expert.bird_resume_m = 1.0           # pilot: a bird wait ends once forward misses the birds by this much
   c.expert.route_cell_m = 0.0            # pilot: cell (m) of a cost-to-go map of the site; 0: no map, aim at the
                                          # victim. 0.5 flies better (success 85.6% -> 93.9%) but its turns toward
@@ -325,6 +327,8 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
   need("expert.policy", flat.get("expert.policy") in ("pilot", "planner"),
        'must be "pilot" or "planner"')
   need("expert.memory", flat.get("expert.memory") in ("flown", "plan"), 'must be "flown" or "plan"')
+  need("expert.bird_prediction", flat.get("expert.bird_prediction") in ("straight", "turning"),
+       'must be "straight" or "turning"')
   for enter, leave in (("turn_enter_deg", "turn_exit_deg"), ("climb_enter_m", "climb_exit_m")):
     need(f"expert.{leave}", num(f"expert.{leave}") <= num(f"expert.{enter}"),
          f"must be <= expert.{enter} (the hysteresis band)")
@@ -375,7 +379,7 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "model.odometry_embed_dim": 0, "dagger.rounds": 3, "dagger.episodes": 0,
                 "dagger.expert_prob": 0.0, "dagger.epochs": 2, "dagger.fly_split": "val",
                 "train.data_parallel": False,   # runs before it trained on one device
-                "model.victim_change": False}
+                "model.victim_change": False, "expert.bird_prediction": "straight"}
 SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved run config predates them (a
                                # dataset's config.json, which has no `train`, never gets them)
 

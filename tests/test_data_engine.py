@@ -32,6 +32,7 @@ from jaxnav.scene import mjcf
     ("expert.route_cell_m", -0.5, "expert.route_cell_m"),
     ("expert.route_cell_m", 0.01, "at most 1000 cells"),
     ("expert.memory", "label", "expert.memory"),
+    ("expert.bird_prediction", "curved", "expert.bird_prediction"),
 ])
 def test_impossible_values_name_the_field(field, value, needle):
   cfg = jconfig.defaults()

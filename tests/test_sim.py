@@ -110,3 +110,29 @@ def test_camera_perception_hides_what_the_camera_cannot_see():
   seen, _ = planner.perceived(env, state, p)
   moved = np.asarray(jnp.linalg.norm(seen.sphere_pos - centres, axis=-1) > 1.0)
   assert moved.tolist() == [False, True, True, False]  # ahead and in the proximity bubble stay
+
+
+def test_bird_prediction_follows_the_noise_free_dynamics():
+  """`birds.predict(turning=True)` is the mean path of `birds.step`: with zero noise the
+  turn and climb rates only decay, and the stepped birds end where predicted (within 1 cm
+  over 1 s); straight-on extrapolation is off by metres for a turning bird."""
+  import math  # pylint: disable=import-outside-toplevel
+  from ml_collections import ConfigDict  # pylint: disable=import-outside-toplevel
+  from jaxnav.sim import birds as B  # pylint: disable=import-outside-toplevel
+  scene = ConfigDict(dict(bird_turn_rate_dps=90.0, area_m=1e3, bird_height_m=(0.0, 100.0)))
+  b = B.init(jnp.array([[0.0, 0.0, 5.0], [1.0, 2.0, 3.0], [4.0, 0.0, 2.0]]),
+             jnp.array([0.3, -2.0, 1.0]), jnp.array([4.0, 2.0, 3.0]), jnp.full((3,), 0.2))
+  b = b.replace(turn_rate=jnp.array([math.radians(150), -1.0, 0.0]), climb=jnp.array([0.5, -0.3, 0.0]))
+  dt, times = 1e-3, np.array([0.2, 0.5, 1.0])
+  stepped, x = [], b
+  for i in range(1, 1001):
+    x = B.step(x, jnp.zeros((3, 2)), dt, scene)
+    if np.any(np.isclose(i * dt, times)):
+      stepped.append(np.asarray(x.pos))
+  stepped = np.stack(stepped)
+  turning = np.asarray(B.predict(b, jnp.asarray(times)))
+  straight = np.asarray(B.predict(b, jnp.asarray(times), turning=False))
+  np.testing.assert_allclose(turning, stepped, atol=0.01)
+  np.testing.assert_allclose(straight, np.asarray(b.pos)[None] + times[:, None, None] * np.asarray(b.velocity)[None], atol=1e-6)
+  assert np.abs(straight[-1, 0] - stepped[-1, 0]).max() > 1.0       # the turning bird
+  np.testing.assert_allclose(turning[:, 2], straight[:, 2], atol=1e-6)   # no turn: the same

@@ -28,6 +28,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav.sim import birds as B
 from jaxnav.sim import collision
 from jaxnav.sim import transforms as tf
 from jaxnav.sim.env import Env, EnvState
@@ -65,11 +66,12 @@ def scenery_clearance(env: Env, prims, points: jnp.ndarray) -> jnp.ndarray:
 
 def bird_clearance(env: Env, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
   """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the birds,
-  each extrapolated along its velocity and grown by `expert.bird_margin_m` (inf: no birds)."""
+  each predicted by `expert.bird_prediction` (sim/birds.py `predict`) and grown by
+  `expert.bird_margin_m` (inf: no birds)."""
   if not birds.pos.shape[0]:
     return jnp.full(points.shape[:-1], jnp.inf)
   flat = points.reshape(-1, 3)
-  future = birds.pos[None] + times.reshape(-1, 1, 1) * birds.velocity[None]     # (N, B, 3)
+  future = B.predict(birds, times.reshape(-1), env.cfg.expert.bird_prediction == "turning")  # (N, B, 3)
   gap = jnp.min(jnp.linalg.norm(flat[:, None] - future, axis=-1) - birds.radius, axis=-1)
   gap = gap - env.cfg.expert.bird_margin_m - env.cfg.sim.collision_radius_m
   return gap.reshape(points.shape[:-1])

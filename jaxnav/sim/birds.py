@@ -60,5 +60,33 @@ def step(b: Birds, noise: jnp.ndarray, dt: float, scene_cfg) -> Birds:
   return b.replace(pos=b.pos + b.velocity * dt)
 
 
+def predict(b: Birds, times: jnp.ndarray, turning: bool = True, pieces: int = 8) -> jnp.ndarray:
+  """(N, B, 3) expected bird positions at times (N,) s from now.
+
+  turning=False: straight on at the current velocity. turning=True: the mean path of the
+  dynamics above, in which the turn rate and the climb rate decay toward 0 with
+  `TURN_TIME_S` (tau): after s seconds the heading has turned by w tau (1 - exp(-s / tau))
+  and the height changed by c tau (1 - exp(-s / tau)). The horizontal path is summed over
+  `pieces` equal pieces, each a circular arc (a chord of length v ds sinc(dh / 2) at its mid
+  heading; exact for a constant turn rate). Turns back into the site or the height band
+  are not foreseen.
+  """
+  t = times[:, None]                                              # (N, 1)
+  if not turning:
+    return b.pos[None] + t[..., None] * b.velocity[None]
+
+  def turned(s):                                                  # (N, 1, ...) -> heading change
+    return TURN_TIME_S * (1.0 - jnp.exp(-s / TURN_TIME_S))
+
+  edges = t[..., None] * jnp.linspace(0.0, 1.0, pieces + 1)       # (N, 1, P+1)
+  h = b.heading[None, :, None] + b.turn_rate[None, :, None] * turned(edges)   # (N, B, P+1)
+  dh = h[..., 1:] - h[..., :-1]
+  chord = b.speed[None, :, None] * (t[..., None] / pieces) * jnp.sinc(dh / (2 * jnp.pi))
+  mid = (h[..., 1:] + h[..., :-1]) / 2
+  step = jnp.stack([jnp.sum(chord * jnp.cos(mid), -1), jnp.sum(chord * jnp.sin(mid), -1),
+                    b.climb[None] * turned(t)], -1)
+  return b.pos[None] + step
+
+
 def noise_for_steps(key: jax.Array, num_steps: int, num_birds: int) -> jnp.ndarray:
   return jax.random.normal(key, (num_steps, num_birds, 2))
