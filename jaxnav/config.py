@@ -123,7 +123,9 @@ def defaults() -> ml_collections.ConfigDict:
   c.expert.crash_horizon_s = 0.8         # predicted contacts count as crashes up to here (~stopping time)
   c.expert.bird_margin_m = 0.6           # birds look this much bigger to the expert (unpredictable)
   c.expert.bird_prediction = "straight"  # how the expert predicts a bird: "straight" on at its velocity, or
-                                         # "turning" on along its current turn (sim/birds.py `predict`)
+                                         # "turning" on along its current turn (sim/birds.py `predict`): with the
+                                         # map and bird_margin_m=0.3, bird collisions 2.7% -> 1.0% and success
+                                         # 91.5% -> 94.6% of 1,000 episodes (results.md, session 11)
   c.expert.bird_resume_m = 1.0           # pilot: a bird wait ends once forward misses the birds by this much
   c.expert.route_cell_m = 0.0            # pilot: cell (m) of a cost-to-go map of the site; 0: no map, aim at the
                                          # victim. 0.5 flies better (success 85.6% -> 93.9%) but its turns toward
