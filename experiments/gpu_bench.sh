@@ -60,6 +60,19 @@ for what in "$@"; do
         for r in runs/dg_$v/dagger/round-*/; do n=$(basename $r); cp $r/fly/val.json "$OUT/dagger_$v/${n}_val.json" 2>/dev/null; cp $r/metrics.jsonl "$OUT/dagger_$v/${n}_metrics.jsonl" 2>/dev/null; cp $r/data/manifest.json "$OUT/dagger_$v/${n}_data.json" 2>/dev/null; done
       done
       tail -n 40 "$OUT/dagger.log"; cat "$OUT"/dagger_*/rounds.md 2>/dev/null ;;
+    dagger_seeds)  # configs/gpu.py frames-only, one DAgger round, for each training seed in $DAGGER_SEEDS at once
+      python -m jaxnav.generate --config=configs/gpu.py --workdir=runs/ds_0 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
+      seeds=${DAGGER_SEEDS:-0 1 2}; frac=$(python3 -c "print(round(0.9 / len('$seeds'.split()), 2))")
+      for s in $seeds; do
+        mkdir -p runs/ds_$s && [ -e runs/ds_$s/dataset ] || ln -s ../ds_0/dataset runs/ds_$s/dataset
+        XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout ${DAGGER_TIMEOUT:-1800} python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/ds_$s --config.train.seed=$s --config.train.epochs=${CL_EPOCHS:-10} --config.dagger.rounds=1 --config.dagger.epochs=${DAGGER_EPOCHS:-3} 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^rules\|rror' | sed "s|^|seed $s: |" >> "$OUT/dagger_seeds.log" &
+      done; wait
+      for s in $seeds; do
+        mkdir -p "$OUT/dagger_seed$s"; cp runs/ds_$s/dagger/rounds.* runs/ds_$s/metrics.jsonl "$OUT/dagger_seed$s/" 2>/dev/null
+        cp runs/ds_$s/fly/val.json "$OUT/dagger_seed$s/round-00_val.json" 2>/dev/null
+        cp runs/ds_$s/dagger/round-01/fly/val.json "$OUT/dagger_seed$s/round-01_val.json" 2>/dev/null
+      done
+      cat "$OUT/dagger_seeds.log"; cat "$OUT"/dagger_seed*/rounds.md 2>/dev/null ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes 1000 --worlds 500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
     experts)  # the pilot as the default dataset flies it, and with the map and turning birds
       map="expert.route_cell_m=0.5 expert.escape_by_room=True"; turn="expert.bird_prediction=turning expert.bird_margin_m=0.3"
