@@ -33,13 +33,13 @@ manoeuvre at a time:
    safe action with the most room.
 
 Every action is then scored by how close its command is to the manoeuvre's, minus
-`collision_penalty` when its privileged rollout (every obstacle, birds extrapolated)
-predicts a contact within `crash_horizon_s`, plus a small clearance tie-break: a blocked
-manoeuvre falls to the nearest safe action. When every action is predicted to hit
-something (a bird closing in), with `escape_by_room` the one that keeps the most room
-within `crash_horizon_s` wins, whatever the manoeuvre (without it a wanted turn went on
-into the bird). Any action table works: manoeuvres are
-commands (vx, vy, vz, yaw rate) and the scoring picks the closest configured action.
+`collision_penalty` when its privileged rollout (every obstacle, birds extrapolated by
+`bird_prediction`) predicts a contact within `crash_horizon_s`, plus a small clearance
+tie-break: a blocked manoeuvre falls to the nearest safe action. When every action is
+predicted to hit something (a bird closing in), with `escape_by_room` the one that keeps
+the most room within `crash_horizon_s` wins, whatever the manoeuvre (without it a wanted
+turn went on into the bird). Any action table works: manoeuvres are commands (vx, vy,
+vz, yaw rate) and the scoring picks the closest configured action.
 """
 
 from __future__ import annotations

@@ -7,7 +7,8 @@ Two stages, both privileged (all obstacles, birds with their velocities, the vic
    makes the most progress toward the goal (ties lean toward the current heading).
    If the goal itself lies within the free run the sub-goal is the goal.
 2. Action. Roll out every action held for `horizon_s` (first-order velocity
-   response, birds extrapolated at their current velocity) and score
+   response; birds extrapolated straight on at their current velocity, or along their
+   current turn with `bird_prediction = "turning"`) and score
 
      progress_weight * (distance to the sub-goal removed) / (max_speed * horizon)
    + heading_weight * max_t cos(bearing of the sub-goal)
