@@ -138,3 +138,12 @@ def test_benchmark_outcomes_count_victims_not_steps_at_them():
   np.testing.assert_array_equal(o["success"], [True, False])
   np.testing.assert_array_equal(o["bird_collision"], [False, True])
   np.testing.assert_array_equal(o["first_reach_step"], [1, -1])
+
+
+def test_benchmark_failures_name_the_episodes():
+  from jaxnav.benchmarks import expert as bench
+  reached = np.array([[0, 1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0]], bool)
+  collision = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0], [1, 0, 0]], bool)
+  bird = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0], [0, 0, 0]], bool)
+  out = bench.failures(dict(reached=reached, collision=collision, bird_collision=bird), [7, 9, 11, 13])
+  assert out == dict(timeout=[9], bird_collision=[11], scenery_collision=[13])

@@ -340,6 +340,10 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
   assert (wd / "fly" / "val.png").is_file()
   written = json.loads((wd / "fly" / "val.json").read_text())
   assert written["rows"] == report["rows"] and written["episode_ids"] == ids
+  for row in written["rows"]:                        # the failures name the episodes of the rates
+    named = written["failures"][row["pilot"]]
+    for kind, episodes in named.items():
+      assert set(episodes) <= set(ids) and len(episodes) == round(row[kind] * len(ids))
 
   flown = report["flights"]["model"]["action"][0]                   # (steps,)
   frames = rollout.replay(Env(cfg), cfg.seed, ids[0], jnp.asarray(flown))

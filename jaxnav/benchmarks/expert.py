@@ -10,8 +10,9 @@ reaches a victim and never collides in its `data.steps_per_episode` steps (the m
 `expert.success_rate`). Failures are split into bird collisions, scenery collisions and
 timeouts. `reached_first` is the fraction that reach a victim before any collision (a
 bird may still hit the drone later, on its way to the next victim). Writes expert.json
-and expert.png (outcomes per noise level, and the paths of one batch of episodes seen
-from above).
+(the rates per noise level, and the ids of the episodes behind each kind of failure) and
+expert.png (outcomes per noise level, and the paths of one batch of episodes seen from
+above).
 """
 
 from __future__ import annotations
@@ -60,6 +61,14 @@ def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
               timeout=~reached & ~collided, victims=_arrivals(flights["reached"]),
               first_reach_step=first_reach,
               reached_first=reached & (~collided | (first_reach < first_hit)))
+
+
+def failures(flights: dict[str, np.ndarray], ids) -> dict[str, list[int]]:
+  """The episode ids (`ids`, in the flights' order) of each kind of failure: the episodes to
+  look at first (`python -m jaxnav.benchmark expert --episodes ...` re-flies a range)."""
+  o = outcomes(flights)
+  ids = np.asarray(ids)
+  return {kind: ids[o[kind]].tolist() for kind in ("timeout", "bird_collision", "scenery_collision")}
 
 
 def fly(cfg, episodes, noises: list[float], worlds: int, progress: bool = True,
@@ -153,6 +162,8 @@ def run(args):
   out.mkdir(parents=True, exist_ok=True)
   plot(out / "expert.png", rows, [f"noise {r['noise']:g}" for r in rows], per_noise[0], title,
        caption=f" (noise {rows[0]['noise']:g})")
+  ids = np.arange(episodes)
   print("results:", write_results(args.out, "expert", rows,
-                                  dict(config=args.config, overrides=args.set)),
+                                  dict(config=args.config, overrides=args.set,
+                                       failures=[failures(f, ids) for f in per_noise])),
         "and", out / "expert.png")

@@ -74,7 +74,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                f"closed loop, {split} split of {workdir} ({which})", under=refs["expert"],
                caption=" flown by the model (dotted grey: the expert's)")
   report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
-                episode_ids=ids.tolist(), model_flight_seconds=seconds)
+                episode_ids=ids.tolist(), model_flight_seconds=seconds,
+                failures={k: flights.failures(f, ids) for k, f in (("model", ours), *refs.items())})
   path = write_results(out, split, rows, report)
   if progress:
     print(f"wrote {path} and {out / (split + '.png')}")
