@@ -68,6 +68,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.scene.victim_height_m = (0.0, 3.0)   # U(min, max) above ground: victims on debris heaps
   c.scene.victims_per_episode = 4        # a reached victim is replaced by the next
   c.scene.keepout_m = 2.0                # free radius around the start and every victim
+  c.scene.birds_keep_out = True          # no bird starts within keepout_m of the start either (before
+                                         # session 11 one could start inside the drone)
 
   # --- how the drone moves: a ~1 kg quadrotor stepped with mjx.step ---
   c.sim = ml_collections.ConfigDict()
@@ -298,7 +300,8 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
        "must be 0 (no map) or a cell size (m) giving at most 1000 cells across scene.area_m")
   need("expert.route_margin_m", 0.0 <= num("expert.route_margin_m") < math.inf,
        "must be a number >= 0")
-  need("expert.escape_by_room", isinstance(flat.get("expert.escape_by_room"), bool), "must be True or False")
+  for f in ("expert.escape_by_room", "scene.birds_keep_out"):
+    need(f, isinstance(flat.get(f), bool), "must be True or False")
   need("camera.fovy_deg", 0.0 < num("camera.fovy_deg") < 180.0, "must be in (0, 180) degrees")
   for f in ("camera.width", "camera.height", "data.num_episodes", "data.steps_per_episode",
             "data.worlds_per_batch", "expert.directions", "expert.lookahead_samples"):
@@ -381,7 +384,8 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "model.odometry_embed_dim": 0, "dagger.rounds": 3, "dagger.episodes": 0,
                 "dagger.expert_prob": 0.0, "dagger.epochs": 2, "dagger.fly_split": "val",
                 "train.data_parallel": False,   # runs before it trained on one device
-                "model.victim_change": False, "expert.bird_prediction": "straight"}
+                "model.victim_change": False, "expert.bird_prediction": "straight",
+                "scene.birds_keep_out": False}
 SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved run config predates them (a
                                # dataset's config.json, which has no `train`, never gets them)
 

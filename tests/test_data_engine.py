@@ -98,6 +98,32 @@ def test_victims_start_out_of_camera_range():
   assert np.all(np.abs(np.asarray(scenes.geom_pos[..., :2])) <= cfg.scene.area_m / 2 + 1e-3 + 6.0)
 
 
+def test_no_bird_starts_near_the_drone_and_nothing_else_moves():
+  """`scene.birds_keep_out`: birds start out of the start's free circle as the obstacles do;
+  off (datasets made before it), the same scenes as before, a bird near the start included."""
+  from jaxnav.scene.randomize import sample_scene
+  cfg = jconfig.defaults()
+  cfg.scene.area_m, cfg.scene.num_birds = 12.0, 40      # crowded: birds land near the start
+
+  def scenes(keep_out):
+    cfg.scene.birds_keep_out = keep_out
+    layout = L.SceneLayout.from_config(cfg.scene)
+    return jax.jit(jax.vmap(lambda k: sample_scene(k, layout, cfg.scene, cfg.sim)))(
+        jax.random.split(jax.random.PRNGKey(3), 8))
+
+  kept, old = scenes(True), scenes(False)
+
+  def room(s):                                          # horizontal gap to the free circle
+    d = np.linalg.norm(np.asarray(s.bird_pos[..., :2] - s.start_pos[:, None, :2]), axis=-1)
+    return d - np.asarray(s.bird_radius) - cfg.scene.keepout_m
+
+  assert room(kept).min() >= -1e-4 and room(old).min() < -1.0
+  moved = np.any(np.asarray(kept.bird_pos != old.bird_pos), axis=-1)
+  np.testing.assert_array_equal(moved, room(old) < 0)   # only the birds that were inside
+  for field in ("geom_pos", "geom_size", "start_pos", "victims", "bird_heading", "bird_speed", "bird_radius"):
+    np.testing.assert_array_equal(np.asarray(getattr(kept, field)), np.asarray(getattr(old, field)))
+
+
 # ----------------------------------------------------------------- dataset
 
 def test_dataset_fields_and_ranges(tiny_dataset):

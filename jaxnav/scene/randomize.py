@@ -197,6 +197,10 @@ def sample_scene(key: jax.Array, layout: SceneLayout, scene_cfg, sim_cfg) -> Sce
   bird_xy = jnp.where(crossing[:, None], cross_xy, bird_xy)
   bird_heading = jnp.where(crossing, cross_heading, bird_heading)
   bird_z = u((nbird, 1), *scene_cfg.bird_height_m)
+  bird_speed = u((nbird,), *scene_cfg.bird_speed_mps)   # drawn in this order since session 1
+  bird_radius = u((nbird,), 0.15, 0.3)
+  if scene_cfg.birds_keep_out:   # else a bird may start inside the drone (1 of 400 episodes did)
+    bird_xy = _push_out(bird_xy, bird_radius, start_xy[None], scene_cfg.keepout_m)
 
   return SceneParams(
       geom_pos=jnp.concatenate(pos, 0),
@@ -207,7 +211,7 @@ def sample_scene(key: jax.Array, layout: SceneLayout, scene_cfg, sim_cfg) -> Sce
       victims=victims,
       bird_pos=jnp.concatenate([bird_xy, bird_z], -1),
       bird_heading=bird_heading,
-      bird_speed=u((nbird,), *scene_cfg.bird_speed_mps),
-      bird_radius=u((nbird,), 0.15, 0.3),
+      bird_speed=bird_speed,
+      bird_radius=bird_radius,
   )
 
