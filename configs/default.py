@@ -19,9 +19,10 @@ One DAgger round follows (`python -m jaxnav.dagger`, session 8): the trained mod
 the 126 train scenes, the expert labels every state it reached, and two more epochs run on
 the dataset plus that recording. Over 200 new scenes it lifts the rate of reaching a victim
 before any collision from 55% to 73.5% (the expert: 86%); rounds 2 and 3 reached 77.5%
-and 64%, for 11 more CPU minutes (experiments/results.md, session 8). With the action input
-as well, DAgger lifts 30.5% to 66.5%: the default still leaves that input out. Both models
-fly the test scenes for the rounds table.
+and 64%, for 11 more CPU minutes (experiments/results.md, session 8; on the session-11
+dataset, where no bird starts near the drone: 50.5% -> 75.5%, the rules 75%). With the
+action input as well, DAgger lifts 30.5% to 66.5%: the default still leaves that input
+out. Both models fly the test scenes for the rounds table.
 
   python -m jaxnav.dagger --config=configs/default.py --workdir=runs/default
   python -m jaxnav.evaluate --workdir=runs/default/dagger/last --split=test
