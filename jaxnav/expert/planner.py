@@ -55,7 +55,8 @@ def rollouts(env: Env, state: EnvState) -> tuple[jnp.ndarray, jnp.ndarray]:
 
 
 def clearance(env: Env, prims, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
-  """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the scene."""
+  """Clearance (m) of the drone sphere at points (..., 3) reached at `times` to the scene
+  (times broadcast against points.shape[:-1], as in `bird_clearance`)."""
   return jnp.minimum(scenery_clearance(env, prims, points), bird_clearance(env, birds, points, times))
 
 
@@ -66,16 +67,16 @@ def scenery_clearance(env: Env, prims, points: jnp.ndarray) -> jnp.ndarray:
 
 
 def bird_clearance(env: Env, birds, points: jnp.ndarray, times: jnp.ndarray) -> jnp.ndarray:
-  """Clearance (m) of the drone sphere at points (..., 3) reached at times (...) to the birds,
-  each predicted by `expert.bird_prediction` (sim/birds.py `predict`) and grown by
-  `expert.bird_margin_m` (inf: no birds)."""
+  """Clearance (m) of the drone sphere at points (..., 3) reached at times (broadcast against
+  points.shape[:-1] from the right, e.g. one (K,) row of rollout times for every action) to
+  the birds, each predicted by `expert.bird_prediction` (sim/birds.py `predict`) once per
+  time and grown by `expert.bird_margin_m` (inf: no birds)."""
   if not birds.pos.shape[0]:
     return jnp.full(points.shape[:-1], jnp.inf)
-  flat = points.reshape(-1, 3)
-  future = B.predict(birds, times.reshape(-1), env.cfg.expert.bird_prediction == "turning")  # (N, B, 3)
-  gap = jnp.min(jnp.linalg.norm(flat[:, None] - future, axis=-1) - birds.radius, axis=-1)
-  gap = gap - env.cfg.expert.bird_margin_m - env.cfg.sim.collision_radius_m
-  return gap.reshape(points.shape[:-1])
+  future = B.predict(birds, times.reshape(-1), env.cfg.expert.bird_prediction == "turning")
+  future = future.reshape(times.shape + birds.pos.shape)                       # (*times, B, 3)
+  gap = jnp.min(jnp.linalg.norm(points[..., None, :] - future, axis=-1) - birds.radius, axis=-1)
+  return gap - env.cfg.expert.bird_margin_m - env.cfg.sim.collision_radius_m
 
 
 def rollout_clearance(env: Env, state: EnvState, prims):
@@ -89,7 +90,7 @@ def rollout_clearance(env: Env, state: EnvState, prims):
   pos, yaw = rollouts(env, state)
   num_a, k, _ = pos.shape
   t = ecfg.rollout_dt_s * jnp.arange(1, k + 1)
-  birds = bird_clearance(env, state.birds, pos, jnp.broadcast_to(t, (num_a, k)))
+  birds = bird_clearance(env, state.birds, pos, t)
   clear = jnp.minimum(scenery_clearance(env, prims, pos), birds)
   crash = jnp.any((clear < 0.0) & (t <= ecfg.crash_horizon_s + 1e-6), axis=1)
   return pos, yaw, t, clear, birds, crash
@@ -110,8 +111,7 @@ def subgoal(env: Env, state: EnvState, prims=None) -> jnp.ndarray:
   pts = jnp.concatenate([pos0[None, None, :2] + dist[None, :, None] * u[:, None],
                          jnp.broadcast_to(z, (ecfg.directions, dist.shape[0]))[..., None]], -1)
   speed = float(np.max(np.linalg.norm(np.asarray(env.actions)[:, :3], axis=-1)))
-  clear = clearance(env, prims, state.birds, pts,
-                     jnp.broadcast_to(dist / speed, pts.shape[:-1]))               # (D, S)
+  clear = clearance(env, prims, state.birds, pts, dist / speed)                # (D, S)
   blocked = clear < ecfg.free_margin_m
   free = jnp.where(jnp.any(blocked, axis=1), dist[jnp.argmax(blocked, axis=1)] - step,
                    ecfg.lookahead_m)                                                 # (D,)
