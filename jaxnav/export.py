@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav import models
+from jaxnav.data.shards import atomic_write, write_json
 from jaxnav.infer import streaming
 from jaxnav.training import checkpoint
 
@@ -90,9 +91,9 @@ def export_workdir(workdir, out, which: str = "best") -> pathlib.Path:
                           "clipped to [0, 1]")
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
-  (out / STREAM_FILE).write_bytes(ex_s.serialize())
-  (out / WINDOW_FILE).write_bytes(ex_w.serialize())
-  (out / META_FILE).write_text(json.dumps(meta, indent=1))
+  atomic_write(out / STREAM_FILE, bytes(ex_s.serialize()))
+  atomic_write(out / WINDOW_FILE, bytes(ex_w.serialize()))
+  write_json(out / META_FILE, meta, sort_keys=False)
   return out
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import pathlib
 import shutil
 import sys
@@ -32,6 +31,7 @@ import jax
 import numpy as np
 
 from jaxnav import models
+from jaxnav.data.shards import write_json
 from jaxnav.infer import frames as jframes
 from jaxnav.infer import streaming
 from jaxnav.training import checkpoint
@@ -145,7 +145,7 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
         full_windows=metrics.classification_report(labels[valid], pred[valid], names))
     summary["accuracy"] = summary["full_windows"]["accuracy"]
     summary["macro_f1"] = summary["full_windows"]["macro_f1"]
-    (out / "metrics.json").write_text(json.dumps(summary, indent=1))
+    write_json(out / "metrics.json", summary, sort_keys=False)
   return summary
 
 
@@ -159,9 +159,7 @@ def _grid(tiles, path, cols: int = 4):
 
 
 def _distribution(pred, names, path, labels=None):
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
+  from jaxnav.training.plots import plt, save_figure  # pylint: disable=import-outside-toplevel
   x = np.arange(len(names))
   fig, ax = plt.subplots(figsize=(8, 3.5))
   ax.bar(x - (0.2 if labels is not None else 0), np.bincount(pred, minlength=len(names)),
@@ -173,8 +171,7 @@ def _distribution(pred, names, path, labels=None):
   ax.set_ylabel("frames")
   ax.set_title("Predicted action distribution")
   fig.tight_layout()
-  fig.savefig(path, dpi=120)
-  plt.close(fig)
+  save_figure(fig, path, dpi=120, tight=False)
 
 
 def main(argv=None):

@@ -252,6 +252,38 @@ def test_metrics_lines_cut_by_a_kill_are_dropped_others_fail(tmp_path):
     loop.read_metrics(path)
 
 
+def test_reports_and_pictures_are_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
+  """Every JSON report, table and PNG goes through one temporary file and a rename: a kill
+  while one is rewritten leaves the previous version, never a cut-off file."""
+  import cv2  # pylint: disable=import-outside-toplevel
+  from jaxnav.data import shards  # pylint: disable=import-outside-toplevel
+  from jaxnav.training import plots  # pylint: disable=import-outside-toplevel
+
+  def figure():
+    fig, ax = plots.plt.subplots(figsize=(2, 2))
+    ax.plot([0, 1], [1, 0])
+    return fig
+
+  report, table, png = tmp_path / "eval" / "val.json", tmp_path / "results.csv", tmp_path / "p.png"
+  report.parent.mkdir()
+  shards.write_json(report, {"split": "val", "accuracy": 0.5}, sort_keys=False)
+  assert list(json.loads(report.read_text())) == ["split", "accuracy"]   # a person's order kept
+  sweep.write_tables([{"name": "a"}], tmp_path, "t")
+  plots.save_figure(figure(), png)
+  old = {p: p.read_bytes() for p in (report, table, png)}
+  assert cv2.imdecode(np.frombuffer(old[png], np.uint8), cv2.IMREAD_COLOR).shape[2] == 3
+
+  def killed(fd):    # the new bytes are in the temporary file, not yet renamed over the old
+    raise KeyboardInterrupt("killed")
+  monkeypatch.setattr(os, "fsync", killed)
+  for write in (lambda: shards.write_json(report, {"split": "test"}),
+                lambda: sweep.write_tables([{"name": "b"}], tmp_path, "t"),
+                lambda: plots.save_figure(figure(), png)):
+    with pytest.raises(KeyboardInterrupt):
+      write()
+  assert {p: p.read_bytes() for p in old} == old
+
+
 # ------------------------------------------------------------------ dataset files
 
 

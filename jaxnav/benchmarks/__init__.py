@@ -1,12 +1,13 @@
 """Benchmark implementations behind `python -m jaxnav.benchmark`."""
 
 import ast
-import json
 import pathlib
 import platform
 import time
 
 import jax
+
+from jaxnav.data.shards import write_json
 
 
 def overrides(pairs: list[str]) -> dict:
@@ -46,8 +47,8 @@ def write_results(out: str, name: str, rows: list[dict], extra: dict | None = No
   path = pathlib.Path(out)
   path.mkdir(parents=True, exist_ok=True)
   target = path / f"{name}.json"
-  target.write_text(json.dumps(dict(device=device_name(), date=time.strftime("%Y-%m-%d"),
-                                    rows=rows, **(extra or {})), indent=1))
+  write_json(target, dict(device=device_name(), date=time.strftime("%Y-%m-%d"), rows=rows,
+                          **(extra or {})), sort_keys=False)
   return target
 
 

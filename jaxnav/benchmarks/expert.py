@@ -109,9 +109,7 @@ def plot(path: pathlib.Path, rows: list[dict], labels: list[str], flights: dict,
   """Outcome bars of each row (labelled by `labels`) and the paths of up to 30 episodes of
   `flights` seen from above, coloured by outcome; `under` (other flights of the same
   episodes) is drawn beneath in thin grey."""
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
+  from jaxnav.training.plots import plt, save_figure  # pylint: disable=import-outside-toplevel
   fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
   kinds = ["success", "timeout", "bird_collision", "scenery_collision"]
   colours = ["tab:green", "tab:orange", "tab:purple", "tab:red"]
@@ -142,8 +140,7 @@ def plot(path: pathlib.Path, rows: list[dict], labels: list[str], flights: dict,
   b.set_xlabel("x (m)")
   b.set_ylabel("y (m)")
   fig.tight_layout()
-  fig.savefig(path, dpi=110)
-  plt.close(fig)
+  save_figure(fig, path, dpi=110, tight=False)
 
 
 def run(args):

@@ -126,9 +126,7 @@ def run(args):
 
 
 def _plot(samples, tput, path, t):
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
+  from jaxnav.training.plots import plt, save_figure  # pylint: disable=import-outside-toplevel
   fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4))
   for mode, ms in samples.items():
     a0.plot(np.arange(len(ms)), ms, lw=0.6, label=f"{mode} (median {np.median(ms):.2f} ms)")
@@ -150,6 +148,5 @@ def _plot(samples, tput, path, t):
   a1.set_title("Batched streams")
   a1.legend(fontsize=8)
   fig.tight_layout()
-  fig.savefig(path, dpi=120)
-  plt.close(fig)
+  save_figure(fig, path, dpi=120, tight=False)
   return path

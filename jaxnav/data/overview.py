@@ -6,16 +6,14 @@ import pathlib
 
 import jax
 import jax.numpy as jnp
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from jaxnav.training.plots import plt, save_figure
 
-from jaxnav.data import rollout  # noqa: E402
-from jaxnav.data.dataset import load_split, manifest  # noqa: E402
-from jaxnav.scene import layout as L  # noqa: E402
-from jaxnav.sim.env import Env  # noqa: E402
+from jaxnav.data import rollout
+from jaxnav.data.dataset import load_split, manifest
+from jaxnav.scene import layout as L
+from jaxnav.sim.env import Env
 
 
 def plot_overview(cfg, dataset_dir: pathlib.Path, out_png: pathlib.Path, episode: int | None = None,
@@ -70,6 +68,4 @@ def plot_overview(cfg, dataset_dir: pathlib.Path, out_png: pathlib.Path, episode
     a.set_title(f"t={k} {names[frames['label'][sel][k]]}", fontsize=8)
     a.axis("off")
   fig.tight_layout()
-  fig.savefig(out_png, dpi=90)
-  plt.close(fig)
-  return out_png
+  return save_figure(fig, out_png, dpi=90, tight=False)

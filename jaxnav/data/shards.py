@@ -77,17 +77,27 @@ def read_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dic
     raise DataError(f"shard '{path}' cannot be read ({e}); delete it and regenerate") from e
 
 
-def write_json(path: str | os.PathLike, obj) -> None:
-  atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+def write_json(path: str | os.PathLike, obj, sort_keys: bool = True) -> None:
+  """Writes obj as indented JSON, atomically (a reader never sees half a report). Keys are
+  sorted unless `sort_keys` is False (reports a person reads keep their own order)."""
+  atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=sort_keys) + "\n").encode())
+
+
+def read_json_text(path: str | os.PathLike, fix: str = "delete it and regenerate",
+                   error: type[Exception] = DataError) -> str:
+  """The text of the JSON file at path, checked to parse; `error` naming the file (and `fix`,
+  how to mend it) when it is missing or damaged: cut short, garbage bytes, not JSON."""
+  path = pathlib.Path(path)
+  try:
+    text = path.read_bytes().decode()
+    json.loads(text)
+  except FileNotFoundError:
+    raise error(f"'{path}' is missing; {fix}") from None
+  except ValueError as e:        # JSONDecodeError, UnicodeDecodeError
+    raise error(f"'{path}' is damaged ({e}); {fix}") from e
+  return text
 
 
 def read_json(path: str | os.PathLike, fix: str = "delete it and regenerate"):
-  """The JSON in path; DataError naming the file (and `fix`, how to mend it) when it is
-  missing or damaged: cut short, garbage bytes, not JSON."""
-  path = pathlib.Path(path)
-  try:
-    return json.loads(path.read_bytes())
-  except FileNotFoundError:
-    raise DataError(f"'{path}' is missing") from None
-  except ValueError as e:        # JSONDecodeError, UnicodeDecodeError
-    raise DataError(f"'{path}' is damaged ({e}); {fix}") from e
+  """The JSON in path; DataError as `read_json_text` when it is missing or damaged."""
+  return json.loads(read_json_text(path, fix))

@@ -18,7 +18,7 @@ import orbax.checkpoint as ocp
 
 from jaxnav import config as jconfig
 from jaxnav import models
-from jaxnav.data.shards import atomic_write
+from jaxnav.data.shards import atomic_write, read_json_text
 from jaxnav.training import state as tstate
 
 WHICH = ("latest", "best")
@@ -26,7 +26,7 @@ CONFIG_FILE = "config.json"
 ACTIONS_FILE = "action_names.json"
 # Fields that may change when a run is resumed: they do not change what is computed.
 RESUMABLE_FIELDS = ("train.epochs", "train.eval_batch_size", "train.device_data_max_mb",
-                    "train.checkpoint_every_epochs",
+                    "train.prefetch_batches", "train.checkpoint_every_epochs",
                     "train.data_parallel")   # how the step is spread, not what it computes
 RESUMABLE_SECTIONS = ("dagger.",)   # what happens after training, not what it computes
 
@@ -66,14 +66,7 @@ def _restore(mngr: ocp.CheckpointManager, step: int, args, fix: str):
 def _run_file(path: pathlib.Path, fix: str) -> str:
   """The text of a JSON file beside the checkpoints; CheckpointError naming it and `fix` when
   it is missing or damaged."""
-  try:
-    text = path.read_bytes().decode()
-    json.loads(text)
-  except FileNotFoundError:
-    raise CheckpointError(f"'{path}' is missing; {fix}") from None
-  except ValueError as e:        # JSONDecodeError, UnicodeDecodeError
-    raise CheckpointError(f"'{path}' is damaged ({e}); {fix}") from e
-  return text
+  return read_json_text(path, fix, CheckpointError)
 
 
 def _config_fix(d: pathlib.Path) -> str:

@@ -34,7 +34,7 @@ import numpy as np
 
 from jaxnav.data import dataset, rollout
 from jaxnav.data import generate as gen
-from jaxnav.data.shards import DataError, read_json, write_json
+from jaxnav.data.shards import DataError, atomic_write, read_json, write_json
 from jaxnav.infer import policy as learned
 from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint, loop, validate_all
@@ -215,5 +215,6 @@ def write_rounds(out: pathlib.Path, rows: list[dict], title: str, split: str = "
   out.mkdir(parents=True, exist_ok=True)
   write_results(out, "rounds", rows)
   keys = list(dict.fromkeys(k for r in rows for k in r))
-  (out / "rounds.md").write_text("\n".join([f"# {title}", "", *markdown_table(rows, keys)]) + "\n")
+  atomic_write(out / "rounds.md",
+               ("\n".join([f"# {title}", "", *markdown_table(rows, keys)]) + "\n").encode())
   plots.plot_rounds(out / "rounds.png", rows, title, split)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import pathlib
 
 import numpy as np
 
 from jaxnav import models
 from jaxnav.data import dataset
+from jaxnav.data.shards import write_json, write_npz
 from jaxnav.training import checkpoint, loop, metrics, plots, windows
 from jaxnav.training import state as tstate
 
@@ -56,9 +56,10 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
 
   out = workdir / "eval"
   out.mkdir(parents=True, exist_ok=True)
-  (out / f"{split}.json").write_text(json.dumps(report, indent=1))
-  np.savez(out / f"{split}_predictions.npz", window_end=s.ends, episode=s.episode[s.ends],
-           step=s.step[s.ends], label=y, pred=pred, logits=logits.astype(np.float32))
+  write_json(out / f"{split}.json", report, sort_keys=False)
+  write_npz(out / f"{split}_predictions.npz", dict(
+      window_end=s.ends, episode=s.episode[s.ends], step=s.step[s.ends], label=y, pred=pred,
+      logits=logits.astype(np.float32)))
   figures = write_figures(workdir, out, s, y, pred, names, report, max_range_m, split,
                           num_examples)
   report["figures"] = [str(p) for p in figures]

@@ -220,7 +220,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   info["num_params"] = models.count_params(state.params)
   info["extra_train"] = [str(d) for d in extra_train]
   info["devices"] = parallel.num_devices(mesh)
-  (workdir / INFO_FILE).write_text(json.dumps(info, indent=1))
+  shards.write_json(workdir / INFO_FILE, info, sort_keys=False)
   ckpt = checkpoint.Checkpointer(workdir)
   restored = ckpt.restore_latest(state)
   meta = dict(epoch=0, step=0, best_epoch=0, best=None)

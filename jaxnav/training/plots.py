@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import pathlib
 
 import matplotlib
@@ -10,12 +11,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top,wrong-import-position
 import numpy as np  # pylint: disable=g-import-not-at-top,wrong-import-position
 
+from jaxnav.data.shards import atomic_write  # pylint: disable=g-import-not-at-top,wrong-import-position
 
-def _save(fig, path) -> pathlib.Path:
+
+def save_figure(fig, path, dpi: int = 110, tight: bool = True) -> pathlib.Path:
+  """Writes fig as a PNG at path atomically (a kill mid-write leaves the old picture or the
+  new, never half of one) and closes it."""
   path = pathlib.Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
-  fig.savefig(path, dpi=110, bbox_inches="tight")
+  buf = io.BytesIO()
+  fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
   plt.close(fig)
+  atomic_write(path, buf.getvalue())
   return path
 
 
@@ -28,7 +35,7 @@ def accuracy_curves(history: list[dict], path) -> pathlib.Path:
   ax.set(xlabel="epoch", ylabel="accuracy", ylim=(0, 1.02), title="Training and validation accuracy")
   ax.grid(alpha=0.3)
   ax.legend()
-  return _save(fig, path)
+  return save_figure(fig, path)
 
 
 def f1_curve(history: list[dict], path) -> pathlib.Path:
@@ -38,7 +45,7 @@ def f1_curve(history: list[dict], path) -> pathlib.Path:
   ax.plot(ep, [m["val/macro_f1"] for m in history], "o-", ms=3, color="tab:green")
   ax.set(xlabel="epoch", ylabel="macro-F1", ylim=(0, 1.02), title="Validation macro-F1")
   ax.grid(alpha=0.3)
-  return _save(fig, path)
+  return save_figure(fig, path)
 
 
 def confusion(cm: np.ndarray, names: list[str], path, title: str = "Confusion matrix") -> pathlib.Path:
@@ -58,7 +65,7 @@ def confusion(cm: np.ndarray, names: list[str], path, title: str = "Confusion ma
   ax.set_yticks(range(k), names, fontsize=8)
   ax.set(xlabel="predicted", ylabel="ground truth", title=title)
   fig.colorbar(im, ax=ax, fraction=0.046, label="fraction of row")
-  return _save(fig, path)
+  return save_figure(fig, path)
 
 
 def example_sequences(examples: list[dict], path, max_range_m: float) -> pathlib.Path:
@@ -90,7 +97,7 @@ def example_sequences(examples: list[dict], path, max_range_m: float) -> pathlib
     axes[r, 0].set_ylabel(f"ep {e['episode']}", fontsize=7)
   fig.suptitle(f"Depth windows (bright = near, black = beyond {max_range_m:g} m); GT vs predicted action of the last frame",
                fontsize=8)
-  return _save(fig, path)
+  return save_figure(fig, path)
 
 
 def label_timeline(steps: np.ndarray, gt: np.ndarray, pred: np.ndarray, names: list[str], path,
@@ -103,7 +110,7 @@ def label_timeline(steps: np.ndarray, gt: np.ndarray, pred: np.ndarray, names: l
   ax.set(xlabel="frame (control step)", title=title)
   ax.grid(alpha=0.3)
   ax.legend(fontsize=7, loc="upper right")
-  return _save(fig, path)
+  return save_figure(fig, path)
 
 
 def plot_rounds(path, rows: list[dict], title: str, split: str = "val") -> pathlib.Path:
@@ -127,4 +134,4 @@ def plot_rounds(path, rows: list[dict], title: str, split: str = "val") -> pathl
   for ax in (a, b):
     ax.grid(alpha=0.3)
   fig.suptitle(title, fontsize=9)
-  return _save(fig, path)
+  return save_figure(fig, path)

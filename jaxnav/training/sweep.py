@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import importlib.util
+import io
 import itertools
 import json
 import math
@@ -24,6 +25,7 @@ from jaxnav import config as jconfig
 from jaxnav.benchmarks import markdown_table
 from jaxnav.data import dataset
 from jaxnav.data.generate import data_config_json, generate
+from jaxnav.data.shards import atomic_write, write_json
 from jaxnav.training import checkpoint, loop, parallel, validate_all
 
 COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
@@ -121,15 +123,16 @@ def summarize(history: list[dict]) -> dict:
 
 
 def write_tables(rows: list[dict], workdir: pathlib.Path, title: str) -> None:
-  with (workdir / "results.csv").open("w", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=COLUMNS)
-    w.writeheader()
-    for r in rows:
-      w.writerow({c: r.get(c, "") for c in COLUMNS})
+  f = io.StringIO(newline="")
+  w = csv.DictWriter(f, fieldnames=COLUMNS)
+  w.writeheader()
+  for r in rows:
+    w.writerow({c: r.get(c, "") for c in COLUMNS})
+  atomic_write(workdir / "results.csv", f.getvalue().encode())
   lines = [f"# {title}", "", "best/val_accuracy is the highest over epochs; best/* otherwise "
            "refers to the epoch with the highest val/macro_f1.", "",
            *markdown_table(rows, COLUMNS)]
-  (workdir / "results.md").write_text("\n".join(lines) + "\n")
+  atomic_write(workdir / "results.md", ("\n".join(lines) + "\n").encode())
 
 
 def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
@@ -154,7 +157,7 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
   record = json.loads(json.dumps(record, default=str))
   _check_resume(workdir, record, base_cfg)
   workdir.mkdir(parents=True, exist_ok=True)
-  (workdir / "sweep.json").write_text(json.dumps(record, indent=1))
+  write_json(workdir / "sweep.json", record, sort_keys=False)
   rows, references = [], {}   # dataset key -> the rules' and the expert's flights (runs sharing data)
   for i, (overrides, cfg) in enumerate(zip(runs, cfgs)):
     name = run_name(i, overrides)
