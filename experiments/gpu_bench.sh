@@ -31,6 +31,28 @@ for what in "$@"; do
         done
         keep="$OUT/sweeps/$what/$(basename $run | tr "=," "__")"; mkdir -p "$keep"; cp $run/metrics.jsonl "$keep/"   # the device hands back plain names only
       done ;;
+    streamed)  # configs/gpu.py: the split on the device vs left in its memory-mapped shards, gathered on the host
+      python -m jaxnav.benchmark train --config=configs/gpu.py --batch 256 --data device host --prefetch 0 2 --out "$OUT/streamed" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/streamed_bench.log"
+      python -m jaxnav.generate --config=configs/gpu.py --workdir=/tmp/st_device 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
+      for v in "device:" "host0:--config.train.device_data_max_mb=0 --config.train.prefetch_batches=0" "host2:--config.train.device_data_max_mb=0"; do
+        name=${v%%:*}; mkdir -p /tmp/st_$name; [ -e /tmp/st_$name/dataset ] || ln -s /tmp/st_device/dataset /tmp/st_$name/dataset
+        ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/st_$name --config.train.epochs=${ST_EPOCHS:-3} ${v#*:} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep "epoch \|real\|on the device" | sed "s|^|$name: |" | tee -a "$OUT/streamed_train.log"
+      done
+      python - <<'PY' 2>&1 | tee -a "$OUT/streamed_train.log"
+import json, jax, numpy as np
+from jaxnav.training import checkpoint, loop
+ref = checkpoint.load_model("/tmp/st_device", "latest")[1]
+for name in ("device", "host0", "host2"):
+    wd = f"/tmp/st_{name}"
+    p = checkpoint.load_model(wd, "latest")[1]
+    same = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(p)))
+    m = loop.read_metrics(__import__("pathlib").Path(wd) / loop.METRICS_FILE)
+    info = json.load(open(f"{wd}/{loop.INFO_FILE}"))
+    print(name, "on device:", info["data_on_device"], "steps/s per epoch:",
+          [round(e["train/steps_per_s"], 1) for e in m], "val F1:", [round(e["val/macro_f1"], 4) for e in m],
+          "parameters equal to the on-device run's:", same)
+PY
+      ;;
     gpu)  # the 1,000-scene GPU config end to end
       ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/gpu ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 20 | tee "$OUT/gpu_train.log"
       python -m jaxnav.evaluate --workdir=/tmp/gpu --split=test 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/gpu_eval.log"

@@ -13,7 +13,7 @@ from conftest import tiny_config
 from jaxnav import config as jconfig
 from jaxnav.data import dataset, rollout
 from jaxnav.data.generate import generate, split_of_episodes
-from jaxnav.data.shards import DataError, read_npz, sha256, write_npz
+from jaxnav.data.shards import DataError, map_npz, read_npz, sha256, write_npz
 from jaxnav.scene import layout as L
 from jaxnav.scene import mjcf
 
@@ -252,6 +252,42 @@ def test_damaged_and_partial_shards_are_rejected(tiny_dataset, tmp_path):
   (copy / shard).write_bytes(b"")
   with pytest.raises(DataError, match="cannot be read"):
     read_npz(copy / shard)
+
+
+def test_a_split_left_in_its_mapped_shards_reads_as_the_loaded_one(tiny_dataset, tmp_path):
+  loaded = dataset.load_split(tiny_dataset, "train")
+  mapped = dataset.load_split(tiny_dataset, "train", mapped=True)
+  depth = mapped["depth_mm"]
+  assert isinstance(depth, dataset.MappedFrames) and isinstance(depth.parts[0], np.memmap)
+  assert depth.shape == loaded["depth_mm"].shape and depth.dtype == np.uint16
+  assert depth.nbytes == loaded["depth_mm"].nbytes
+  for k in loaded:
+    if k != "depth_mm":
+      assert type(mapped[k]) is np.ndarray and np.array_equal(mapped[k], loaded[k]), k
+  n = len(depth)
+  depth = dataset.MappedFrames([depth.parts[0][:n // 3], depth.parts[0][n // 3:n // 2],
+                                depth.parts[0][n // 2:]])   # as a split of three shards
+  rng = np.random.default_rng(0)
+  edges = depth.offsets[1:-1]                     # windows across a shard's first frame
+  for idx in (rng.integers(0, n, (7, 3)), np.stack([edges - 1, edges, edges + 1], 1), [-1, 0],
+              rng.random(n) < 0.3, slice(n - 5, n), slice(None, None, 7)):
+    np.testing.assert_array_equal(depth[idx], loaded["depth_mm"][idx])
+  np.testing.assert_array_equal(np.asarray(depth), loaded["depth_mm"])
+  with pytest.raises(IndexError):
+    depth[[n]]
+  joined = dataset.concat_recordings([mapped, mapped], 100)
+  np.testing.assert_array_equal(joined["depth_mm"][[n - 1, n]], loaded["depth_mm"][[-1, 0]])
+  # what only np.load can read (a compressed member) and damage are named, not mapped wrong
+  shard = tiny_dataset / dataset.manifest(tiny_dataset)["shards"][0]["file"]
+  assert set(map_npz(shard)) == set(read_npz(shard))
+  np.savez_compressed(tmp_path / "c.npz", a=np.arange(3))
+  with pytest.raises(DataError, match="compressed"):
+    map_npz(tmp_path / "c.npz")
+  (tmp_path / "cut.npz").write_bytes(shard.read_bytes()[:1000])
+  with pytest.raises(DataError, match="cut.npz' cannot be read"):
+    map_npz(tmp_path / "cut.npz")
+  with pytest.raises(DataError, match="damaged"):
+    map_npz(shard, "0" * 64)
 
 
 def test_shards_are_byte_deterministic_and_pickle_free(tmp_path):

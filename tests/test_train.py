@@ -42,7 +42,7 @@ def tiny(**train):
                                          ("class_balance", "oversample"), ("label_noise", 1.5),
                                          ("label_noise_mode", "flip"), ("lr_schedule", "linear"),
                                          ("mirror_prob", 2.0), ("logit_adjust_tau", -1.0),
-                                         ("change_weight", 0.0)])
+                                         ("change_weight", 0.0), ("prefetch_batches", -1)])
 def test_validate_train_config_names_the_field(field, value):
   cfg = tiny_config()
   with cfg.ignore_type():
@@ -277,14 +277,18 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
 
 @pytest.fixture(scope="module")
 def runs(tiny_dataset, tmp_path_factory):
-  """Run A: 2 epochs in one go. Run B: 1 epoch, then resumed (a new train() call) to 2."""
+  """Run A: 2 epochs in one go. Run B: 1 epoch, then resumed (a new train() call) to 2.
+  Run C: run A with every split left in its memory-mapped shards, gathered on the host."""
   root = tmp_path_factory.mktemp("runs")
   wd_a = workdir_with(root / "a", tiny_dataset)
   res_a = loop.train(tiny(epochs=2), wd_a, progress=False)
   wd_b = workdir_with(root / "b", tiny_dataset)
   res_b1 = loop.train(tiny(epochs=1), wd_b, progress=False)
   res_b = loop.train(tiny(epochs=2), wd_b, progress=False)
-  return dict(root=root, a=wd_a, b=wd_b, res_a=res_a, res_b1=res_b1, res_b=res_b)
+  wd_c = workdir_with(root / "c", tiny_dataset)
+  res_c = loop.train(tiny(epochs=2, device_data_max_mb=0), wd_c, progress=False)
+  return dict(root=root, a=wd_a, b=wd_b, c=wd_c, res_a=res_a, res_b1=res_b1, res_b=res_b,
+              res_c=res_c)
 
 
 def assert_trees_equal(a, b):
@@ -309,6 +313,16 @@ def test_resume_equals_uninterrupted(runs):
   assert ma == mb and [m["epoch"] for m in ma] == [1, 2]
   assert {"train/loss", "train/accuracy", "val/accuracy", "val/macro_f1",
           "val/own_accuracy", "val/own_macro_f1"} <= set(ma[0])
+
+
+def test_a_split_streamed_from_its_shards_trains_as_one_on_the_device(runs):
+  info = json.loads((runs["c"] / loop.INFO_FILE).read_text())
+  assert info["data_on_device"] == {"train": False, "val": False}
+  assert json.loads((runs["a"] / loop.INFO_FILE).read_text())["data_on_device"]["train"]
+  assert_trees_equal(runs["res_a"]["state"].params, runs["res_c"]["state"].params)
+  ma = [strip_timing(m) for m in loop.read_metrics(runs["a"] / loop.METRICS_FILE)]
+  mc = [strip_timing(m) for m in loop.read_metrics(runs["c"] / loop.METRICS_FILE)]
+  assert ma == mc
 
 
 def test_checkpoint_round_trip_reproduces_logits(runs, tiny_dataset):

@@ -12,10 +12,18 @@ train.epochs epochs over --frames frames (evaluation excluded).
 With several devices it also times the data-parallel step (`jaxnav.training.parallel`) on
 the first n of them for each n of --devices (default 1, 2, 4, ... and all): --batch is the
 global batch, split over the n devices, and `speedup` is sequences/s over one device's.
+
+`--data host` times the path of a split too large for the device (`train.device_data_max_mb`):
+the same frames written as a shard, memory-mapped, each batch gathered on the host and put
+on the device, `--prefetch` batches ahead of the step (0: the step waits for each gather).
+
+  python -m jaxnav.benchmark train --config=configs/paper.py --batch 256 --data device host
 """
 
 from __future__ import annotations
 
+import pathlib
+import tempfile
 import time
 
 import jax
@@ -24,7 +32,8 @@ import numpy as np
 from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.benchmarks import device_name, print_table, write_results
-from jaxnav.training import parallel
+from jaxnav.data import dataset, shards
+from jaxnav.training import parallel, windows
 from jaxnav.training import state as tstate
 
 
@@ -38,6 +47,11 @@ def add_arguments(p):
   p.add_argument("--devices", type=int, nargs="+", default=None,
                  help="device counts to time, each on the first n devices (default: 1, 2, 4, "
                       "... and all of them; just 1 on one device)")
+  p.add_argument("--data", nargs="+", choices=("device", "host"), default=["device"],
+                 help="where the split lives: on the device (gathered in the step) or in a "
+                      "memory-mapped shard (gathered on the host)")
+  p.add_argument("--prefetch", type=int, nargs="+", default=[0, 2],
+                 help="with --data host: batches gathered ahead of the step (train.prefetch_batches)")
   p.add_argument("--out", default="runs/benchmarks")
 
 
@@ -61,32 +75,58 @@ def synthetic_split(cfg, frames: int, seed: int = 0, mesh=None) -> dict[str, jax
   return parallel.replicate(host, mesh)
 
 
-def time_step(cfg, data, batch: int, steps: int, mesh=None) -> dict:
-  """One row: the step's time at this global batch, data-parallel over mesh if given."""
+def mapped_split(host: dict[str, np.ndarray], seq_len: int, folder) -> windows.Split:
+  """The synthetic frames as a split a run too large for the device has: written as one
+  shard in folder, depth left in the file (memory-mapped), gathered on the host."""
+  n = host["label"].shape[0]
+  frames = dict(host, executed=np.maximum(host["prev_action"], 0), episode=np.zeros(n, np.int32),
+                step=np.arange(n, dtype=np.int32), quat=np.tile(np.float32([1, 0, 0, 0]), (n, 1)),
+                vel=host["odometry"][:, :3], ang_vel=host["odometry"][:, 3:])
+  path = pathlib.Path(folder) / "synthetic.npz"
+  shards.write_npz(path, frames)
+  mapped = shards.map_npz(path)
+  return windows.Split(dict(mapped, depth_mm=dataset.MappedFrames([mapped["depth_mm"]])),
+                       seq_len, on_device=False)
+
+
+def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None = None) -> dict:
+  """One row: the step's time at this global batch, data-parallel over mesh if given.
+
+  data: the split on the device (a dict of arrays), or a `windows.Split` on the host whose
+  batches are gathered `prefetch` ahead.
+  """
   t = cfg.train
   model = models.build_model(cfg.model)
   tx = tstate.make_optimizer(t.learning_rate)
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
-  step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, t.seq_len, mesh=mesh)
-  n = data["label"].shape[0]
+  host = isinstance(data, windows.Split)
+  step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, t.seq_len, mesh=mesh,
+                                indexed=not host)
+  n = (data.labels if host else data["label"]).shape[0]   # frames
   rng = np.random.default_rng(1)
   state = parallel.replicate(state, mesh)
-  idx = [parallel.shard_batch(rng.integers(t.seq_len - 1, n, batch).astype(np.int32), mesh)
-         for _ in range(steps)]
+  ends = rng.integers(t.seq_len - 1, n, (steps, batch)).astype(np.int32)
+  if host:
+    args = lambda rows: data.iter_batch_args(rows, mesh, prefetch)
+  else:
+    idx = [(data, parallel.shard_batch(e, mesh)) for e in ends]
+    args = lambda rows: idx[:len(rows)]
   t0 = time.perf_counter()
-  state, out = step(state, data, idx[0])
+  for a in args(ends[:1]):
+    state, out = step(state, *a)
   jax.block_until_ready(out)
   compile_s = time.perf_counter() - t0
-  for i in range(3):
-    state, out = step(state, data, idx[i])
+  for a in args(ends[:3]):
+    state, out = step(state, *a)
   jax.block_until_ready(out)
   t0 = time.perf_counter()
-  for i in range(steps):
-    state, out = step(state, data, idx[i])
+  for a in args(ends):
+    state, out = step(state, *a)
   jax.block_until_ready((state.params, out))
   dt = (time.perf_counter() - t0) / steps
   return dict(backbone=cfg.model.backbone, dtype=cfg.model.dtype, seq_len=t.seq_len, batch=batch,
+              data="device" if not host else f"host, prefetch {prefetch}",
               step_ms=round(dt * 1e3, 3), sequences_per_s=round(batch / dt),
               compile_s=round(compile_s, 1))
 
@@ -100,9 +140,16 @@ def run(args):
   bad = [f"--batch {b} on {n} devices" for b in args.batch for n in counts if b % n]
   if bad:
     raise SystemExit(f"each global batch must split evenly over the devices: {', '.join(bad)}")
+  if min(args.prefetch) < 0:
+    raise SystemExit(f"--prefetch {args.prefetch}: batches ahead must be >= 0")
   meshes = {n: parallel.data_mesh(devices=jax.devices()[:n]) for n in counts}
-  data = {n: synthetic_split(base, args.frames, mesh=meshes[n]) for n in counts}
-  windows = args.frames - base.train.seq_len + 1
+  on_device = {n: synthetic_split(base, args.frames, mesh=meshes[n]) for n in counts}
+  host = {k: np.asarray(v) for k, v in synthetic_split(base, args.frames).items()}
+  folder = tempfile.TemporaryDirectory(prefix="jaxnav-bench-")
+  split = mapped_split(host, base.train.seq_len, folder.name) if "host" in args.data else None
+  placements = ([(None, None)] if "device" in args.data else []) + (
+      [(split, k) for k in args.prefetch] if split is not None else [])
+  num_windows = args.frames - base.train.seq_len + 1
   rows = []
   for dtype in args.dtype or [base.model.dtype]:
     for batch in args.batch:
@@ -110,18 +157,21 @@ def run(args):
       cfg.model.dtype = dtype
       jconfig.validate(cfg)
       for n in counts:
-        row = time_step(cfg, data[n], batch, args.steps, meshes[n])
-        if counts != [1]:   # one device: the table as it always was
-          one = row if n == 1 else next((r for r in rows if r["devices"] == 1
-                                         and r["batch"] == batch and r["dtype"] == dtype), None)
-          row = {**{k: row[k] for k in ("backbone", "dtype", "seq_len", "batch")}, "devices": n,
-                 **row}
-          row["speedup"] = round(row["sequences_per_s"] / one["sequences_per_s"], 2) if one else None
-        steps_per_epoch = windows // batch
-        row["epochs_s"] = round(cfg.train.epochs * steps_per_epoch * row["step_ms"] / 1e3, 1)
-        rows.append(row)
+        for data, prefetch in placements:
+          row = time_step(cfg, on_device[n] if data is None else data, batch, args.steps,
+                          meshes[n], prefetch)
+          if counts != [1]:   # one device: the table as it always was
+            one = row if n == 1 else next((r for r in rows if r["devices"] == 1 and r["batch"] == batch
+                                           and r["dtype"] == dtype and r["data"] == row["data"]), None)
+            row = {**{k: row[k] for k in ("backbone", "dtype", "seq_len", "batch")}, "devices": n,
+                   **row}
+            row["speedup"] = round(row["sequences_per_s"] / one["sequences_per_s"], 2) if one else None
+          steps_per_epoch = num_windows // batch
+          row["epochs_s"] = round(cfg.train.epochs * steps_per_epoch * row["step_ms"] / 1e3, 1)
+          rows.append(row)
+  folder.cleanup()
   print(f"device: {device_name()}; {args.config}, {args.frames} frames, "
-        f"epochs_s = {base.train.epochs} epochs of {windows} windows (no evaluation)")
+        f"epochs_s = {base.train.epochs} epochs of {num_windows} windows (no evaluation)")
   print_table(rows)
   print("results:", write_results(args.out, "train", rows, dict(config=args.config,
                                                                  frames=args.frames)))

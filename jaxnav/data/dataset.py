@@ -8,11 +8,52 @@ import pathlib
 
 import numpy as np
 
-from jaxnav.data.shards import DataError, read_json, read_npz
+from jaxnav.data.shards import DataError, map_npz, read_json, read_npz
 
 MANIFEST = "manifest.json"
 SPLITS = ("train", "val", "test")
 MANIFEST_KEYS = {"format", "action_names", "splits", "shards", "camera"}
+MAPPED_FIELDS = ("depth_mm",)    # what `load_split(mapped=True)` leaves in the shard files
+
+
+class MappedFrames:
+  """One field of a split's frames left in its memory-mapped shards, read where indexed.
+
+  Indexing with frame indices (any shape), a boolean mask or a slice reads just those frames
+  (from each shard they lie in) and returns a NumPy array, as indexing the concatenated
+  array would; `np.asarray` reads them all. A split of many GiB thus costs no memory
+  until a batch is gathered from it.
+  """
+
+  def __init__(self, parts: list[np.ndarray]):
+    self.parts = list(parts)
+    self.offsets = np.cumsum([0] + [p.shape[0] for p in self.parts])
+    self.shape = (int(self.offsets[-1]),) + tuple(self.parts[0].shape[1:])
+    self.dtype = self.parts[0].dtype
+    self.nbytes = int(sum(p.nbytes for p in self.parts))
+
+  def __len__(self) -> int:
+    return self.shape[0]
+
+  def __getitem__(self, idx) -> np.ndarray:
+    if isinstance(idx, slice):
+      idx = np.arange(*idx.indices(self.shape[0]))
+    idx = np.asarray(idx)
+    if idx.dtype == bool:
+      idx = np.flatnonzero(idx)
+    flat = np.where(idx < 0, idx + self.shape[0], idx).ravel()
+    if flat.size and (flat.min() < 0 or flat.max() >= self.shape[0]):
+      raise IndexError(f"frame index out of range for {self.shape[0]} frames")
+    out = np.empty((flat.size,) + self.shape[1:], self.dtype)
+    part = np.searchsorted(self.offsets, flat, side="right") - 1
+    for p in np.unique(part):
+      sel = np.flatnonzero(part == p)
+      out[sel] = self.parts[p][flat[sel] - self.offsets[p]]
+    return out.reshape(idx.shape + self.shape[1:])
+
+  def __array__(self, dtype=None, copy=None):
+    out = np.concatenate([np.asarray(p) for p in self.parts])
+    return out if dtype is None else out.astype(dtype, copy=False)
 
 
 def link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
@@ -45,17 +86,30 @@ def manifest(dataset_dir: str | pathlib.Path) -> dict:
   return man
 
 
-def load_split(dataset_dir: str | pathlib.Path, split: str) -> dict[str, np.ndarray]:
-  """All frames of a split, in (episode, step) order, each shard checked against its sha256."""
+def load_split(dataset_dir: str | pathlib.Path, split: str, mapped: bool = False) -> dict[str, np.ndarray]:
+  """All frames of a split, in (episode, step) order, each shard checked against its sha256.
+
+  mapped: the depth frames (`MAPPED_FIELDS`) stay in the memory-mapped shards as
+  `MappedFrames`, read when a batch is gathered; the other fields are loaded.
+  """
   if split not in SPLITS:
     raise ValueError(f"split must be one of {SPLITS}, got '{split}'")
   man = manifest(dataset_dir)
-  parts = [read_npz(pathlib.Path(dataset_dir) / s["file"], s["sha256"])
+  read = map_npz if mapped else read_npz
+  parts = [read(pathlib.Path(dataset_dir) / s["file"], s["sha256"])
            for s in man["shards"] if s["split"] == split]
   if not parts:
     raise DataError(f"dataset '{dataset_dir}' has no '{split}' episodes "
                     f"(data.split_fractions gives it none)")
-  return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+  return {k: _join([p[k] for p in parts], mapped and k in MAPPED_FIELDS) for k in parts[0]}
+
+
+def _join(values: list, keep_mapped: bool):
+  """The frames of several shards or recordings as one field: `MappedFrames` over their
+  files where keep_mapped (or where they already are), else one array in memory."""
+  if keep_mapped or any(isinstance(v, MappedFrames) for v in values):
+    return MappedFrames([p for v in values for p in (v.parts if isinstance(v, MappedFrames) else [v])])
+  return np.concatenate([np.asarray(v) for v in values])
 
 
 def concat_recordings(parts: list[dict[str, np.ndarray]], num_episodes: int) -> dict[str, np.ndarray]:
@@ -67,7 +121,7 @@ def concat_recordings(parts: list[dict[str, np.ndarray]], num_episodes: int) -> 
     missing = [k for k in keys if k not in p]
     if missing:
       raise DataError(f"recording {i} lacks the fields {missing} of the dataset it joins")
-  out = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+  out = {k: _join([p[k] for p in parts], False) for k in keys}
   out["episode"] = np.concatenate([np.asarray(p["episode"], np.int64) + i * num_episodes
                                    for i, p in enumerate(parts)]).astype(np.int32)
   return out

@@ -34,6 +34,8 @@ def validate_train_config(cfg) -> None:
   need("learning_rate", is_num(t.learning_rate) and t.learning_rate > 0, "must be a positive number")
   need("device_data_max_mb", is_num(t.device_data_max_mb) and t.device_data_max_mb >= 0,
        "must be a number of MiB >= 0 (0 = always gather on the host)")
+  need("prefetch_batches", is_int(t.prefetch_batches) and t.prefetch_batches >= 0,
+       "must be an integer >= 0 (batches gathered ahead of the step; 0 = none)")
   need("data_parallel", isinstance(t.data_parallel, bool), "must be True or False")
   need("class_balance", t.class_balance in CLASS_BALANCE, f"must be one of {CLASS_BALANCE}")
   need("logit_adjust_tau", is_num(t.logit_adjust_tau) and t.logit_adjust_tau >= 0,

@@ -75,7 +75,7 @@ def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: 
   expert's rules make of the depth frame, the victim vector and the action flown last."""
   from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
   from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
-  frames = dataset.load_split(data_dir, split)
+  frames = dataset.load_split(data_dir, split, mapped=True)   # only the scored frames are read
   flown_last = windows.previous_actions(frames)[s.ends]
   ends = {key: v[s.ends] for key, v in frames.items()}   # only the frames that are scored
   return metrics.scores(y, baseline.label_frames(Env(cfg), ends, flown_last), k)

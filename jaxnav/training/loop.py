@@ -59,10 +59,10 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
   """
   out = {}
   for name in splits:
-    frames = dataset.load_split(data_dir, name)
+    frames = dataset.load_split(data_dir, name, mapped=True)   # depth read when needed
     if name == "train" and extra_train:
       frames = dataset.concat_recordings(
-          [frames] + [dataset.load_split(d, "train") for d in extra_train],
+          [frames] + [dataset.load_split(d, "train", mapped=True) for d in extra_train],
           cfg.data.num_episodes)
     labels = None
     if name == "train" and noisy_train:
@@ -76,9 +76,9 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
 
 
 def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_classes: int,
-                   mesh=None):
+                   mesh=None, prefetch: int = 2):
   """(logits, confusion, accuracy, macro-F1, mean CE) on the split's true labels."""
-  logits = tstate.predict_split(predict, params, split, batch_size, mesh)
+  logits = tstate.predict_split(predict, params, split, batch_size, mesh, prefetch)
   y = split.true_labels[split.ends]
   pred = np.argmax(logits, -1)
   cm = metrics.confusion_matrix(y, pred, num_classes)
@@ -140,11 +140,12 @@ def run_info(cfg, names, train_split, val_split, weights) -> dict:
 
 
 def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first_step: int,
-                bar, mesh=None) -> tuple[tstate.TrainState, float, float]:
+                bar, mesh=None, prefetch: int = 2) -> tuple[tstate.TrainState, float, float]:
   """Runs the epoch's batches; returns (state, mean loss, mean accuracy).
 
-  The metrics of step s are read while step s+1 runs, so the host never stalls the device;
-  a non-finite loss raises TrainingDiverged naming its step (1-based, counted over the run).
+  The metrics of step s are read while step s+1 runs, and a split on the host is gathered
+  `prefetch` batches ahead, so the host never stalls the device; a non-finite loss raises
+  TrainingDiverged naming its step (1-based, counted over the run).
   mesh: the one step_fn was made with; each batch is then split over its devices.
   """
   sums = np.zeros(2)
@@ -158,8 +159,8 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
     sums[:] += (loss, acc)
     return loss, acc
 
-  for b in range(batches.shape[0]):
-    state, out = step_fn(state, *split.batch_args(batches[b], mesh))
+  for b, args in enumerate(split.iter_batch_args(batches, mesh, prefetch)):
+    state, out = step_fn(state, *args)
     if pending is not None:
       loss, acc = consume(*pending)
       bar.set_postfix(loss=f"{loss:.3f}", acc=f"{acc:.3f}",
@@ -269,7 +270,8 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
       with tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
                 leave=False, unit="step") as bar:
         try:
-          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar, mesh)
+          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar, mesh,
+                                         t.prefetch_batches)
         except TrainingDiverged as e:
           raise TrainingDiverged(f"{e} (epoch {epoch}); stopping. The last good checkpoint "
                                  f"(step {saved_step}) is kept in {checkpoint.ckpt_dir(workdir)}"
@@ -277,7 +279,8 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
       step += batches.shape[0]
       train_s = time.time() - t0
       _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
-                                                       t.eval_batch_size, len(names), mesh)
+                                                       t.eval_batch_size, len(names), mesh,
+                                                       t.prefetch_batches)
       own = (metrics.scores(val_y, np.argmax(val_streams.logits(stream_fn, state.params,
                                                                 max_range_m, mesh), -1), len(names))
              if fed_back else dict(accuracy=val_acc, macro_f1=val_f1))

@@ -2,13 +2,18 @@
 
 A split is stored once, depth as uint16 (N, H, W); a batch is a vector of frame indices i
 (the last frame of each window) and `gather` builds frames [i-T+1 .. i] where it runs
-(inside the jitted step when the split lives on the device). The order of an epoch is a
-pure function of (train.seed, epoch), so a resumed run sees the same batches.
+(inside the jitted step when the split lives on the device). A split too large for the
+device keeps its depth in the memory-mapped shards (`dataset.MappedFrames`) and its batches
+are gathered on the host, a few ahead of the step in a background thread
+(`Split.iter_batch_args`). The order of an epoch is a pure function of (train.seed, epoch),
+so a resumed run sees the same batches.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import collections
+from concurrent import futures
+from typing import Any, Iterator
 
 import jax
 import jax.numpy as jnp
@@ -35,12 +40,13 @@ class Split:
     self.step = frames["step"]
     self.on_device = on_device
     xp = put if on_device else np.asarray
-    self.data = dict(depth_mm=xp(np.asarray(frames["depth_mm"], np.uint16)),
+    depth = frames["depth_mm"]     # an array, or MappedFrames left in the shard files
+    self.data = dict(depth_mm=put(np.asarray(depth, np.uint16)) if on_device else depth,
                      victim=xp(np.asarray(frames["victim"], np.float32)),
                      prev_action=xp(previous_actions(frames)),
                      odometry=xp(dataset.odometry(frames)),
                      label=xp(self.labels))
-    self.host_depth = frames["depth_mm"]
+    self.host_depth = depth
 
   @property
   def num_windows(self) -> int:
@@ -58,6 +64,25 @@ class Split:
       return self.data, parallel.shard_batch(idx, mesh)
     return (parallel.shard_batch(self.host_batch(idx), mesh),)
 
+  def iter_batch_args(self, batches: np.ndarray, mesh=None, prefetch: int = 2) -> Iterator[tuple]:
+    """`batch_args` of each row of batches (B window ends), in order.
+
+    A split on the host is gathered and put on the device `prefetch` batches ahead, in a
+    background thread, while the device runs the step before (0: each when asked for).
+    """
+    if self.on_device or prefetch <= 0:
+      for idx in batches:
+        yield self.batch_args(idx, mesh)
+      return
+    with futures.ThreadPoolExecutor(1, thread_name_prefix="jaxnav-gather") as pool:
+      ahead = collections.deque()
+      for idx in batches:
+        ahead.append(pool.submit(self.batch_args, idx, mesh))
+        if len(ahead) > prefetch:
+          yield ahead.popleft().result()
+      while ahead:
+        yield ahead.popleft().result()
+
 
 def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
   """(N,) int32 the action executed at the frame before each frame of its episode (-1 at an
@@ -73,7 +98,7 @@ def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
-  xp = np if isinstance(data["depth_mm"], np.ndarray) else jnp
+  xp = jnp if isinstance(data["depth_mm"], jax.Array) else np    # traced: a jax.Array too
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
   return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][frames],
               **{k: data[k][idx] for k in ("prev_action", "odometry", "label")})
