@@ -82,12 +82,12 @@ PY
         for r in runs/dg_$v/dagger/round-*/; do n=$(basename $r); cp $r/fly/val.json "$OUT/dagger_$v/${n}_val.json" 2>/dev/null; cp $r/metrics.jsonl "$OUT/dagger_$v/${n}_metrics.jsonl" 2>/dev/null; cp $r/data/manifest.json "$OUT/dagger_$v/${n}_data.json" 2>/dev/null; done
       done
       tail -n 40 "$OUT/dagger.log"; cat "$OUT"/dagger_*/rounds.md 2>/dev/null ;;
-    dagger_seeds)  # configs/gpu.py frames-only, one DAgger round, for each training seed in $DAGGER_SEEDS at once
-      python -m jaxnav.generate --config=configs/gpu.py --workdir=runs/ds_0 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
+    dagger_seeds)  # configs/gpu.py frames-only (+ $DS_FLAGS), one DAgger round, for each training seed in $DAGGER_SEEDS at once
+      python -m jaxnav.generate --config=configs/gpu.py --workdir=runs/ds_0 ${DS_FLAGS:-} 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
       seeds=${DAGGER_SEEDS:-0 1 2}; frac=$(python3 -c "print(round(0.9 / len('$seeds'.split()), 2))")
       for s in $seeds; do
         mkdir -p runs/ds_$s && [ -e runs/ds_$s/dataset ] || ln -s ../ds_0/dataset runs/ds_$s/dataset
-        XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout ${DAGGER_TIMEOUT:-1800} python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/ds_$s --config.train.seed=$s --config.train.epochs=${CL_EPOCHS:-10} --config.dagger.rounds=1 --config.dagger.epochs=${DAGGER_EPOCHS:-3} 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^rules\|rror' | sed "s|^|seed $s: |" >> "$OUT/dagger_seeds.log" &
+        XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout ${DAGGER_TIMEOUT:-1800} python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/ds_$s ${DS_FLAGS:-} --config.train.seed=$s --config.train.epochs=${CL_EPOCHS:-10} --config.dagger.rounds=1 --config.dagger.epochs=${DAGGER_EPOCHS:-3} 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^rules\|rror' | sed "s|^|seed $s: |" >> "$OUT/dagger_seeds.log" &
       done; wait
       for s in $seeds; do
         mkdir -p "$OUT/dagger_seed$s"; cp runs/ds_$s/dagger/rounds.* runs/ds_$s/metrics.jsonl "$OUT/dagger_seed$s/" 2>/dev/null
