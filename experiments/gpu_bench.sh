@@ -32,9 +32,9 @@ for what in "$@"; do
         keep="$OUT/sweeps/$what/$(basename $run | tr "=," "__")"; mkdir -p "$keep"; cp $run/metrics.jsonl "$keep/"   # the device hands back plain names only
       done ;;
     streamed)  # configs/gpu.py: the split on the device vs left in its memory-mapped shards, gathered on the host
-      python -m jaxnav.benchmark train --config=configs/gpu.py --batch 256 --data device host --prefetch 0 2 --out "$OUT/streamed" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/streamed_bench.log"
+      python -m jaxnav.benchmark train --config=configs/gpu.py --batch 256 --data device host --prefetch 0 2 4 8 --out "$OUT/streamed" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/streamed_bench.log"
       python -m jaxnav.generate --config=configs/gpu.py --workdir=/tmp/st_device 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
-      for v in "device:" "host0:--config.train.device_data_max_mb=0 --config.train.prefetch_batches=0" "host2:--config.train.device_data_max_mb=0"; do
+      for v in "device:" "host0:--config.train.device_data_max_mb=0 --config.train.prefetch_batches=0" "host8:--config.train.device_data_max_mb=0 --config.train.prefetch_batches=8"; do
         name=${v%%:*}; mkdir -p /tmp/st_$name; [ -e /tmp/st_$name/dataset ] || ln -s /tmp/st_device/dataset /tmp/st_$name/dataset
         ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/st_$name --config.train.epochs=${ST_EPOCHS:-3} ${v#*:} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep "epoch \|real\|on the device" | sed "s|^|$name: |" | tee -a "$OUT/streamed_train.log"
       done
@@ -42,7 +42,7 @@ for what in "$@"; do
 import json, jax, numpy as np
 from jaxnav.training import checkpoint, loop
 ref = checkpoint.load_model("/tmp/st_device", "latest")[1]
-for name in ("device", "host0", "host2"):
+for name in ("device", "host0", "host8"):
     wd = f"/tmp/st_{name}"
     p = checkpoint.load_model(wd, "latest")[1]
     same = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(p)))

@@ -184,7 +184,7 @@ def defaults() -> ml_collections.ConfigDict:
   c.train.seed = 0                       # model init, dropout, data order, label noise
   c.train.device_data_max_mb = 4096      # a split larger than this stays in its memory-mapped
                                          # shards and its batches are gathered on the host ...
-  c.train.prefetch_batches = 2           # ... this many ahead of the step, in a background thread
+  c.train.prefetch_batches = 4           # ... this many ahead of the step, each by its own thread
   c.train.data_parallel = True           # split each batch over every device (jax.devices()); the
                                          # batch sizes must then divide by their count (1 device: no-op)
   c.train.checkpoint_every_epochs = 1    # latest checkpoint cadence (best is kept on every gain)
@@ -388,7 +388,7 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "train.data_parallel": False,   # runs before it trained on one device
                 "model.victim_change": False, "expert.bird_prediction": "straight",
                 "scene.birds_keep_out": False,
-                "train.prefetch_batches": 2}   # how batches reach the step, not what they hold
+                "train.prefetch_batches": 4}   # how batches reach the step, not what they hold
 SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved run config predates them (a
                                # dataset's config.json, which has no `train`, never gets them)
 

@@ -50,7 +50,7 @@ def add_arguments(p):
   p.add_argument("--data", nargs="+", choices=("device", "host"), default=["device"],
                  help="where the split lives: on the device (gathered in the step) or in a "
                       "memory-mapped shard (gathered on the host)")
-  p.add_argument("--prefetch", type=int, nargs="+", default=[0, 2],
+  p.add_argument("--prefetch", type=int, nargs="+", default=[0, 4],
                  help="with --data host: batches gathered ahead of the step (train.prefetch_batches)")
   p.add_argument("--out", default="runs/benchmarks")
 

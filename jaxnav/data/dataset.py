@@ -44,6 +44,8 @@ class MappedFrames:
     flat = np.where(idx < 0, idx + self.shape[0], idx).ravel()
     if flat.size and (flat.min() < 0 or flat.max() >= self.shape[0]):
       raise IndexError(f"frame index out of range for {self.shape[0]} frames")
+    if len(self.parts) == 1:
+      return self.parts[0][flat].reshape(idx.shape + self.shape[1:])
     out = np.empty((flat.size,) + self.shape[1:], self.dtype)
     part = np.searchsorted(self.offsets, flat, side="right") - 1
     for p in np.unique(part):

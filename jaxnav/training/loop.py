@@ -76,7 +76,7 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
 
 
 def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_classes: int,
-                   mesh=None, prefetch: int = 2):
+                   mesh=None, prefetch: int = 4):
   """(logits, confusion, accuracy, macro-F1, mean CE) on the split's true labels."""
   logits = tstate.predict_split(predict, params, split, batch_size, mesh, prefetch)
   y = split.true_labels[split.ends]
@@ -140,7 +140,7 @@ def run_info(cfg, names, train_split, val_split, weights) -> dict:
 
 
 def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first_step: int,
-                bar, mesh=None, prefetch: int = 2) -> tuple[tstate.TrainState, float, float]:
+                bar, mesh=None, prefetch: int = 4) -> tuple[tstate.TrainState, float, float]:
   """Runs the epoch's batches; returns (state, mean loss, mean accuracy).
 
   The metrics of step s are read while step s+1 runs, and a split on the host is gathered

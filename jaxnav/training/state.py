@@ -224,7 +224,7 @@ def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True, 
 
 
 def predict_split(predict, params, split: windows.Split, batch_size: int,
-                  mesh=None, prefetch: int = 2) -> np.ndarray:
+                  mesh=None, prefetch: int = 4) -> np.ndarray:
   """(num_windows, K) float32 logits of every window of a split, in window order.
 
   mesh: the one `predict` was made with; batches are then a multiple of its device count.

@@ -64,17 +64,18 @@ class Split:
       return self.data, parallel.shard_batch(idx, mesh)
     return (parallel.shard_batch(self.host_batch(idx), mesh),)
 
-  def iter_batch_args(self, batches: np.ndarray, mesh=None, prefetch: int = 2) -> Iterator[tuple]:
+  def iter_batch_args(self, batches: np.ndarray, mesh=None, prefetch: int = 4) -> Iterator[tuple]:
     """`batch_args` of each row of batches (B window ends), in order.
 
-    A split on the host is gathered and put on the device `prefetch` batches ahead, in a
-    background thread, while the device runs the step before (0: each when asked for).
+    A split on the host is gathered and put on the device `prefetch` batches ahead, each by
+    its own background thread (NumPy's gathers release the GIL), while the device runs the
+    steps before (0: each when asked for).
     """
     if self.on_device or prefetch <= 0:
       for idx in batches:
         yield self.batch_args(idx, mesh)
       return
-    with futures.ThreadPoolExecutor(1, thread_name_prefix="jaxnav-gather") as pool:
+    with futures.ThreadPoolExecutor(prefetch, thread_name_prefix="jaxnav-gather") as pool:
       ahead = collections.deque()
       for idx in batches:
         ahead.append(pool.submit(self.batch_args, idx, mesh))
