@@ -33,7 +33,7 @@ def test_paper_config_matches_the_paper():
   assert (cfg.train.learning_rate, cfg.train.epochs) == (1e-4, 80)
 
 
-@pytest.mark.parametrize("name,count", [("ablation", 4), ("seq_len", 4), ("label_noise", 5),
+@pytest.mark.parametrize("name,count", [("ablation", 4), ("seq_len", 4), ("label_noise", 7),
                                         ("paper_recipe", 3), ("coords", 2), ("onsets", 2),
                                         ("memory", 2), ("capacity", 2),
                                         ("history", 7), ("inputs", 4)])

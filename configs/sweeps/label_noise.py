@@ -1,4 +1,4 @@
-"""Label noise: 0, 20, 40, 60 % random wrong actions, and 40 % 'target_motion' labels
+"""Label noise: 0, 20, 40, 60 % random wrong actions, and 40, 70, 85 % 'target_motion' labels
 (the action toward the victim, ignoring obstacles: the labelling failure the paper suspects).
 
   python -m jaxnav.sweep --config=configs/default.py --sweep=configs/sweeps/label_noise.py
@@ -10,5 +10,5 @@ Noise touches training labels only; validation is always scored on the expert's 
 def get_sweep():
   runs = [{"train.label_noise": p, "train.label_noise_mode": "random"}
           for p in (0.0, 0.2, 0.4, 0.6)]
-  runs.append({"train.label_noise": 0.4, "train.label_noise_mode": "target_motion"})
+  runs += [{"train.label_noise": p, "train.label_noise_mode": "target_motion"} for p in (0.4, 0.7, 0.85)]
   return runs

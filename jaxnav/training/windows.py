@@ -4,7 +4,7 @@ A split is stored once, depth as uint16 (N, H, W); a batch is a vector of frame 
 (the last frame of each window) and `gather` builds frames [i-T+1 .. i] where it runs
 (inside the jitted step when the split lives on the device). A split too large for the
 device keeps its depth in the memory-mapped shards (`dataset.MappedFrames`) and its batches
-are gathered on the host, a few ahead of the step in a background thread
+are gathered on the host, a few ahead of the step, each by its own thread
 (`Split.iter_batch_args`). The order of an epoch is a pure function of (train.seed, epoch),
 so a resumed run sees the same batches.
 """
