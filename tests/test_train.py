@@ -124,6 +124,27 @@ def test_gather_builds_consecutive_windows_of_one_episode():
     np.testing.assert_array_equal(np.asarray(bj[k]), b[k])
 
 
+def test_batches_gathered_ahead_by_threads_come_in_order(tmp_path):
+  from jaxnav.data.shards import map_npz, write_npz  # pylint: disable=import-outside-toplevel
+  frames = fake_frames((40, 30, 50))
+  write_npz(tmp_path / "s.npz", frames)
+  mapped = map_npz(tmp_path / "s.npz")
+  host = windows.Split(dict(mapped, depth_mm=dataset.MappedFrames([mapped["depth_mm"]])), seq_len=4,
+                       on_device=False)
+  ref = windows.Split(frames, seq_len=4, on_device=False)
+  batches = windows.epoch_batches(ref, 8, epoch=1, seed=0)
+  want = [ref.batch_args(b)[0] for b in batches]
+  for prefetch in (0, 1, 3):
+    got = [a[0] for a in host.iter_batch_args(batches, prefetch=prefetch)]
+    assert len(got) == len(want) == batches.shape[0]
+    for g, w in zip(got, want):
+      for k in w:
+        np.testing.assert_array_equal(np.asarray(g[k]), np.asarray(w[k]))
+  dev = windows.Split(frames, seq_len=4)        # on the device the step gathers: (data, idx)
+  first = next(dev.iter_batch_args(batches, prefetch=3))
+  assert first[0] is dev.data and np.array_equal(np.asarray(first[1]), batches[0])
+
+
 def test_epoch_order_is_a_pure_function_of_seed_and_epoch():
   s = windows.Split(fake_frames((40, 30, 50)), seq_len=4, on_device=False)
   a = windows.epoch_batches(s, 8, epoch=3, seed=1)
