@@ -39,14 +39,14 @@ for what in "$@"; do
         ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/st_$name --config.train.epochs=${ST_EPOCHS:-3} ${v#*:} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep "epoch \|real\|on the device" | sed "s|^|$name: |" | tee -a "$OUT/streamed_train.log"
       done
       python - <<'PY' 2>&1 | tee -a "$OUT/streamed_train.log"
-import json, jax, numpy as np
+import json, pathlib, jax, numpy as np
 from jaxnav.training import checkpoint, loop
 ref = checkpoint.load_model("/tmp/st_device", "latest")[1]
 for name in ("device", "host0", "host8"):
     wd = f"/tmp/st_{name}"
     p = checkpoint.load_model(wd, "latest")[1]
     same = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(p)))
-    m = loop.read_metrics(__import__("pathlib").Path(wd) / loop.METRICS_FILE)
+    m = loop.read_metrics(pathlib.Path(wd) / loop.METRICS_FILE)
     info = json.load(open(f"{wd}/{loop.INFO_FILE}"))
     print(name, "on device:", info["data_on_device"], "steps/s per epoch:",
           [round(e["train/steps_per_s"], 1) for e in m], "val F1:", [round(e["val/macro_f1"], 4) for e in m],

@@ -63,8 +63,9 @@ def device_counts(available: int) -> list[int]:
   return counts + [available] if available > 1 else counts
 
 
-def synthetic_split(cfg, frames: int, seed: int = 0, mesh=None) -> dict[str, jax.Array]:
-  """Random frames of the config's shapes on the device (on every device of mesh)."""
+def synthetic_frames(cfg, frames: int, seed: int = 0) -> dict[str, np.ndarray]:
+  """Random frames of the config's shapes, on the host (`parallel.replicate` puts them on
+  the devices)."""
   rng = np.random.default_rng(seed)
   h, w = cfg.camera.height, cfg.camera.width
   host = dict(depth_mm=rng.integers(0, 12000, (frames, h, w), dtype=np.uint16),
@@ -72,7 +73,7 @@ def synthetic_split(cfg, frames: int, seed: int = 0, mesh=None) -> dict[str, jax
               prev_action=rng.integers(-1, cfg.model.num_actions, frames).astype(np.int32),
               odometry=rng.normal(size=(frames, models.ODOMETRY_DIM)).astype(np.float32),
               label=rng.integers(0, cfg.model.num_actions, frames).astype(np.int32))
-  return parallel.replicate(host, mesh)
+  return host
 
 
 def mapped_split(host: dict[str, np.ndarray], seq_len: int, folder) -> windows.Split:
@@ -143,8 +144,8 @@ def run(args):
   if min(args.prefetch) < 0:
     raise SystemExit(f"--prefetch {args.prefetch}: batches ahead must be >= 0")
   meshes = {n: parallel.data_mesh(devices=jax.devices()[:n]) for n in counts}
-  on_device = {n: synthetic_split(base, args.frames, mesh=meshes[n]) for n in counts}
-  host = {k: np.asarray(v) for k, v in synthetic_split(base, args.frames).items()}
+  host = synthetic_frames(base, args.frames)
+  on_device = {n: parallel.replicate(host, meshes[n]) for n in counts} if "device" in args.data else {}
   folder = tempfile.TemporaryDirectory(prefix="jaxnav-bench-")
   split = mapped_split(host, base.train.seq_len, folder.name) if "host" in args.data else None
   placements = ([(None, None)] if "device" in args.data else []) + (

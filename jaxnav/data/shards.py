@@ -94,8 +94,7 @@ def map_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict
   file at a fixed offset (after its zip local header, whose name and extra lengths give it).
   """
   path = pathlib.Path(path)
-  if expected_sha256 is not None:
-    read_npz_check(path, expected_sha256)
+  read_npz_check(path, expected_sha256)
   out = {}
   try:
     with zipfile.ZipFile(path) as zf, open(path, "rb") as f:

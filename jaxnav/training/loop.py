@@ -71,14 +71,15 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                                     cfg.train.seed)
     on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
     out[name] = windows.Split(frames, cfg.train.seq_len, labels=labels, on_device=on_device,
-                              put=lambda x: parallel.replicate(x, mesh))
+                              put=lambda x: parallel.replicate(x, mesh),
+                              prefetch=cfg.train.prefetch_batches)
   return out
 
 
 def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_classes: int,
-                   mesh=None, prefetch: int = 4):
+                   mesh=None):
   """(logits, confusion, accuracy, macro-F1, mean CE) on the split's true labels."""
-  logits = tstate.predict_split(predict, params, split, batch_size, mesh, prefetch)
+  logits = tstate.predict_split(predict, params, split, batch_size, mesh)
   y = split.true_labels[split.ends]
   pred = np.argmax(logits, -1)
   cm = metrics.confusion_matrix(y, pred, num_classes)
@@ -140,11 +141,11 @@ def run_info(cfg, names, train_split, val_split, weights) -> dict:
 
 
 def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first_step: int,
-                bar, mesh=None, prefetch: int = 4) -> tuple[tstate.TrainState, float, float]:
+                bar, mesh=None) -> tuple[tstate.TrainState, float, float]:
   """Runs the epoch's batches; returns (state, mean loss, mean accuracy).
 
   The metrics of step s are read while step s+1 runs, and a split on the host is gathered
-  `prefetch` batches ahead, so the host never stalls the device; a non-finite loss raises
+  `split.prefetch` batches ahead, so the host never stalls the device; a non-finite loss raises
   TrainingDiverged naming its step (1-based, counted over the run).
   mesh: the one step_fn was made with; each batch is then split over its devices.
   """
@@ -159,7 +160,7 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
     sums[:] += (loss, acc)
     return loss, acc
 
-  for b, args in enumerate(split.iter_batch_args(batches, mesh, prefetch)):
+  for b, args in enumerate(split.iter_batch_args(batches, mesh)):
     state, out = step_fn(state, *args)
     if pending is not None:
       loss, acc = consume(*pending)
@@ -270,8 +271,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
       with tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
                 leave=False, unit="step") as bar:
         try:
-          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar, mesh,
-                                         t.prefetch_batches)
+          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar, mesh)
         except TrainingDiverged as e:
           raise TrainingDiverged(f"{e} (epoch {epoch}); stopping. The last good checkpoint "
                                  f"(step {saved_step}) is kept in {checkpoint.ckpt_dir(workdir)}"
@@ -279,8 +279,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
       step += batches.shape[0]
       train_s = time.time() - t0
       _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
-                                                       t.eval_batch_size, len(names), mesh,
-                                                       t.prefetch_batches)
+                                                       t.eval_batch_size, len(names), mesh)
       own = (metrics.scores(val_y, np.argmax(val_streams.logits(stream_fn, state.params,
                                                                 max_range_m, mesh), -1), len(names))
              if fed_back else dict(accuracy=val_acc, macro_f1=val_f1))

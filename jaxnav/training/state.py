@@ -224,18 +224,17 @@ def make_predict(model, max_range_m: float, seq_len: int, indexed: bool = True, 
 
 
 def predict_split(predict, params, split: windows.Split, batch_size: int,
-                  mesh=None, prefetch: int = 4) -> np.ndarray:
+                  mesh=None) -> np.ndarray:
   """(num_windows, K) float32 logits of every window of a split, in window order.
 
   mesh: the one `predict` was made with; batches are then a multiple of its device count.
-  prefetch: batches of a split on the host gathered ahead (`Split.iter_batch_args`).
   """
   if split.num_windows == 0:
     raise ValueError(f"the split has no {split.seq_len}-frame windows")
   n = parallel.num_devices(mesh)
   batch_size = min(batch_size, -(-split.num_windows // n) * n)
   idx, mask = windows.eval_batches(split, batch_size)
-  outs = [predict(params, *args) for args in split.iter_batch_args(idx, mesh, prefetch)]
+  outs = [predict(params, *args) for args in split.iter_batch_args(idx, mesh)]
   logits = np.concatenate([np.asarray(o) for o in outs])
   return logits[mask.ravel()]
 

@@ -30,9 +30,11 @@ class Split:
   """One split: depth/victim/labels of every frame, window ends, on the device or the host."""
 
   def __init__(self, frames: dict[str, np.ndarray], seq_len: int, labels: np.ndarray | None = None,
-               on_device: bool = True, put=jax.device_put):
-    """put: places each on-device array (`parallel.replicate` puts it on every device)."""
+               on_device: bool = True, put=jax.device_put, prefetch: int = 4):
+    """put: places each on-device array (`parallel.replicate` puts it on every device).
+    prefetch: off the device, batches gathered ahead of the step (`iter_batch_args`)."""
     self.seq_len = seq_len
+    self.prefetch = prefetch
     self.ends = dataset.window_ends(frames["episode"], frames["step"], seq_len).astype(np.int32)
     self.labels = np.asarray(frames["label"] if labels is None else labels, np.int32)
     self.true_labels = np.asarray(frames["label"], np.int32)
@@ -64,13 +66,15 @@ class Split:
       return self.data, parallel.shard_batch(idx, mesh)
     return (parallel.shard_batch(self.host_batch(idx), mesh),)
 
-  def iter_batch_args(self, batches: np.ndarray, mesh=None, prefetch: int = 4) -> Iterator[tuple]:
+  def iter_batch_args(self, batches: np.ndarray, mesh=None,
+                      prefetch: int | None = None) -> Iterator[tuple]:
     """`batch_args` of each row of batches (B window ends), in order.
 
-    A split on the host is gathered and put on the device `prefetch` batches ahead, each by
-    its own background thread (NumPy's gathers release the GIL), while the device runs the
-    steps before (0: each when asked for).
+    A split on the host is gathered and put on the device `prefetch` (default: the split's)
+    batches ahead, each by its own background thread (NumPy's gathers release the GIL),
+    while the device runs the steps before (0: each when asked for).
     """
+    prefetch = self.prefetch if prefetch is None else prefetch
     if self.on_device or prefetch <= 0:
       for idx in batches:
         yield self.batch_args(idx, mesh)
