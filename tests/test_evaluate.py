@@ -8,6 +8,7 @@ import pytest
 from conftest import tiny_config
 from jaxnav import config as jconfig
 from jaxnav import models
+from jaxnav.data import dataset
 from jaxnav.training import checkpoint, cli, evaluation, loop, metrics
 from jaxnav.training import state as tstate
 
@@ -97,6 +98,8 @@ def test_own_logits_stream_each_episode_like_its_windows(tiny_dataset):
   np.testing.assert_allclose(
       tstate.own_logits(model, params, tr, cfg.camera.max_range_m, t, episodes_per_call=2),
       tstate.own_logits(model, params, tr, cfg.camera.max_range_m, t), atol=1e-5)
+  # the streams read their frames from the memory-mapped shards, one block at a time
+  assert isinstance(tr.host_depth, dataset.MappedFrames)
 
 
 def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):

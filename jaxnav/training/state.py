@@ -243,27 +243,36 @@ class EpisodeStreams:
   """A split's episodes laid out side by side as streams, once, for `logits` every epoch.
 
   Frames are stored in (episode, step) order: each episode becomes one column, its frames
-  the rows; blocks of `episodes_per_call` columns (the last one padded with empty streams)
-  are kept on the host as uint16 millimetres, padding = 0 (no return).
+  the rows, in blocks of `episodes_per_call` columns (the last one padded with empty
+  streams: depth 0 = no return). Only the layout is kept; each block's frames are read
+  from the split when it runs, so a split left in its memory-mapped shards costs one
+  block of host memory, not the whole split.
   """
 
   def __init__(self, s: windows.Split, episodes_per_call: int = 256):
     episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
     row = np.arange(len(col)) - first[col]
-    n, width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
-    per_frame = (s.host_depth, np.asarray(s.data["victim"]), np.asarray(s.data["odometry"]))
+    self.steps, self.width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
+    # the depth frames stay where the split keeps them; victims and odometry are a few floats
+    self.fields = (s.host_depth, np.asarray(s.data["victim"]), np.asarray(s.data["odometry"]))
     ends = np.asarray(s.ends)
     self.num_windows = len(ends)
-    self.blocks = []
-    for start in range(0, len(episodes), width):
-      sel = np.flatnonzero((col >= start) & (col < start + width))
-      streams = []
-      for values in per_frame:        # (N, ...) -> (steps, width, ...), zeros where no frame
-        laid = np.zeros((n, width) + values.shape[1:], values.dtype)
-        laid[row[sel], col[sel] - start] = values[sel]
-        streams.append(laid)
-      here = np.flatnonzero((col[ends] >= start) & (col[ends] < start + width))
-      self.blocks.append((*streams, here, row[ends[here]], col[ends[here]] - start))
+    self.blocks = []                  # (frames, their rows and columns, windows, rows, cols)
+    for start in range(0, len(episodes), self.width):
+      sel = np.flatnonzero((col >= start) & (col < start + self.width))
+      here = np.flatnonzero((col[ends] >= start) & (col[ends] < start + self.width))
+      self.blocks.append((sel, row[sel], col[sel] - start, here, row[ends[here]],
+                          col[ends[here]] - start))
+
+  def _laid_out(self, sel, rows, cols) -> tuple:
+    """Each field's frames `sel` as (steps, width, ...), zeros where a stream has none."""
+    out = []
+    for values in self.fields:
+      frames = np.asarray(values[sel])
+      laid = np.zeros((self.steps, self.width) + frames.shape[1:], frames.dtype)
+      laid[rows, cols] = frames
+      out.append(laid)
+    return tuple(out)
 
   def logits(self, stream_fn, params, max_range_m: float, mesh=None) -> np.ndarray:
     """(W, K) logits at the split's window ends, each stream fed its own predictions
@@ -273,8 +282,8 @@ class EpisodeStreams:
     runs them all (cheap next to training, and readable on every process).
     """
     out = None
-    for depth, victims, odo, here, rows, cols in self.blocks:
-      depth, victims, odo = parallel.replicate((depth, victims, odo), mesh)
+    for sel, frame_rows, frame_cols, here, rows, cols in self.blocks:
+      depth, victims, odo = parallel.replicate(self._laid_out(sel, frame_rows, frame_cols), mesh)
       logits = np.asarray(stream_fn(params, models.normalize_depth(jnp.asarray(depth), max_range_m),
                                     victims, None, odo))
       if out is None:
