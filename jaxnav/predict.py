@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import csv
 import pathlib
-import shutil
 import sys
 import warnings
 
@@ -31,7 +30,7 @@ import jax
 import numpy as np
 
 from jaxnav import models
-from jaxnav.data.shards import write_json
+from jaxnav.data.shards import folder_written_whole, write_json
 from jaxnav.infer import frames as jframes
 from jaxnav.infer import streaming
 from jaxnav.training import checkpoint
@@ -74,14 +73,17 @@ def annotate(depth01, text_lines) -> np.ndarray:
   return img
 
 
-def prepare_out(out, overwrite: bool) -> pathlib.Path:
+def check_out(out, overwrite: bool, keep=()) -> pathlib.Path:
+  """Refuses an --out that holds files (unless overwrite) or that holds any of `keep` (the
+  inputs: --overwrite would delete them), before any compute."""
   out = pathlib.Path(out)
-  if out.exists() and any(out.iterdir()):
-    if not overwrite:
-      raise FileExistsError(f"--out '{out}' exists and is not empty; pass --overwrite or choose "
-                            f"another folder")
-    shutil.rmtree(out)
-  (out / "annotated").mkdir(parents=True, exist_ok=True)
+  for path in keep:
+    path = pathlib.Path(path).resolve()
+    if path == out.resolve() or out.resolve() in path.parents:
+      raise FileExistsError(f"--out '{out}' holds the input '{path}'; choose another folder")
+  if out.exists() and any(out.iterdir()) and not overwrite:
+    raise FileExistsError(f"--out '{out}' exists and is not empty; pass --overwrite or choose "
+                          f"another folder")
   return out
 
 
@@ -106,35 +108,14 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
   labels = None if labels_csv is None else jframes.read_labels(labels_csv, n, names)
   flown = None if actions_csv is None else jframes.read_labels(actions_csv, n, names)
   odometry = None if odometry_csv is None else jframes.read_odometry(odometry_csv, n)
-  out = prepare_out(out, overwrite)
+  out = check_out(out, overwrite, keep=[workdir, frames_dir] + [
+      f for f in (victims_csv, labels_csv, actions_csv, odometry_csv) if f is not None])
 
   depth01 = models.normalize_depth(depth_mm, cfg.camera.max_range_m)
   logits = predict_frames(model, params, t, depth01, victims, flown, odometry)
   probs = np.asarray(jax.nn.softmax(logits, axis=-1))
   pred = probs.argmax(-1)
   padded = np.arange(n) < t - 1
-
-  with open(out / "predictions.csv", "w", newline="") as f:
-    wr = csv.writer(f)
-    wr.writerow(["frame", "file", "action", "label", "padded"] + [f"p_{a}" for a in names]
-                + (["true_action"] if labels is not None else []))
-    for i in range(n):
-      wr.writerow([i, files[i].name, names[pred[i]], int(pred[i]), int(padded[i])]
-                  + [f"{p:.6f}" for p in probs[i]]
-                  + ([names[labels[i]]] if labels is not None else []))
-
-  tiles = []
-  for i in range(n):
-    lines = [(f"{i}: {names[pred[i]]} {probs[i, pred[i]]:.2f}" + (" (pad)" if padded[i] else ""),
-              (255, 255, 255))]
-    if labels is not None:
-      ok = labels[i] == pred[i]
-      lines.append((f"true: {names[labels[i]]}", (80, 220, 80) if ok else (80, 80, 255)))
-    img = annotate(depth01[i], lines)
-    cv2.imwrite(str(out / "annotated" / f"{files[i].stem}.png"), img)
-    tiles.append(img)
-  _grid(tiles, out / "grid.png")
-  _distribution(pred, names, out / "distribution.png", labels)
 
   summary = dict(num_frames=n, seq_len=t, padded_frames=int(padded.sum()),
                  counts={a: int((pred == k).sum()) for k, a in enumerate(names)})
@@ -145,7 +126,31 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
         full_windows=metrics.classification_report(labels[valid], pred[valid], names))
     summary["accuracy"] = summary["full_windows"]["accuracy"]
     summary["macro_f1"] = summary["full_windows"]["macro_f1"]
-    write_json(out / "metrics.json", summary, sort_keys=False)
+  # a kill or an error while writing leaves --out as it was (the previous outputs too)
+  with folder_written_whole(out, replace=overwrite) as tmp:
+    rows = [["frame", "file", "action", "label", "padded"] + [f"p_{a}" for a in names]
+            + (["true_action"] if labels is not None else [])]
+    for i in range(n):
+      rows.append([i, files[i].name, names[pred[i]], int(pred[i]), int(padded[i])]
+                  + [f"{p:.6f}" for p in probs[i]]
+                  + ([names[labels[i]]] if labels is not None else []))
+    with open(tmp / "predictions.csv", "w", newline="") as f:
+      csv.writer(f).writerows(rows)
+    (tmp / "annotated").mkdir()
+    tiles = []
+    for i in range(n):
+      lines = [(f"{i}: {names[pred[i]]} {probs[i, pred[i]]:.2f}" + (" (pad)" if padded[i] else ""),
+                (255, 255, 255))]
+      if labels is not None:
+        ok = labels[i] == pred[i]
+        lines.append((f"true: {names[labels[i]]}", (80, 220, 80) if ok else (80, 80, 255)))
+      img = annotate(depth01[i], lines)
+      jframes.write_png(tmp / "annotated" / f"{files[i].stem}.png", img)
+      tiles.append(img)
+    _grid(tiles, tmp / "grid.png")
+    _distribution(pred, names, tmp / "distribution.png", labels)
+    if labels is not None:
+      write_json(tmp / "metrics.json", summary, sort_keys=False)
   return summary
 
 
@@ -155,7 +160,7 @@ def _grid(tiles, path, cols: int = 4):
   while len(sel) % cols and len(sel) > cols:
     sel.append(np.zeros_like(sel[0]))
   rows = [np.concatenate(sel[r:r + cols], axis=1) for r in range(0, len(sel), cols)]
-  cv2.imwrite(str(path), np.concatenate(rows, axis=0))
+  jframes.write_png(path, np.concatenate(rows, axis=0))
 
 
 def _distribution(pred, names, path, labels=None):

@@ -235,6 +235,31 @@ def test_predict_end_to_end(workdir, sample_folder, tmp_path):
   np.testing.assert_allclose(got, np.asarray(jax.nn.softmax(want, -1)), atol=1e-4)
 
 
+def test_predict_replaces_its_outputs_whole_and_never_its_inputs(workdir, sample_folder, tmp_path,
+                                                                 monkeypatch):
+  folder, out = sample_folder[0], tmp_path / "pred"
+  args = [f"--workdir={workdir}", f"--frames={folder}", f"--victims={folder / 'victims.csv'}"]
+  predict.main(args + [f"--out={out}"])
+  before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+  written = []
+
+  def killed_on_the_third(path, img):
+    written.append(path)
+    if len(written) == 3:
+      raise KeyboardInterrupt("killed")
+  monkeypatch.setattr(jframes, "write_png", killed_on_the_third)
+  with pytest.raises(KeyboardInterrupt):
+    predict.main(args + [f"--out={out}", "--overwrite"])
+  assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["pred"]     # no partial folder left
+  monkeypatch.undo()
+  frames = sorted(p.name for p in folder.iterdir())
+  for bad in (folder, folder.parent):       # --overwrite would delete the frames themselves
+    with pytest.raises(SystemExit, match="holds the input"):
+      predict.main(args + [f"--out={bad}", "--overwrite"])
+  assert sorted(p.name for p in folder.iterdir()) == frames
+
+
 # ---------------------------------------------------------------- export
 
 _CHILD = r"""

@@ -10,11 +10,13 @@ stored uncompressed, so `map_npz` can also memory-map them in place.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
 import os
 import pathlib
+import shutil
 import struct
 import zipfile
 
@@ -45,6 +47,28 @@ def atomic_write(path: pathlib.Path, payload: bytes) -> None:
     f.flush()
     os.fsync(f.fileno())
   os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def folder_written_whole(out: str | os.PathLike, replace: bool = False):
+  """Yields a hidden sibling folder to write into; moves it to `out` only when the block
+  ends without an error, so a kill or an error leaves `out` as it was (and the partial
+  folder `.NAME.partial`, which the next run clears). `out` must be absent or empty unless
+  `replace`, which removes it just before the move."""
+  out = pathlib.Path(out)
+  if out.exists() and any(out.iterdir()) and not replace:
+    raise FileExistsError(f"'{out}' exists and is not empty")
+  tmp = out.with_name(f".{out.name}.partial")
+  shutil.rmtree(tmp, ignore_errors=True)
+  tmp.mkdir(parents=True)
+  try:
+    yield tmp
+  except BaseException:
+    shutil.rmtree(tmp, ignore_errors=True)
+    raise
+  if out.is_dir():
+    shutil.rmtree(out)
+  os.replace(tmp, out)
 
 
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:

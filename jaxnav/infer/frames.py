@@ -36,6 +36,14 @@ class FramesError(ValueError):
   """A frames folder or side file that cannot be used as model input."""
 
 
+def write_png(path: pathlib.Path, img: np.ndarray) -> None:
+  """Writes an 8- or 16-bit image as PNG; raises where cv2.imwrite would return False."""
+  ok, buf = cv2.imencode(".png", img)
+  if not ok:
+    raise FramesError(f"could not encode '{path}' as PNG ({img.dtype}, shape {img.shape})")
+  pathlib.Path(path).write_bytes(buf.tobytes())
+
+
 def natural_key(name: str):
   return [int(s) if s.isdigit() else s.lower() for s in re.split(r"(\d+)", name)]
 
@@ -180,6 +188,7 @@ def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathl
   """Writes one episode of a generated dataset as 16-bit PNGs + victims.csv + odometry.csv +
   labels.csv + actions.csv (the action flown after each frame, the flight log)."""
   from jaxnav.data import dataset
+  from jaxnav.data.shards import folder_written_whole
   data = dataset.load_split(dataset_dir, split)
   sel = np.flatnonzero(data["episode"] == episode)
   if sel.size == 0:
@@ -189,24 +198,19 @@ def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathl
   names = list(dataset.manifest(dataset_dir)["action_names"])
   odometry = dataset.odometry({k: data[k][sel] for k in ("quat", "vel", "ang_vel")})
   out = pathlib.Path(out_dir)
-  out.mkdir(parents=True, exist_ok=True)
-  with open(out / "victims.csv", "w", newline="") as fv, \
-       open(out / "odometry.csv", "w", newline="") as fo, \
-       open(out / "labels.csv", "w", newline="") as fl, \
-       open(out / "actions.csv", "w", newline="") as fa:
-    wv, wo, wl, wa = csv.writer(fv), csv.writer(fo), csv.writer(fl), csv.writer(fa)
-    wv.writerow(["frame", *VICTIM_COLUMNS])
-    wo.writerow(["frame", *ODOMETRY_COLUMNS])
-    wl.writerow(["frame", "label", "action"])
-    wa.writerow(["frame", "label", "action"])
+  tables = {name: [["frame", *columns]] for name, columns in (
+      ("victims", VICTIM_COLUMNS), ("odometry", ODOMETRY_COLUMNS),
+      ("labels", ("label", "action")), ("actions", ("label", "action")))}
+  with folder_written_whole(out) as tmp:     # a kill leaves no half-written recording
     for k, i in enumerate(sel):
       depth = np.asarray(data["depth_mm"][i], np.uint16).reshape(data["depth_mm"].shape[1:3])
-      if not cv2.imwrite(str(out / f"frame_{k:05d}.png"), depth):
-        raise FramesError(f"could not write '{out / f'frame_{k:05d}.png'}'")
-      wv.writerow([k] + [f"{float(x):.6f}" for x in data["victim"][i]])
-      wo.writerow([k] + [f"{float(x):.6f}" for x in odometry[k]])
-      lab = int(data["label"][i])
-      wl.writerow([k, lab, names[lab]])
-      flown = int(data["executed"][i])
-      wa.writerow([k, flown, names[flown]])
+      write_png(tmp / f"frame_{k:05d}.png", depth)
+      tables["victims"].append([k] + [f"{float(x):.6f}" for x in data["victim"][i]])
+      tables["odometry"].append([k] + [f"{float(x):.6f}" for x in odometry[k]])
+      lab, flown = int(data["label"][i]), int(data["executed"][i])
+      tables["labels"].append([k, lab, names[lab]])
+      tables["actions"].append([k, flown, names[flown]])
+    for name, rows in tables.items():
+      with open(tmp / f"{name}.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
   return out
