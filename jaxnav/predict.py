@@ -7,7 +7,8 @@
 Every frame gets a prediction from the streaming step (the same logits as the paper's
 T-frame sliding window); the first T-1 frames use a window padded with the first frame and
 are flagged `padded=1` in predictions.csv (Algorithm 2 starts at frame T-1). Writes
-predictions.csv, annotated/*.png, grid.png, distribution.png and, with --labels, metrics.json.
+predictions.csv, annotated/*.png, grid.png, distribution.png and, with --labels, metrics.json,
+into OUT as a whole: a kill leaves the previous OUT (--overwrite replaces it at the end).
 
 The model also takes the action flown before each frame: from --actions (a flight log, one
 row per frame: the action flown after it, same format as labels.csv), else "unknown" (-1,
