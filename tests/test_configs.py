@@ -13,7 +13,7 @@ from jaxnav.training import sweep, validate_all
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
 
-@pytest.mark.parametrize("name", ["default", "paper", "gpu"])
+@pytest.mark.parametrize("name", ["default", "paper", "gpu", "gpu_large"])
 def test_config_files_load_and_validate(name):
   path = CONFIGS / f"{name}.py"
   cfg = jconfig.load_config_file(path)
