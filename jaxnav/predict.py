@@ -82,6 +82,8 @@ def check_out(out, overwrite: bool, keep=()) -> pathlib.Path:
     path = pathlib.Path(path).resolve()
     if path == out.resolve() or out.resolve() in path.parents:
       raise FileExistsError(f"--out '{out}' holds the input '{path}'; choose another folder")
+  if out.exists() and not out.is_dir():
+    raise FileExistsError(f"--out '{out}' is a file; choose a folder")
   if out.exists() and any(out.iterdir()) and not overwrite:
     raise FileExistsError(f"--out '{out}' exists and is not empty; pass --overwrite or choose "
                           f"another folder")

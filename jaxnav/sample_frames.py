@@ -24,7 +24,7 @@ def main(argv=None):
   p.add_argument("--episode", type=int, default=None, help="episode id (default: the split's first)")
   args = p.parse_args(argv)
   out = pathlib.Path(args.out)
-  if out.exists() and any(out.iterdir()):
+  if out.exists() and (not out.is_dir() or any(out.iterdir())):
     sys.exit(f"error: '{out}' is not empty; pick a new --out folder")
   data_dir = pathlib.Path(args.workdir) / "dataset"
   try:

@@ -258,6 +258,10 @@ def test_predict_replaces_its_outputs_whole_and_never_its_inputs(workdir, sample
     with pytest.raises(SystemExit, match="holds the input"):
       predict.main(args + [f"--out={bad}", "--overwrite"])
   assert sorted(p.name for p in folder.iterdir()) == frames
+  (tmp_path / "notes.txt").write_text("mine")          # a file is never replaced by a folder
+  with pytest.raises(SystemExit, match="is a file"):
+    predict.main(args + [f"--out={tmp_path / 'notes.txt'}", "--overwrite"])
+  assert (tmp_path / "notes.txt").read_text() == "mine"
 
 
 # ---------------------------------------------------------------- export

@@ -56,6 +56,8 @@ def folder_written_whole(out: str | os.PathLike, replace: bool = False):
   folder `.NAME.partial`, which the next run clears). `out` must be absent or empty unless
   `replace`, which removes it just before the move."""
   out = pathlib.Path(out)
+  if out.exists() and not out.is_dir():
+    raise FileExistsError(f"'{out}' is a file, not a folder")
   if out.exists() and any(out.iterdir()) and not replace:
     raise FileExistsError(f"'{out}' exists and is not empty")
   tmp = out.with_name(f".{out.name}.partial")
