@@ -31,7 +31,7 @@ import jax
 import numpy as np
 
 from jaxnav import models
-from jaxnav.data.shards import folder_written_whole, write_json
+from jaxnav.data.shards import check_free_folder, folder_written_whole, write_json
 from jaxnav.infer import frames as jframes
 from jaxnav.infer import streaming
 from jaxnav.training import checkpoint
@@ -82,12 +82,7 @@ def check_out(out, overwrite: bool, keep=()) -> pathlib.Path:
     path = pathlib.Path(path).resolve()
     if path == out.resolve() or out.resolve() in path.parents:
       raise FileExistsError(f"--out '{out}' holds the input '{path}'; choose another folder")
-  if out.exists() and not out.is_dir():
-    raise FileExistsError(f"--out '{out}' is a file; choose a folder")
-  if out.exists() and any(out.iterdir()) and not overwrite:
-    raise FileExistsError(f"--out '{out}' exists and is not empty; pass --overwrite or choose "
-                          f"another folder")
-  return out
+  return check_free_folder(out, overwrite, fix="pass --overwrite or choose another folder")
 
 
 def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,

@@ -11,7 +11,7 @@ import pathlib
 import sys
 
 from jaxnav.data import dataset
-from jaxnav.data.shards import DataError
+from jaxnav.data.shards import DataError, check_free_folder
 from jaxnav.infer.frames import FramesError, write_sample_folder
 
 
@@ -23,9 +23,10 @@ def main(argv=None):
   p.add_argument("--split", default="test", choices=dataset.SPLITS)
   p.add_argument("--episode", type=int, default=None, help="episode id (default: the split's first)")
   args = p.parse_args(argv)
-  out = pathlib.Path(args.out)
-  if out.exists() and (not out.is_dir() or any(out.iterdir())):
-    sys.exit(f"error: '{out}' is not empty; pick a new --out folder")
+  try:
+    out = check_free_folder(args.out, fix="pick a new --out folder")   # before any reading
+  except FileExistsError as e:
+    sys.exit(f"error: {e}")
   data_dir = pathlib.Path(args.workdir) / "dataset"
   try:
     episodes = dataset.manifest(data_dir)["splits"][args.split]

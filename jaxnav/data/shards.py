@@ -49,17 +49,25 @@ def atomic_write(path: pathlib.Path, payload: bytes) -> None:
   os.replace(tmp, path)
 
 
+def check_free_folder(out: str | os.PathLike, replace: bool = False,
+                      fix: str = "choose another folder") -> pathlib.Path:
+  """FileExistsError unless `out` is absent or an empty folder (or any folder, if `replace`);
+  a file is never taken for one. `fix` tells the user what to do about a full folder."""
+  out = pathlib.Path(out)
+  if out.exists() and not out.is_dir():
+    raise FileExistsError(f"'{out}' is a file; choose a folder")
+  if not replace and out.exists() and any(out.iterdir()):
+    raise FileExistsError(f"'{out}' exists and is not empty; {fix}")
+  return out
+
+
 @contextlib.contextmanager
 def folder_written_whole(out: str | os.PathLike, replace: bool = False):
   """Yields a hidden sibling folder to write into; moves it to `out` only when the block
   ends without an error, so a kill or an error leaves `out` as it was (and the partial
   folder `.NAME.partial`, which the next run clears). `out` must be absent or empty unless
-  `replace`, which removes it just before the move."""
-  out = pathlib.Path(out)
-  if out.exists() and not out.is_dir():
-    raise FileExistsError(f"'{out}' is a file, not a folder")
-  if out.exists() and any(out.iterdir()) and not replace:
-    raise FileExistsError(f"'{out}' exists and is not empty")
+  `replace`, which removes it just before the move (`check_free_folder`)."""
+  out = check_free_folder(out, replace)
   tmp = out.with_name(f".{out.name}.partial")
   shutil.rmtree(tmp, ignore_errors=True)
   tmp.mkdir(parents=True)
@@ -92,7 +100,7 @@ def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:
   return hashlib.sha256(payload).hexdigest()
 
 
-def read_npz_check(path: pathlib.Path, expected_sha256: str | None) -> None:
+def _check_shard(path: pathlib.Path, expected_sha256: str | None) -> None:
   """DataError naming the shard when it is missing or (given its sha256) damaged."""
   if not path.is_file():
     raise DataError(f"shard '{path}' is missing; regenerate the dataset (python -m jaxnav.generate)")
@@ -104,7 +112,7 @@ def read_npz_check(path: pathlib.Path, expected_sha256: str | None) -> None:
 def read_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict[str, np.ndarray]:
   """Reads a shard, checking its sha256 first when one is given."""
   path = pathlib.Path(path)
-  read_npz_check(path, expected_sha256)
+  _check_shard(path, expected_sha256)
   try:
     with np.load(path, allow_pickle=False) as z:
       return {k: z[k] for k in z.files}
@@ -120,7 +128,7 @@ def map_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict
   file at a fixed offset (after its zip local header, whose name and extra lengths give it).
   """
   path = pathlib.Path(path)
-  read_npz_check(path, expected_sha256)
+  _check_shard(path, expected_sha256)
   out = {}
   try:
     with zipfile.ZipFile(path) as zf, open(path, "rb") as f:
