@@ -125,12 +125,10 @@ def test_gather_builds_consecutive_windows_of_one_episode():
 
 
 def test_batches_gathered_ahead_by_threads_come_in_order(tmp_path):
-  from jaxnav.data.shards import map_npz, write_npz  # pylint: disable=import-outside-toplevel
+  from jaxnav.data.shards import write_npz  # pylint: disable=import-outside-toplevel
   frames = fake_frames((40, 30, 50))
   write_npz(tmp_path / "s.npz", frames)
-  mapped = map_npz(tmp_path / "s.npz")
-  host = windows.Split(dict(mapped, depth_mm=dataset.MappedFrames([mapped["depth_mm"]])), seq_len=4,
-                       on_device=False)
+  host = windows.Split(dataset.map_shard(tmp_path / "s.npz"), seq_len=4, on_device=False)
   ref = windows.Split(frames, seq_len=4, on_device=False)
   batches = windows.epoch_batches(ref, 8, epoch=1, seed=0)
   want = [ref.batch_args(b)[0] for b in batches]

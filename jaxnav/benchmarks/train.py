@@ -85,9 +85,7 @@ def mapped_split(host: dict[str, np.ndarray], seq_len: int, folder) -> windows.S
                 vel=host["odometry"][:, :3], ang_vel=host["odometry"][:, 3:])
   path = pathlib.Path(folder) / "synthetic.npz"
   shards.write_npz(path, frames)
-  mapped = shards.map_npz(path)
-  return windows.Split(dict(mapped, depth_mm=dataset.MappedFrames([mapped["depth_mm"]])),
-                       seq_len, on_device=False)
+  return windows.Split(dataset.map_shard(path), seq_len, on_device=False)
 
 
 def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None = None) -> dict:

@@ -106,6 +106,12 @@ def load_split(dataset_dir: str | pathlib.Path, split: str, mapped: bool = False
   return {k: _join([p[k] for p in parts], mapped and k in MAPPED_FIELDS) for k in parts[0]}
 
 
+def map_shard(path: str | pathlib.Path, expected_sha256: str | None = None) -> dict:
+  """One shard's frames as `load_split(mapped=True)` gives a split's: `MAPPED_FIELDS` left in
+  the file as `MappedFrames`, the other fields loaded."""
+  return {k: _join([v], k in MAPPED_FIELDS) for k, v in map_npz(path, expected_sha256).items()}
+
+
 def _join(values: list, keep_mapped: bool):
   """The frames of several shards or recordings as one field: `MappedFrames` over their
   files where keep_mapped (or where they already are), else one array in memory."""
