@@ -53,11 +53,15 @@ for name in ("device", "host0", "host8"):
           "parameters equal to the on-device run's:", same)
 PY
       ;;
-    scaling)  # configs/gpu.py frames-only on more scenes ($SCALE_SCENES), $SCALE_EPOCHS epochs each, every split on the device
+    scaling)  # configs/gpu.py frames-only on more scenes ($SCALE_SCENES), $SCALE_EPOCHS epochs each, every split on the device; flown on $SCALE_FLY if set
       for n in ${SCALE_SCENES:-4000}; do
         flags="--config.data.num_episodes=$n --config.train.epochs=${SCALE_EPOCHS:-10} --config.train.device_data_max_mb=30000"
         ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/sc_$n $flags ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep "episodes\|epoch \|real\|done\|rror" | sed "s|^|$n scenes: |" | tee -a "$OUT/scaling.log"
         mkdir -p "$OUT/scaling_$n" && cp /tmp/sc_$n/metrics.jsonl /tmp/sc_$n/train_info.json /tmp/sc_$n/dataset/manifest.json "$OUT/scaling_$n/" 2>/dev/null
+        if [ -n "${SCALE_FLY:-}" ]; then   # and fly it, the rules and the expert over $SCALE_FLY (val, test or unseen)
+          ( time python -m jaxnav.fly --workdir=/tmp/sc_$n --split=$SCALE_FLY ) 2>&1 | grep -v warp | tr '\r' '\n' | grep '^model\|^rules\|^expert\|real\|rror' | sed "s|^|$n scenes, $SCALE_FLY: |" | tee -a "$OUT/scaling.log"
+          cp /tmp/sc_$n/fly/$SCALE_FLY.* "$OUT/scaling_$n/" 2>/dev/null
+        fi
       done ;;
     gpu)  # the 1,000-scene GPU config end to end
       ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/gpu ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 20 | tee "$OUT/gpu_train.log"
