@@ -179,6 +179,9 @@ def defaults() -> ml_collections.ConfigDict:
                                          # of training windows: the model must also read the frames
   c.train.mirror_prob = 0.0              # windows flipped left-right (frames, victim dy, actions
                                          # mirrored): the mirror world, where the expert mirrors too
+  c.train.teacher = "expert"             # whose labels every split is learned and scored on:
+                                         # "expert" (stored) | "rules" (the rule-based pilot's on each
+                                         # stored frame: sees only what the model sees; results.md)
   c.train.label_noise = 0.0              # fraction of training labels corrupted
   c.train.label_noise_mode = "random"    # "random" | "target_motion" (the paper's labelling)
   c.train.seed = 0                       # model init, dropout, data order, label noise
@@ -388,7 +391,8 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "train.data_parallel": False,   # runs before it trained on one device
                 "model.victim_change": False, "expert.bird_prediction": "straight",
                 "scene.birds_keep_out": False,
-                "train.prefetch_batches": 4}   # how batches reach the step, not what they hold
+                "train.prefetch_batches": 4,   # how batches reach the step, not what they hold
+                "train.teacher": "expert"}
 SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved run config predates them (a
                                # dataset's config.json, which has no `train`, never gets them)
 

@@ -42,7 +42,8 @@ def tiny(**train):
                                          ("class_balance", "oversample"), ("label_noise", 1.5),
                                          ("label_noise_mode", "flip"), ("lr_schedule", "linear"),
                                          ("mirror_prob", 2.0), ("logit_adjust_tau", -1.0),
-                                         ("change_weight", 0.0), ("prefetch_batches", -1)])
+                                         ("change_weight", 0.0), ("prefetch_batches", -1),
+                                         ("teacher", "planner")])
 def test_validate_train_config_names_the_field(field, value):
   cfg = tiny_config()
   with cfg.ignore_type():
@@ -181,6 +182,33 @@ def test_label_noise_is_deterministic_and_targets_the_victim():
   tm = windows.noisy_labels(labels, vic, table, 1.0, "target_motion", seed=5)
   np.testing.assert_array_equal(tm, windows.target_motion_labels(vic, table))
   np.testing.assert_array_equal(windows.noisy_labels(labels, vic, table, 0.0, "random", 5), labels)
+
+
+def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(tiny_dataset,
+                                                                              tmp_path):
+  """train.teacher = "rules": the rule-based pilot's action on each stored frame (given the
+  action flown into it) replaces the expert's label in training, validation and evaluation."""
+  from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
+  from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
+  from jaxnav.training import evaluation  # pylint: disable=import-outside-toplevel
+  man = dataset.manifest(tiny_dataset)
+  cfg = loop.with_dataset(tiny(teacher="rules", epochs=1), man)
+  splits = loop.load_splits(cfg, tiny_dataset, man["action_names"], splits=("train", "val"))
+  differ = 0
+  for name, split in splits.items():
+    frames = dataset.load_split(tiny_dataset, name)
+    rules = baseline.label_frames(Env(cfg), frames, windows.previous_actions(frames), batch=16)
+    np.testing.assert_array_equal(split.true_labels, rules)
+    differ += int((rules != frames["label"]).sum())
+  assert differ, "the rules and the expert never differ here: the test would not see a swap"
+  workdir = workdir_with(tmp_path / "rules", tiny_dataset)
+  loop.train(cfg, workdir, progress=False)
+  info = json.loads((workdir / loop.INFO_FILE).read_text())
+  assert info["label_histogram"]["train"] == windows.histogram(
+      splits["train"].true_labels[splits["train"].ends], man["action_names"])
+  report = evaluation.evaluate(workdir, "val", num_examples=1, progress=False)
+  assert report["teacher"] == "rules"
+  assert report["rules_baseline"] == {"accuracy": 1.0, "macro_f1": 1.0}   # it is the teacher
 
 
 def test_mirror_swaps_sides_and_is_its_own_inverse():

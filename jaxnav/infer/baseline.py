@@ -20,6 +20,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from jaxnav.data import rollout
 from jaxnav.expert import pilot
@@ -117,10 +118,11 @@ def reactive_policy() -> rollout.Policy:
 
 
 def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
-                 batch: int = 512) -> np.ndarray:
+                 batch: int = 512, progress: bool = False) -> np.ndarray:
   """(N,) int32 the rules' action on every stored frame (a dataset split's fields: depth_mm,
-  victim, cam_pos, cam_mat, pos, quat), given the action flown before each (-1: none), as a
-  windowed score of the rules needs: `jaxnav.evaluate` prints it beside the model's."""
+  victim, cam_pos, cam_mat, pos, quat; mapped ones are read a batch at a time), given the
+  action flown before each (-1: none): the windowed score of the rules in `jaxnav.evaluate`,
+  and the labels of `train.teacher = "rules"`."""
   table = np.asarray(env.actions)
   prev = np.where(flown_last[:, None] >= 0, table[np.maximum(flown_last, 0)], 0.0).astype(np.float32)
 
@@ -134,8 +136,10 @@ def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
   keys = ("depth_mm", "victim", "cam_pos", "cam_mat", "pos", "quat")
   n = len(flown_last)
   out = np.zeros(n, np.int32)
-  for i in range(0, n, batch):   # padded to whole batches: one compiled program
+  starts = range(0, n, batch)
+  for i in tqdm(starts, desc="the rules label the frames", unit="batch", leave=False,
+                disable=not progress):   # padded to whole batches: one compiled program
     idx = np.minimum(np.arange(i, i + batch), n - 1)
-    got = act(*(np.asarray(frames[k])[idx] for k in keys), prev[idx])
+    got = act(*(np.asarray(frames[k][idx]) for k in keys), prev[idx])
     out[i:i + batch] = np.asarray(got)[:min(batch, n - i)]
   return out

@@ -10,6 +10,7 @@ CLASS_BALANCE = ("none", "weights", "sampling", "logit_adjust")
 LABEL_NOISE_MODES = ("random", "target_motion")
 LR_SCHEDULES = ("constant", "cosine")
 FLY_SPLITS = ("val", "test", "unseen", "none")
+TEACHERS = ("expert", "rules")
 
 
 def validate_train_config(cfg) -> None:
@@ -53,6 +54,7 @@ def validate_train_config(cfg) -> None:
       windows.mirror_permutation(jconfig.action_table(cfg), jconfig.action_names(cfg))
     except ValueError as e:
       errors.append(f"train.mirror_prob = {t.mirror_prob!r}: {e}")
+  need("teacher", t.teacher in TEACHERS, f"must be one of {TEACHERS}")
   need("label_noise", is_num(t.label_noise) and 0.0 <= t.label_noise <= 1.0,
        "must be a fraction in [0, 1]")
   need("label_noise_mode", t.label_noise_mode in LABEL_NOISE_MODES,

@@ -15,7 +15,8 @@ from jaxnav.training import state as tstate
 
 def evaluate(workdir, split: str = "test", which: str = "best", num_examples: int = 4,
              progress: bool = True) -> dict:
-  """Evaluates checkpoint `which` of workdir on `split` of DIR/dataset (true expert labels).
+  """Evaluates checkpoint `which` of workdir on `split` of DIR/dataset, against the labels of
+  the run's train.teacher (the stored expert's; or the rules' on each frame, uncorrupted).
 
   Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion, the
   errors at manoeuvre onsets, the copy-the-action-flown-last baseline, the rule-based pilot's
@@ -36,7 +37,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
     raise checkpoint.CheckpointError(
         f"the dataset in {data_dir} has actions {man['action_names']}, the model {names}")
   max_range_m = float(man["camera"]["max_range_m"])
-  s = loop.load_splits(cfg, data_dir, names, splits=(split,), noisy_train=False)[split]
+  s = loop.load_splits(cfg, data_dir, names, splits=(split,), noisy_train=False,
+                       progress=progress)[split]
   predict = tstate.make_predict(model, max_range_m, cfg.train.seq_len, indexed=s.on_device)
   logits = tstate.predict_split(predict, params, s, cfg.train.eval_batch_size)
   y = s.true_labels[s.ends]
@@ -51,7 +53,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
     own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
     report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
   meta = checkpoint.load_meta(workdir, which) or {}
-  report.update(split=split, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
+  report.update(split=split, teacher=cfg.train.teacher, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
                 checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))
 
   out = workdir / "eval"
@@ -64,7 +66,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
                           num_examples)
   report["figures"] = [str(p) for p in figures]
   if progress:
-    print(f"{split} split of {data_dir}, checkpoint '{which}' (epoch {meta.get('epoch')}):")
+    print(f"{split} split of {data_dir}, checkpoint '{which}' (epoch {meta.get('epoch')}), "
+          f"labels of the {cfg.train.teacher}:")
     print(metrics.format_report(report))
     print(f"wrote {out / (split + '.json')} and {len(figures)} figures in {out}")
   return report

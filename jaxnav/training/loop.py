@@ -50,12 +50,24 @@ def action_table(cfg, names: list[str]) -> np.ndarray:
   return table[[order.index(n) for n in names]]
 
 
+def rules_labels(cfg, frames: dict, progress: bool = False) -> np.ndarray:
+  """(N,) int32 the rule-based pilot's action on every frame of a split, given the action
+  flown into it (`jaxnav.infer.baseline.label_frames`): the labels of train.teacher = "rules",
+  a teacher that knows only what the model sees."""
+  from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
+  from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
+  return baseline.label_frames(Env(cfg), frames, windows.previous_actions(frames),
+                               progress=progress)
+
+
 def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool = True,
-                extra_train=(), mesh=None):
+                extra_train=(), mesh=None, progress: bool = False):
   """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train.
 
+  Every split's labels are train.teacher's: the stored expert's, or the rules' on each frame.
   extra_train: more recordings (DAgger rounds) whose train frames join the train split.
   mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
+  progress: a bar while the rules label a split.
   """
   out = {}
   for name in splits:
@@ -64,6 +76,8 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
       frames = dataset.concat_recordings(
           [frames] + [dataset.load_split(d, "train", mapped=True) for d in extra_train],
           cfg.data.num_episodes)
+    if cfg.train.teacher == "rules":
+      frames = dict(frames, label=rules_labels(cfg, frames, progress))
     labels = None
     if name == "train" and noisy_train:
       labels = windows.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
@@ -202,7 +216,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   t = cfg.train
   max_range_m = float(man["camera"]["max_range_m"])
 
-  splits = load_splits(cfg, data_dir, names, extra_train=extra_train, mesh=mesh)
+  splits = load_splits(cfg, data_dir, names, extra_train=extra_train, mesh=mesh, progress=progress)
   train_split, val_split = splits["train"], splits["val"]
   for name, s in splits.items():
     if s.num_windows == 0:
