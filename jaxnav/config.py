@@ -199,6 +199,8 @@ def defaults() -> ml_collections.ConfigDict:
   c.dagger.expert_prob = 0.0             # each step flies the expert's label instead with this probability
                                          # (0.5 on the CPU default: 57% of unseen scenes reached, 0: 73.5%)
   c.dagger.epochs = 2                    # epochs per round over all the frames so far (warm start)
+  c.dagger.teacher = "same"              # whose labels the rounds learn: "same" (train.teacher's),
+                                         # "expert" or "rules" (e.g. round 0 from the rules, then the expert)
   c.dagger.fly_split = "val"             # whose scenes score every round in closed loop: "val", "test",
                                          # "unseen" (200 scenes in no split) or "none"
   return c
@@ -392,7 +394,7 @@ FIELDS_ADDED = {"expert.bird_resume_m": 0.0, "model.coord_channels": False,
                 "model.victim_change": False, "expert.bird_prediction": "straight",
                 "scene.birds_keep_out": False,
                 "train.prefetch_batches": 4,   # how batches reach the step, not what they hold
-                "train.teacher": "expert"}
+                "train.teacher": "expert", "dagger.teacher": "same"}
 SECTIONS_ADDED = ("dagger",)   # filled in whole where a saved run config predates them (a
                                # dataset's config.json, which has no `train`, never gets them)
 

@@ -140,9 +140,18 @@ def test_recordings_join_without_windows_across_them():
 
 
 @pytest.mark.parametrize("field,value", [("rounds", -1), ("epochs", -2), ("episodes", -1),
-                                         ("expert_prob", 1.5), ("fly_split", "train")])
+                                         ("expert_prob", 1.5), ("fly_split", "train"),
+                                         ("teacher", "planner")])
 def test_bad_dagger_fields_are_named(field, value):
   cfg = tiny_config()
   cfg.dagger[field] = value
   with pytest.raises(ConfigError, match=f"dagger.{field}"):
     validate_all(cfg)
+
+
+def test_the_rounds_learn_the_teacher_dagger_teacher_names():
+  cfg = tiny_config()
+  cfg.train.teacher = "rules"
+  assert dagger.round_config(cfg).train.teacher == "rules"          # "same": round 0's
+  cfg.dagger.teacher = "expert"
+  assert dagger.round_config(cfg).train.teacher == "expert" and cfg.train.teacher == "rules"

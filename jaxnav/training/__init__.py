@@ -69,6 +69,8 @@ def validate_train_config(cfg) -> None:
                     + (" (0: every train scene)" if f == "episodes" else ""))
   if not (is_num(d.expert_prob) and 0.0 <= d.expert_prob <= 1.0):
     errors.append(f"dagger.expert_prob = {d.expert_prob!r}: must be a probability in [0, 1]")
+  if d.teacher not in ("same",) + TEACHERS:
+    errors.append(f"dagger.teacher = {d.teacher!r}: must be one of {('same',) + TEACHERS}")
   if d.fly_split not in FLY_SPLITS:
     errors.append(f"dagger.fly_split = {d.fly_split!r}: must be one of {FLY_SPLITS}")
   if errors:

@@ -18,6 +18,10 @@ Layout of DIR/dagger/ (DIR holds the trained run, round 0):
   last -> round-NN     the last round's run, for `jaxnav.evaluate`, `fly`, `export`, `predict`
   best -> round-NN     with fly_split "val": the round that flew best there (DIR itself for round 0)
 
+Every split is labelled by `train.teacher` when it is loaded (recordings too: with "rules",
+the rule-based pilot relabels each recorded frame); `dagger.teacher` can give the rounds
+another teacher than round 0's.
+
 Every step is resumable: recorded batches are verified shards, the trainings resume from
 their checkpoints, and a finished round is not redone.
 """
@@ -47,9 +51,12 @@ def round_dir(workdir, r: int) -> pathlib.Path:
 
 
 def round_config(cfg) -> ml_collections.ConfigDict:
-  """The config of a round's training run: the base run's with `dagger.epochs` epochs."""
+  """The config of a round's training run: the base run's with `dagger.epochs` epochs, and
+  `dagger.teacher`'s labels on all its frames where that is not "same"."""
   out = ml_collections.ConfigDict(cfg.to_dict())
   out.train.epochs = cfg.dagger.epochs
+  if cfg.dagger.teacher != "same":
+    out.train.teacher = cfg.dagger.teacher
   return out
 
 
