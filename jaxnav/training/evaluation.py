@@ -53,8 +53,9 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
     own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
     report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
   meta = checkpoint.load_meta(workdir, which) or {}
-  report.update(split=split, teacher=cfg.train.teacher, checkpoint=which, checkpoint_epoch=meta.get("epoch"),
-                checkpoint_step=meta.get("step"), seq_len=int(cfg.train.seq_len))
+  report.update(split=split, teacher=cfg.train.teacher, checkpoint=which,
+                checkpoint_epoch=meta.get("epoch"), checkpoint_step=meta.get("step"),
+                seq_len=int(cfg.train.seq_len))
 
   out = workdir / "eval"
   out.mkdir(parents=True, exist_ok=True)
