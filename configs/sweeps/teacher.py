@@ -11,7 +11,7 @@ on the CPU default (experiments/results.md, session 14; runs of the same configs
 macro-F1; reaching a victim first 50.5% for the expert's student and 71% for the rules'
 (two seeds), where the rules themselves reach 75% and the expert 86%. After one DAgger
 round (`python -m jaxnav.dagger ... --config.train.teacher=rules`) the rules' student is at
-72% and the expert's at 75.5%.
+72% and 69.5% (two seeds) and the expert's at 75.5%.
 """
 
 
