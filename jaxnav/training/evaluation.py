@@ -48,7 +48,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   report["onsets"] = metrics.onset_report(s.true_labels, s.episode, s.step, s.ends, pred,
                                           flown_last)
   report["copy_baseline"] = metrics.copy_baseline(y, flown_last, len(names))
-  report["rules_baseline"] = rules_scores(cfg, data_dir, split, s, y, len(names))
+  report["rules_baseline"] = rules_scores(cfg, data_dir, split, s, y, len(names), progress)
   if model.prev_action_embed_dim:   # without the input, fed back = windowed (tested)
     own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
     report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
@@ -74,15 +74,16 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   return report
 
 
-def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: int) -> dict:
+def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: int,
+                 progress: bool = False) -> dict:
   """Accuracy and macro-F1 of the rule-based pilot on the windows' last frames: what the
-  expert's rules make of the depth frame, the victim vector and the action flown last."""
-  from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
-  from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
-  frames = dataset.load_split(data_dir, split, mapped=True)   # only the scored frames are read
-  flown_last = windows.previous_actions(frames)[s.ends]
-  ends = {key: v[s.ends] for key, v in frames.items()}   # only the frames that are scored
-  return metrics.scores(y, baseline.label_frames(Env(cfg), ends, flown_last), k)
+  expert's rules make of the depth frame, the victim vector and the action flown last.
+  With train.teacher = "rules" those are the split's labels already, not labelled again."""
+  if cfg.train.teacher == "rules":
+    rules = s.true_labels
+  else:
+    rules = loop.rules_labels(cfg, dataset.load_split(data_dir, split, mapped=True), progress)
+  return metrics.scores(y, rules[s.ends], k)
 
 
 def pick_examples(y: np.ndarray, pred: np.ndarray, count: int) -> np.ndarray:
