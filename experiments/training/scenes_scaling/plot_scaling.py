@@ -1,20 +1,25 @@
 """Val macro-F1 of the frames-only `configs/gpu.py` model against the number of training
-scenes (session 13): reads the metrics.jsonl files kept under experiments/gpu/ and writes
-experiments/gpu/session13/scaling.png.
+scenes (one H200, 2026-12-16): reads the metrics.jsonl files kept under experiments/ and writes
+experiments/training/scenes_scaling/scaling.png.
 
-  python experiments/plot_scaling.py
+  python experiments/training/scenes_scaling/plot_scaling.py
 """
 
 import json
 import pathlib
 
-from jaxnav.training.plots import plt, save_figure
+try:  # the plotting helpers' module, before and after the package's restructuring
+  from jaxnav.evaluation.plots import plt, save_figure
+except ImportError:
+  from jaxnav.training.plots import plt, save_figure
 
-GPU = pathlib.Path(__file__).resolve().parent / "gpu"
+HERE = pathlib.Path(__file__).resolve().parent
+EXPERIMENTS = HERE.parent.parent
 RUNS = {  # label: (metrics.jsonl, train scenes); 10 epochs each, batch 256, bf16
-    "1,000 episodes (session 11, seed 0)": (GPU / "session11/dagger_seeds/dagger_seed0/metrics.jsonl", 697),
-    "4,000 episodes": (GPU / "session13/scaling_4000/metrics.jsonl", 2788),
-    "8,000 episodes": (GPU / "session13/scaling_8000/metrics.jsonl", 5569),
+    "1,000 episodes (the DAgger seeds' dataset, seed 0; H100)":
+        (EXPERIMENTS / "closed_loop/dagger/gpu_config_h100_three_seeds/seed0/metrics.jsonl", 697),
+    "4,000 episodes": (HERE / "gpu_4000_episodes/metrics.jsonl", 2788),
+    "8,000 episodes": (HERE / "gpu_8000_episodes/metrics.jsonl", 5569),
 }
 
 
@@ -26,7 +31,7 @@ def main():
     f1 = [e["val/macro_f1"] for e in epochs]
     ax.plot([e["epoch"] for e in epochs], f1, marker="o", label=f"{label}: {scenes} train scenes")
     best.append((scenes, max(f1)))
-  ax.axhline(0.80, color="gray", ls="--", lw=1, label="issue 3's CPU target (0.80)")
+  ax.axhline(0.80, color="gray", ls="--", lw=1, label="the CPU default's target (0.80)")
   ax.set(xlabel="epoch", ylabel="val macro-F1", title="Frames-only model, one H200")
   ax.legend(fontsize=7)
   bx.plot(*zip(*best), marker="o")
@@ -38,7 +43,7 @@ def main():
   bx.margins(x=0.12, y=0.12)
   bx.set(xlabel="training scenes (log)", ylabel="best val macro-F1 in 10 epochs",
          title="More scenes, higher macro-F1")
-  out = save_figure(fig, GPU / "session13" / "scaling.png")
+  out = save_figure(fig, HERE / "scaling.png")
   print(f"wrote {out}")
 
 
