@@ -11,7 +11,7 @@ import pathlib
 try:  # the plotting helpers' module, before and after the package's restructuring
   from jaxnav.evaluation.plots import plt, save_figure
 except ImportError:
-  from jaxnav.training.plots import plt, save_figure
+  from jaxnav.figures import plt, save_figure
 
 HERE = pathlib.Path(__file__).resolve().parent
 EXPERIMENTS = HERE.parent.parent
