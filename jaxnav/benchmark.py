@@ -1,12 +1,14 @@
-"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency,train,expert} [options]`.
+"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency,train,expert} [--flags]`.
 
-Each prints a table and writes JSON (and a PNG where useful) to --out. Timings are
-taken after warm-up with block_until_ready; compile time is reported apart.
+Each takes `--config=FILE` with `--config.x.y=v` overrides (where it reads a config), prints a
+table and writes JSON (and a PNG where useful) to --out. Timings are taken after warm-up with
+block_until_ready; compile time is reported apart. `--helpfull` after a command lists its flags.
 """
 
-import argparse
 import importlib
 import sys
+
+from jaxnav import cli
 
 COMMANDS = {
     "render": "jaxnav.benchmarks.render",      # depth frames/s vs MuJoCo's C mj_multiRay
@@ -17,15 +19,17 @@ COMMANDS = {
 }
 
 
-def main(argv=None):
-  argv = sys.argv[1:] if argv is None else argv
-  if not argv or argv[0] not in COMMANDS:
-    sys.exit(f"usage: python -m jaxnav.benchmark {{{','.join(COMMANDS)}}} [--help]")
-  module = importlib.import_module(COMMANDS[argv[0]])
-  parser = argparse.ArgumentParser(prog=f"python -m jaxnav.benchmark {argv[0]}",
-                                   description=module.__doc__)
-  module.add_arguments(parser)
-  module.run(parser.parse_args(argv[1:]))
+def main():
+  if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
+    sys.exit(f"usage: python -m jaxnav.benchmark {{{','.join(COMMANDS)}}} [--flags]")
+  module = importlib.import_module(COMMANDS[sys.argv[1]])   # defines the command's flags
+
+  def run(argv):
+    if len(argv) > 2:
+      raise cli.app.UsageError(f"unexpected arguments: {argv[2:]}")
+    module.run()
+
+  cli.run(run)
 
 
 if __name__ == "__main__":

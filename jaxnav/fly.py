@@ -3,42 +3,35 @@
 The trained model of DIR flies the held-out episodes of its split on its own: every control
 step the camera is rendered, the frame goes through the model, and the action it predicts
 is flown (it is also the action it is told it flew last). The rule-based pilot (the
-expert's rules on the depth frame and victim vector alone, `jaxnav/infer/baseline.py`) and
+expert's rules on the depth frame and victim vector alone, `jaxnav/expert/rules.py`) and
 the expert fly the same episodes (same scenes, birds, start and victims, from the run's
-config and seed), all without executed-action noise, for `data.steps_per_episode` steps. An episode succeeds
-when the drone reaches a victim and never collides; `reached_first` counts a victim
-reached before any collision.
+config and seed), all without executed-action noise, for `data.steps_per_episode` steps. An
+episode succeeds when the drone reaches a victim and never collides; `reached_first` counts
+a victim reached before any collision.
 
 Prints a table and writes DIR/fly/<split>.json and DIR/fly/<split>.png (outcomes of the
 three, and the model's paths over the expert's, seen from above).
 """
 
-import sys
-
-from absl import app
 from absl import flags
-from absl import logging
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "A directory written by jaxnav.train.")
+from jaxnav import cli
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "A directory written by jaxnav.train.",
+                               required=True)
 _SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test", "unseen"],
-                          "Whose episodes to fly; 'unseen': scenes after the dataset's last, in no "
-                          "split (200 unless --episodes says otherwise).")
+                           "Whose episodes to fly; 'unseen': scenes after the dataset's last, in "
+                           "no split (200 unless --episodes says otherwise).")
 _WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "Checkpoint: best val F1 or latest.")
 _EPISODES = flags.DEFINE_integer("episodes", None, "Fly only the split's first N episodes "
-                                 "('unseen': N new scenes).",
-                                 lower_bound=1)
-flags.mark_flags_as_required(["workdir"])
+                                 "('unseen': N new scenes).", lower_bound=1)
 
 
 def main(argv):
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  logging.set_verbosity(logging.WARNING)
-  from jaxnav.training import cli  # pylint: disable=import-outside-toplevel
-  from jaxnav.infer import closed_loop  # pylint: disable=import-outside-toplevel
-  sys.exit(cli.run_cli(lambda: closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value,
-                                               _EPISODES.value)))
+  cli.no_arguments(argv)
+  from jaxnav.rollout import closed_loop  # pylint: disable=import-outside-toplevel
+  closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value)
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

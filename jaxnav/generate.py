@@ -1,37 +1,34 @@
-"""Dataset regeneration. Intentionally short: flags in, `jaxnav.data.generate.generate` does the work.
+"""Dataset regeneration: `python -m jaxnav.generate --config=configs/default.py --workdir=DIR`.
 
-  python -m jaxnav.generate --config=configs/default.py --workdir=runs/default [--export-scenes=3]
-  python -m jaxnav.generate --config=configs/default.py --config.data.num_episodes=450 --workdir=runs/big
+Writes DIR/dataset (resuming a killed run; a finished one is verified shard by shard), and
+with `--export_scenes=N` the first N scenes as MJCF files MuJoCo's viewer opens. Intentionally
+short: `jaxnav.data.generate.generate` does the work.
+
+  python -m jaxnav.generate --config=configs/default.py --workdir=runs/big --config.data.num_episodes=450
 """
 
 import pathlib
-import sys
 
-from absl import app, flags
-from ml_collections import config_flags
+from absl import flags
 
-from jaxnav import config as jconfig
-from jaxnav.data.shards import DataError
+from jaxnav import cli
 
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/default.py", "Config file.", lock_config=True)
+_CONFIG = cli.define_config()
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run directory; the dataset goes to WORKDIR/dataset.",
                                required=True)
-_EXPORT = flags.DEFINE_integer("export_scenes", 0, "Also write the first N scenes as MJCF files.")
-flags.register_validator("export_scenes", lambda n: n >= 0, "--export-scenes must be >= 0")
+_EXPORT = flags.DEFINE_integer("export_scenes", 0, "Also write the first N scenes as MJCF files.",
+                               lower_bound=0)
 
 
 def main(argv):
-  del argv
-  from jaxnav.data.generate import generate  # heavy imports after flag parsing
-  try:
-    jconfig.validate(_CONFIG.value)
-    out = pathlib.Path(_WORKDIR.value) / "dataset"
-    generate(_CONFIG.value, out, export_scenes=_EXPORT.value)
-  except (jconfig.ConfigError, DataError) as e:
-    sys.exit(f"error: {e}")
+  cli.no_arguments(argv)
+  from jaxnav.data.generate import generate  # pylint: disable=import-outside-toplevel
+  out = pathlib.Path(_WORKDIR.value) / "dataset"
+  generate(cli.config_value(_CONFIG), out, export_scenes=_EXPORT.value)
   print(f"overview picture: {out / 'overview.png'}")
 
 
 if __name__ == "__main__":
+  import sys  # pylint: disable=g-import-not-at-top
   sys.argv = [a.replace("--export-scenes", "--export_scenes") for a in sys.argv]
-  app.run(main)
+  cli.run(main)

@@ -6,38 +6,34 @@ the way it reads real frames:
   python -m jaxnav.sample_frames --workdir=runs/default --out=runs/sample_frames [--split=test] [--episode=N]
 """
 
-import argparse
 import pathlib
-import sys
 
-from jaxnav.data import dataset
-from jaxnav.data.shards import DataError, check_free_folder
-from jaxnav.infer.frames import FramesError, write_sample_folder
+from absl import flags
+
+from jaxnav import cli
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "Run directory holding dataset/.", required=True)
+_OUT = flags.DEFINE_string("out", None, "Folder to create (must not exist or be empty).",
+                           required=True)
+_SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Split of the episode.")
+_EPISODE = flags.DEFINE_integer("episode", None, "Episode id (default: the split's first).")
 
 
-def main(argv=None):
-  p = argparse.ArgumentParser(prog="python -m jaxnav.sample_frames", description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--workdir", required=True, help="run directory holding dataset/")
-  p.add_argument("--out", required=True, help="folder to create (must not exist or be empty)")
-  p.add_argument("--split", default="test", choices=dataset.SPLITS)
-  p.add_argument("--episode", type=int, default=None, help="episode id (default: the split's first)")
-  args = p.parse_args(argv)
-  try:
-    out = check_free_folder(args.out, fix="pick a new --out folder")   # before any reading
-  except FileExistsError as e:
-    sys.exit(f"error: {e}")
-  data_dir = pathlib.Path(args.workdir) / "dataset"
-  try:
-    episodes = dataset.manifest(data_dir)["splits"][args.split]
-    if not episodes:
-      raise DataError(f"split '{args.split}' of '{data_dir}' has no episodes")
-    episode = episodes[0] if args.episode is None else args.episode
-    write_sample_folder(data_dir, args.split, episode, out)
-  except (DataError, FramesError) as e:
-    sys.exit(f"error: {e}")
-  print(f"wrote episode {episode} ({args.split}) to {out}")
+def main(argv):
+  cli.no_arguments(argv)
+  from jaxnav.data import dataset  # pylint: disable=import-outside-toplevel
+  from jaxnav.errors import DataError  # pylint: disable=import-outside-toplevel
+  from jaxnav.files import check_free_folder  # pylint: disable=import-outside-toplevel
+  from jaxnav.infer.frames import write_sample_folder  # pylint: disable=import-outside-toplevel
+  out = check_free_folder(_OUT.value, fix="pick a new --out folder")   # before any reading
+  data_dir = pathlib.Path(_WORKDIR.value) / "dataset"
+  episodes = dataset.manifest(data_dir)["splits"][_SPLIT.value]
+  if not episodes:
+    raise DataError(f"split '{_SPLIT.value}' of '{data_dir}' has no episodes")
+  episode = episodes[0] if _EPISODE.value is None else _EPISODE.value
+  write_sample_folder(data_dir, _SPLIT.value, episode, out)
+  print(f"wrote episode {episode} ({_SPLIT.value}) to {out}")
 
 
 if __name__ == "__main__":
-  main()
+  cli.run(main)

@@ -1,7 +1,7 @@
 """How well the scripted expert flies: success, collisions and timeouts over many episodes.
 
-  python -m jaxnav.benchmark expert --config=configs/default.py --episodes 60 --noise 0 0.1
-  python -m jaxnav.benchmark expert --set scene.area_m=60      # any config field, dotted
+  python -m jaxnav.benchmark expert --config=configs/default.py --episodes=60 --noise=0,0.1
+  python -m jaxnav.benchmark expert --config.scene.area_m=60      # any config field
 
 Flies the episodes of the config's seed (the same scenes `generate` writes) without
 rendering, once per executed-action noise level: 0 is the expert itself, the config's
@@ -19,148 +19,43 @@ from __future__ import annotations
 
 import pathlib
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
+from absl import flags
 
-from jaxnav import config as jconfig
-from jaxnav.benchmarks import device_name, overrides, print_table, write_results
-from jaxnav.data import rollout
+from jaxnav import cli
+from jaxnav.reporting import device_name, print_table, write_results
+from jaxnav.rollout.flights import failures, fly, plot, summary
 from jaxnav.sim.env import Env
-from jaxnav.training.sweep import apply_overrides
+
+_CONFIG = cli.define_config("configs/default.py")
+_EPISODES = flags.DEFINE_integer("episodes", None, "Episodes 0..N-1 (default: data.num_episodes).",
+                                 lower_bound=1)
+_NOISE = flags.DEFINE_list("noise", None, "Executed-action noise levels (default: 0 and the "
+                           "config's expert.action_noise_prob).")
+_WORLDS = flags.DEFINE_integer("worlds", None, "Worlds per call (default: data.worlds_per_batch).",
+                               lower_bound=1)
+_OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
-def add_arguments(p):
-  p.add_argument("--config", default="configs/default.py")
-  p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                 help="config overrides, e.g. scene.area_m=60 expert.tube_length_m=4.0")
-  p.add_argument("--episodes", type=int, default=None, help="default: data.num_episodes")
-  p.add_argument("--noise", type=float, nargs="+", default=None,
-                 help="executed-action noise levels (default: 0 and the config's)")
-  p.add_argument("--worlds", type=int, default=None, help="worlds per call (default: data.worlds_per_batch)")
-  p.add_argument("--out", default="runs/benchmarks")
-
-
-def _arrivals(reached: np.ndarray) -> np.ndarray:
-  """(W,) victims reached per episode: the steps where `reached` turns on. It stays on while
-  the drone stays at the last victim (the victim index stops there), so a plain count of
-  steps counted every step spent there."""
-  before = np.concatenate([np.zeros_like(reached[:, :1]), reached[:, :-1]], axis=1)
-  return (reached & ~before).sum(1)
-
-
-def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-  """Per-episode outcome flags from `make_flight_fn` outputs (W, steps)."""
-  collided = flights["collision"].any(1)
-  reached = flights["reached"].any(1)
-  first_hit = np.where(collided, flights["collision"].argmax(1), -1)
-  bird = collided & flights["bird_collision"][np.arange(len(first_hit)), np.maximum(first_hit, 0)]
-  first_reach = np.where(reached, flights["reached"].argmax(1), -1)
-  return dict(success=reached & ~collided, bird_collision=bird, scenery_collision=collided & ~bird,
-              timeout=~reached & ~collided, victims=_arrivals(flights["reached"]),
-              first_reach_step=first_reach,
-              reached_first=reached & (~collided | (first_reach < first_hit)))
-
-
-def failures(flights: dict[str, np.ndarray], ids) -> dict[str, list[int]]:
-  """The episode ids (`ids`, in the flights' order) of each kind of failure: the episodes to
-  look at first (`python -m jaxnav.benchmark expert --episodes ...` re-flies a range)."""
-  o = outcomes(flights)
-  ids = np.asarray(ids)
-  return {kind: ids[o[kind]].tolist() for kind in ("timeout", "bird_collision", "scenery_collision")}
-
-
-def fly(cfg, episodes, noises: list[float], worlds: int, progress: bool = True,
-        policy: rollout.Policy = rollout.EXPERT, desc: str = "expert flights"):
-  """Flights of every episode at every noise level: one dict of (episodes, steps) arrays per
-  level. episodes: a count (ids 0..n-1) or the episode ids. Each batch of worlds is built
-  once and flown at every level, by `policy` (the expert by default)."""
-  env = Env(cfg)
-  ids = np.arange(episodes) if np.ndim(episodes) == 0 else np.asarray(episodes)
-  init = jax.jit(lambda ids: rollout.init_batch(env, cfg.seed, ids))
-  flights = rollout.make_flight_fn(env, cfg.data.steps_per_episode, policy)
-  parts = [[] for _ in noises]
-  for start in tqdm(range(0, len(ids), worlds), disable=not progress, desc=desc, unit="batch"):
-    models, states, keys = init(jnp.asarray(ids[start:start + worlds], jnp.int32))
-    where = dict(start=np.asarray(states.data.qpos[:, :3]), victim=np.asarray(states.victims[:, 0]))
-    for part, noise in zip(parts, noises):
-      out = flights(models, states, keys, noise)
-      part.append({k: np.asarray(v) for k, v in out.items()} | where)
-  return [{k: np.concatenate([p[k] for p in part]) for k in part[0]} for part in parts]
-
-
-def summary(flights: dict, control_dt_s: float, **head) -> dict:
-  """One table row of a batch of flights: `head` items first, then the outcome rates."""
-  o = outcomes(flights)
-  reach = o["first_reach_step"][o["first_reach_step"] >= 0]
-  return dict(**head, episodes=len(o["success"]),
-              success=round(float(o["success"].mean()), 3),
-              reached_first=round(float(o["reached_first"].mean()), 3),
-              timeout=round(float(o["timeout"].mean()), 3),
-              bird_collision=round(float(o["bird_collision"].mean()), 3),
-              scenery_collision=round(float(o["scenery_collision"].mean()), 3),
-              victims=int(o["victims"].sum()),
-              first_victim_s=round(float(reach.mean() * control_dt_s), 1) if reach.size else None)
-
-
-def plot(path: pathlib.Path, rows: list[dict], labels: list[str], flights: dict, title: str,
-         under: dict | None = None, caption: str = "") -> None:
-  """Outcome bars of each row (labelled by `labels`) and the paths of up to 30 episodes of
-  `flights` seen from above, coloured by outcome; `under` (other flights of the same
-  episodes) is drawn beneath in thin grey."""
-  from jaxnav.training.plots import plt, save_figure  # pylint: disable=import-outside-toplevel
-  fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
-  kinds = ["success", "timeout", "bird_collision", "scenery_collision"]
-  colours = ["tab:green", "tab:orange", "tab:purple", "tab:red"]
-  x = np.arange(len(rows))
-  bottom = np.zeros(len(rows))
-  for kind, colour in zip(kinds, colours):
-    v = np.array([r[kind] for r in rows])
-    a.bar(x, v, bottom=bottom, color=colour, label=kind.replace("_", " "))
-    bottom += v
-  a.set_xticks(x, labels)
-  a.set_ylabel("fraction of episodes")
-  a.set_ylim(0, 1)
-  a.legend(loc="lower right", fontsize=8)
-  a.set_title(title, fontsize=9)
-  o = outcomes(flights)
-  n = min(len(o["success"]), 30)
-  for e in range(n):
-    if under is not None:
-      q = under["pos"][e] - under["start"][e]
-      b.plot(q[:, 0], q[:, 1], color="0.6", lw=0.6, ls=":")
-    colour = "tab:green" if o["success"][e] else ("tab:orange" if o["timeout"][e] else "tab:red")
-    p = flights["pos"][e] - flights["start"][e]
-    b.plot(p[:, 0], p[:, 1], color=colour, lw=0.8)
-    v = flights["victim"][e] - flights["start"][e]
-    b.plot(v[0], v[1], "x", color=colour, ms=4)
-  b.set_aspect("equal")
-  b.set_title(f"paths of {n} episodes{caption}\nfrom the start (0, 0); x: the first victim", fontsize=9)
-  b.set_xlabel("x (m)")
-  b.set_ylabel("y (m)")
-  fig.tight_layout()
-  save_figure(fig, path, dpi=110, tight=False)
-
-
-def run(args):
-  cfg = apply_overrides(jconfig.load_config_file(args.config), overrides(args.set))
-  jconfig.validate(cfg)
-  episodes = args.episodes or cfg.data.num_episodes
-  worlds = args.worlds or cfg.data.worlds_per_batch
-  noises = args.noise if args.noise is not None else sorted({0.0, cfg.expert.action_noise_prob})
-  per_noise = fly(cfg, episodes, noises, worlds)
+def run():
+  cfg = cli.config_value(_CONFIG)
+  config_file = cli.config_file()
+  episodes = _EPISODES.value or cfg.data.num_episodes
+  worlds = _WORLDS.value or cfg.data.worlds_per_batch
+  noises = ([float(x) for x in _NOISE.value] if _NOISE.value is not None
+            else sorted({0.0, cfg.expert.action_noise_prob}))
+  per_noise = fly(Env(cfg), episodes, noises, worlds)
   rows = [summary(flights, cfg.sim.control_dt_s, noise=noise)
           for noise, flights in zip(noises, per_noise)]
-  title = f"{cfg.expert.policy} expert, {args.config} {' '.join(args.set)}".strip()
+  title = f"{cfg.expert.policy} expert, {config_file} {' '.join(cli.overrides())}".strip()
   print(f"device: {device_name()}; {title}")
   print_table(rows)
-  out = pathlib.Path(args.out)
+  out = pathlib.Path(_OUT.value)
   out.mkdir(parents=True, exist_ok=True)
   plot(out / "expert.png", rows, [f"noise {r['noise']:g}" for r in rows], per_noise[0], title,
        caption=f" (noise {rows[0]['noise']:g})")
   ids = np.arange(episodes)
-  print("results:", write_results(args.out, "expert", rows,
-                                  dict(config=args.config, overrides=args.set,
+  print("results:", write_results(out, "expert", rows,
+                                  dict(config=config_file, overrides=cli.overrides(),
                                        failures=[failures(f, ids) for f in per_noise])),
         "and", out / "expert.png")

@@ -7,47 +7,50 @@ import time
 
 import jax
 import jax.numpy as jnp
+import ml_collections
+from absl import flags
 
+from jaxnav import cli
 from jaxnav import config as jconfig
-from jaxnav.benchmarks import device_name, overrides, print_table, timed, write_results
-from jaxnav.data import rollout
+from jaxnav.data import episodes, recorder
+from jaxnav.data.generate import generate
+from jaxnav.render.camera import Camera
+from jaxnav.reporting import device_name, print_table, timed, write_results
 from jaxnav.sim.env import Env
-from jaxnav.training.sweep import apply_overrides
+
+_CONFIG = cli.define_config("configs/default.py")
+_WORLDS = flags.DEFINE_list("worlds", ["45", "180"], "Worlds stepped per call.")
+_STEPS = flags.DEFINE_integer("steps", 10, "Control steps per timed call.", lower_bound=1)
+_PAPER = flags.DEFINE_boolean("paper_dataset", True, "Also time `generate` of the paper-sized "
+                              "dataset (30 episodes of the config) end to end.")
+_OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
-def add_arguments(p):
-  p.add_argument("--worlds", type=int, nargs="+", default=[45, 180])
-  p.add_argument("--steps", type=int, default=10, help="control steps per timed call")
-  p.add_argument("--paper-dataset", action="store_true", default=True,
-                 help="also time `generate` of the default (paper-sized) dataset end to end")
-  p.add_argument("--no-paper-dataset", dest="paper_dataset", action="store_false")
-  p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                 help="config overrides, e.g. expert.route_cell_m=0.5")
-  p.add_argument("--out", default="runs/benchmarks")
-
-
-def run(args):
-  cfg = jconfig.validate(apply_overrides(jconfig.defaults(), overrides(args.set)))
+def run():
+  cfg = cli.config_value(_CONFIG)
+  steps = _STEPS.value
   env = Env(cfg)
   rows = []
-  chunk = rollout.make_chunk_fn(env, args.steps)
-  init = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))
-  for worlds in args.worlds:
+  chunk = recorder.make_chunk_fn(env, Camera(env), steps)
+  init = jax.jit(lambda e: episodes.init_batch(env, cfg.seed, e))
+  for worlds in cli.ints(_WORLDS.value, "worlds"):
     init(jnp.arange(worlds))                                 # compile
     t = time.perf_counter()                                  # scenes, reset, the expert's map
     models, states, keys = jax.block_until_ready(init(jnp.arange(worlds)))
     init_s = time.perf_counter() - t
     compile_s, best = timed(lambda: chunk(models, states, (), keys)[3]["label"])
-    rows.append(dict(worlds=worlds, steps=args.steps, objects=env.layout.num_objects,
+    rows.append(dict(worlds=worlds, steps=steps, objects=env.layout.num_objects,
                      resolution=f"{cfg.camera.width}x{cfg.camera.height}",
-                     labelled_fps=round(worlds * args.steps / best), compile_s=round(compile_s, 1),
+                     labelled_fps=round(worlds * steps / best), compile_s=round(compile_s, 1),
                      init_s=round(init_s, 2)))
   extra = {}
-  if args.paper_dataset:
-    from jaxnav.data.generate import generate
+  if _PAPER.value:
+    paper = ml_collections.ConfigDict(cfg.to_dict())
+    paper.data.num_episodes = jconfig.defaults().data.num_episodes     # 5,850 frames
+    paper.data.worlds_per_batch = min(paper.data.worlds_per_batch, paper.data.num_episodes)
     tmp = pathlib.Path(tempfile.mkdtemp()) / "dataset"
     t = time.perf_counter()
-    man = generate(cfg, tmp, progress=True)
+    man = generate(paper, tmp, progress=True)
     seconds = time.perf_counter() - t
     shutil.rmtree(tmp.parent)
     extra = dict(paper_dataset=dict(frames=man["num_frames"], seconds=round(seconds, 1),
@@ -61,4 +64,4 @@ def run(args):
     print(f"paper-sized dataset: {p['frames']} frames in {p['seconds']} s (compile included); "
           f"expert success {100 * p['expert_success_rate']:.1f}%, collisions "
           f"{100 * p['expert_collision_rate']:.1f}%")
-  print("results:", write_results(args.out, "generate", rows, extra))
+  print("results:", write_results(_OUT.value, "generate", rows, extra))

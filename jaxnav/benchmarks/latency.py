@@ -18,34 +18,35 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import config as jconfig
-from jaxnav import models
-from jaxnav import benchmarks
-from jaxnav.infer import streaming
+from absl import flags
+
+from jaxnav import cli, models
+from jaxnav.figures import plt, save_figure
+from jaxnav.models import streaming
+from jaxnav.reporting import device_name, print_table, write_results
 from jaxnav.training import checkpoint
 from jaxnav.training import state as tstate
 
 BUDGETS_MS = {"30 FPS": 1000 / 30, "60 FPS": 1000 / 60}
 
+_CONFIG = cli.define_config("configs/default.py")
+_WORKDIR = flags.DEFINE_string("workdir", None, "A trained run (else --config, random init).")
+_FRAMES = flags.DEFINE_integer("frames", 1000, "Timed frames per mode, batch 1.", lower_bound=1)
+_WARMUP = flags.DEFINE_integer("warmup", 20, "Untimed frames first.", lower_bound=0)
+_BATCHES = flags.DEFINE_list("batches", ["1", "4", "16", "64", "256", "1024"],
+                             "Streams per step for the throughput points.")
+_MIN_SECONDS = flags.DEFINE_float("min_seconds", 1.0, "Per throughput point.", lower_bound=0)
+_OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
-def add_arguments(parser):
-  parser.add_argument("--workdir", default=None, help="trained run (else --config, random init)")
-  parser.add_argument("--config", default="configs/default.py")
-  parser.add_argument("--frames", type=int, default=1000, help="timed frames per mode, batch 1")
-  parser.add_argument("--warmup", type=int, default=20)
-  parser.add_argument("--batches", default="1,4,16,64,256,1024")
-  parser.add_argument("--min_seconds", type=float, default=1.0, help="per throughput point")
-  parser.add_argument("--out", default="results/benchmarks")
 
-
-def _model(args):
-  if args.workdir:
-    model, params, cfg, _ = checkpoint.load_model(args.workdir)
-    return model, params, cfg, f"workdir {args.workdir}"
-  cfg = jconfig.load_config_file(args.config)
+def _model():
+  if _WORKDIR.value:
+    model, params, cfg, _ = checkpoint.load_model(_WORKDIR.value)
+    return model, params, cfg, f"workdir {_WORKDIR.value}"
+  cfg = cli.config_value(_CONFIG)
   model = models.build_model(cfg.model)
   params = tstate.init_params(model, cfg.train.seq_len, cfg.camera.height, cfg.camera.width, 0)
-  return model, params, cfg, f"config {args.config} (random init)"
+  return model, params, cfg, f"config {cli.config_file()} (random init)"
 
 
 PARAMS = ("baked", "arg")   # params compiled in as constants (as exported) / passed per call
@@ -98,35 +99,34 @@ def throughput(model, params, mode, t, h, w, batch, min_seconds):
               frames_per_s=round(batch / dt, 1), compile_s=round(compile_s, 2))
 
 
-def run(args):
-  model, params, cfg, source = _model(args)
+def run():
+  model, params, cfg, source = _model()
   t, h, w = cfg.train.seq_len, cfg.camera.height, cfg.camera.width
   print(f"{source}: {cfg.model.backbone} x{cfg.model.width}, T={t}, {h}x{w}, "
-        f"{models.count_params(params):,} params on {benchmarks.device_name()}")
+        f"{models.count_params(params):,} params on {device_name()}")
   rows, samples = [], {}
   for mode in streaming.MODES:
     for how in PARAMS:
-      ms, compile_s = per_frame_ms(model, params, mode, t, h, w, args.frames, args.warmup, how)
+      ms, compile_s = per_frame_ms(model, params, mode, t, h, w, _FRAMES.value, _WARMUP.value, how)
       if how == "baked":
         samples[mode] = ms
-      rows.append(dict(mode=mode, params=how, batch=1, frames=args.frames,
+      rows.append(dict(mode=mode, params=how, batch=1, frames=_FRAMES.value,
                        median_ms=round(float(np.median(ms)), 3),
                        p90_ms=round(float(np.percentile(ms, 90)), 3),
                        p99_ms=round(float(np.percentile(ms, 99)), 3),
                        max_ms=round(float(ms.max()), 3), compile_s=round(compile_s, 2)))
-  benchmarks.print_table(rows)
-  tput = [throughput(model, params, mode, t, h, w, int(b), args.min_seconds)
-          for mode in streaming.MODES for b in args.batches.split(",")]
-  benchmarks.print_table(tput)
-  path = benchmarks.write_results(args.out, "latency", rows, dict(
+  print_table(rows)
+  tput = [throughput(model, params, mode, t, h, w, b, _MIN_SECONDS.value)
+          for mode in streaming.MODES for b in cli.ints(_BATCHES.value, "batches")]
+  print_table(tput)
+  path = write_results(_OUT.value, "latency", rows, dict(
       source=source, seq_len=t, height=h, width=w, backbone=cfg.model.backbone,
       throughput=tput, budgets_ms=BUDGETS_MS))
-  png = _plot(samples, tput, pathlib.Path(args.out) / "latency.png", t)
+  png = _plot(samples, tput, pathlib.Path(_OUT.value) / "latency.png", t)
   print(f"wrote {path} and {png}")
 
 
 def _plot(samples, tput, path, t):
-  from jaxnav.training.plots import plt, save_figure  # pylint: disable=import-outside-toplevel
   fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4))
   for mode, ms in samples.items():
     a0.plot(np.arange(len(ms)), ms, lw=0.6, label=f"{mode} (median {np.median(ms):.2f} ms)")

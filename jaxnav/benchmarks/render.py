@@ -1,46 +1,50 @@
 """Depth rendering throughput: jaxnav's JAX ray caster vs MuJoCo's C mj_multiRay on the same scenes."""
 
 import os
+import time
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import mujoco
 import numpy as np
+from absl import flags
 
-from jaxnav import config as jconfig
-from jaxnav.benchmarks import device_name, print_table, timed, write_results
-from jaxnav.data import rollout
+from jaxnav import cli
+from jaxnav.data import episodes
 from jaxnav.render import raycast, reference
-from jaxnav.scene import mjcf
+from jaxnav.render.camera import Camera
+from jaxnav.reporting import device_name, print_table, timed, write_results
+from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
-
-def add_arguments(p):
-  p.add_argument("--batch", type=int, nargs="+", default=[16, 64, 256])
-  p.add_argument("--resolution", type=int, nargs="+", default=[64])
-  p.add_argument("--scenes", type=int, default=8, help="distinct scenes (worlds tile them)")
-  p.add_argument("--reference-frames", type=int, default=64, help="frames rendered by mj_multiRay")
-  p.add_argument("--threads", type=int, default=os.cpu_count())
-  p.add_argument("--out", default="runs/benchmarks")
+_CONFIG = cli.define_config("configs/default.py")
+_BATCH = flags.DEFINE_list("batch", ["16", "64", "256"], "Worlds rendered per call.")
+_RESOLUTION = flags.DEFINE_list("resolution", ["64"], "Square image sizes (camera.width = height).")
+_SCENES = flags.DEFINE_integer("scenes", 8, "Distinct scenes (the worlds tile them).", lower_bound=1)
+_REFERENCE = flags.DEFINE_integer("reference_frames", 64, "Frames rendered by mj_multiRay.",
+                                  lower_bound=1)
+_THREADS = flags.DEFINE_integer("threads", os.cpu_count(), "mj_multiRay threads.", lower_bound=1)
+_OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
 def _scenes(cfg, num):
   """Environments' render inputs for `num` scenes, seen from their drones' start poses."""
   env = Env(cfg)
-  models, states, _ = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e))(jnp.arange(num))
-  gather = jax.vmap(lambda m, s: env.render_groups.gather(s.data.geom_xpos, s.data.geom_xmat, m.geom_size),
+  camera = Camera(env)
+  models, states, _ = jax.jit(lambda e: episodes.init_batch(env, cfg.seed, e))(jnp.arange(num))
+  gather = jax.vmap(lambda m, s: camera.groups.gather(s.data.geom_xpos, s.data.geom_xmat, m.geom_size),
                     in_axes=(env.model_in_axes(), 0))
   prims = gather(models, states)
   cam_pos = states.data.cam_xpos[:, env.camera_id]
   cam_mat = states.data.cam_xmat[:, env.camera_id].reshape(num, 3, 3)
-  return env, prims, cam_pos, cam_mat, states
+  return env, camera.spec, prims, cam_pos, cam_mat, states
 
 
-def _reference(cfg, env, states, cam_pos, cam_mat, frames, threads):
+def _reference(cfg, env, spec, states, cam_pos, cam_mat, frames, threads):
   """MjModel/MjData per scene (true sizes compiled in) and mj_multiRay timing over `frames`."""
-  import time
   num = cam_pos.shape[0]
-  sample = rollout.scene_sampler(env, cfg.seed)
+  sample = episodes.scene_sampler(env, cfg.seed)
   models, datas = [], []
   for e in range(num):
     scene = jax.tree.map(np.asarray, sample(jnp.int32(e)))
@@ -59,34 +63,36 @@ def _reference(cfg, env, states, cam_pos, cam_mat, frames, threads):
   depth = [None] * num
   for e in range(num):  # one model per scene: frames of scene e in one threaded call
     sel = idx == e
-    depth[e] = reference.multiray_depth_many(models[e], datas[e], pos[sel], mat[sel], env.camera,
+    depth[e] = reference.multiray_depth_many(models[e], datas[e], pos[sel], mat[sel], spec,
                                              bodyexclude=env.drone_body, threads=threads)
   seconds = time.perf_counter() - t
   return frames / seconds, np.stack([d[0] for d in depth])
 
 
-def run(args):
+def run():
   rows = []
-  for res in args.resolution:
-    cfg = jconfig.defaults()
+  base = cli.config_value(_CONFIG)
+  scenes, threads = _SCENES.value, _THREADS.value
+  for res in cli.ints(_RESOLUTION.value, "resolution"):
+    cfg = ml_collections.ConfigDict(base.to_dict())
     cfg.camera.width = cfg.camera.height = res
-    env, prims, cam_pos, cam_mat, states = _scenes(cfg, args.scenes)
-    ref_fps, ref_depth = _reference(cfg, env, states, cam_pos, cam_mat, args.reference_frames,
-                                    args.threads)
-    ours = np.asarray(jax.jit(jax.vmap(lambda p, c, m: raycast.render_depth(p, c, m, env.camera)))(
+    env, spec, prims, cam_pos, cam_mat, states = _scenes(cfg, scenes)
+    ref_fps, ref_depth = _reference(cfg, env, spec, states, cam_pos, cam_mat, _REFERENCE.value,
+                                    threads)
+    ours = np.asarray(jax.jit(jax.vmap(lambda p, c, m: raycast.render_depth(p, c, m, spec)))(
         prims, cam_pos, cam_mat))
     err = np.abs(ours - ref_depth)
-    for batch in args.batch:
-      idx = jnp.arange(batch) % args.scenes
+    for batch in cli.ints(_BATCH.value, "batch"):
+      idx = jnp.arange(batch) % scenes
       tile = jax.tree.map(lambda x: x[idx], prims)
-      fn = jax.jit(lambda p, c, m: raycast.render_depth_batch(p, c, m, env.camera))
+      fn = jax.jit(lambda p, c, m: raycast.render_depth_batch(p, c, m, spec))
       compile_s, best = timed(fn, tile, cam_pos[idx], cam_mat[idx])
       fps = batch / best
       rows.append(dict(resolution=f"{res}x{res}", batch=batch, objects=env.layout.num_objects,
-                       jax_fps=round(fps), mj_multiray_fps=round(ref_fps), threads=args.threads,
+                       jax_fps=round(fps), mj_multiray_fps=round(ref_fps), threads=threads,
                        ratio=round(fps / ref_fps, 2), compile_s=round(compile_s, 1),
                        max_err_mm=round(1000 * float(err.max()), 2),
                        px_over_1mm=f"{100 * float(np.mean(err > 1e-3)):.3f}%"))
   print(f"device: {device_name()}")
   print_table(rows)
-  print("results:", write_results(args.out, "render", rows))
+  print("results:", write_results(_OUT.value, "render", rows))

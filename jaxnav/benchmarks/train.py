@@ -1,7 +1,7 @@
 """Training throughput: sequences/s of the jitted Adam step with the split held on the device.
 
-  python -m jaxnav.benchmark train --config=configs/paper.py --batch 32 256
-  python -m jaxnav.benchmark train --config=configs/gpu.py --batch 256 1024 --devices 1 2 4 8
+  python -m jaxnav.benchmark train --config=configs/paper.py --batch=32,256
+  python -m jaxnav.benchmark train --config=configs/gpu.py --batch=256,1024 --devices=1,2,4,8
 
 The split is synthetic (random depth, labels and victim vectors of the config's shapes, as
 many frames as --frames), so it measures the step, not the data. The step is the one
@@ -17,7 +17,7 @@ global batch, split over the n devices, and `speedup` is sequences/s over one de
 the same frames written as a shard, memory-mapped, each batch gathered on the host and put
 on the device, `--prefetch` batches ahead of the step (0: the step waits for each gather).
 
-  python -m jaxnav.benchmark train --config=configs/paper.py --batch 256 --data device host
+  python -m jaxnav.benchmark train --config=configs/paper.py --batch=256 --data=device,host
 """
 
 from __future__ import annotations
@@ -27,32 +27,32 @@ import tempfile
 import time
 
 import jax
+import ml_collections
 import numpy as np
+from absl import flags
 
+from jaxnav import cli, models
 from jaxnav import config as jconfig
-from jaxnav import models
-from jaxnav.benchmarks import device_name, print_table, write_results
 from jaxnav.data import dataset, shards
+from jaxnav.errors import ConfigError
+from jaxnav.reporting import device_name, print_table, write_results
 from jaxnav.training import parallel, windows
 from jaxnav.training import state as tstate
+from jaxnav.training import step as step_
 
-
-def add_arguments(p):
-  p.add_argument("--config", default="configs/paper.py")
-  p.add_argument("--batch", type=int, nargs="+", default=[32, 256])
-  p.add_argument("--dtype", nargs="+", default=None,
-                 help="model.dtype values to time (default: the config's)")
-  p.add_argument("--frames", type=int, default=4485, help="synthetic split size (paper: 4,485)")
-  p.add_argument("--steps", type=int, default=50, help="timed steps per point")
-  p.add_argument("--devices", type=int, nargs="+", default=None,
-                 help="device counts to time, each on the first n devices (default: 1, 2, 4, "
-                      "... and all of them; just 1 on one device)")
-  p.add_argument("--data", nargs="+", choices=("device", "host"), default=["device"],
-                 help="where the split lives: on the device (gathered in the step) or in a "
-                      "memory-mapped shard (gathered on the host)")
-  p.add_argument("--prefetch", type=int, nargs="+", default=[0, 4],
-                 help="with --data host: batches gathered ahead of the step (train.prefetch_batches)")
-  p.add_argument("--out", default="runs/benchmarks")
+_CONFIG = cli.define_config("configs/paper.py")
+_BATCH = flags.DEFINE_list("batch", ["32", "256"], "Global batch sizes.")
+_DTYPE = flags.DEFINE_list("dtype", None, "model.dtype values to time (default: the config's).")
+_FRAMES = flags.DEFINE_integer("frames", 4485, "Synthetic split size (paper: 4,485).", lower_bound=2)
+_STEPS = flags.DEFINE_integer("steps", 50, "Timed steps per point.", lower_bound=1)
+_DEVICES = flags.DEFINE_list("devices", None, "Device counts to time, each on the first n devices "
+                             "(default: 1, 2, 4, ... and all of them; just 1 on one device).")
+_DATA = flags.DEFINE_multi_enum("data", ["device"], ["device", "host"], "Where the split lives: on "
+                                "the device (gathered in the step) or in a memory-mapped shard "
+                                "(gathered on the host); repeat the flag for both.")
+_PREFETCH = flags.DEFINE_list("prefetch", ["0", "4"], "With --data=host: batches gathered ahead "
+                              "of the step (train.prefetch_batches).")
+_OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
 def device_counts(available: int) -> list[int]:
@@ -100,8 +100,8 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
   host = isinstance(data, windows.Split)
-  step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, t.seq_len, mesh=mesh,
-                                indexed=not host)
+  step = step_.make_train_step(model, tx, step_.StepConfig(seq_len=t.seq_len), mesh=mesh,
+                               indexed=not host)
   n = (data.labels if host else data["label"]).shape[0]   # frames
   rng = np.random.default_rng(1)
   state = parallel.replicate(state, mesh)
@@ -130,34 +130,37 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None
               compile_s=round(compile_s, 1))
 
 
-def run(args):
-  base = jconfig.load_config_file(args.config)
+def run():
+  base = cli.config_value(_CONFIG)
   available = jax.device_count()
-  counts = args.devices or device_counts(available)
+  counts = cli.ints(_DEVICES.value, "devices") if _DEVICES.value else device_counts(available)
+  batches = cli.ints(_BATCH.value, "batch")
+  prefetches = cli.ints(_PREFETCH.value, "prefetch")
+  frames, data_at = _FRAMES.value, set(_DATA.value)
   if max(counts) > available or min(counts) < 1:
-    raise SystemExit(f"--devices {counts}: this machine has {available} device(s)")
-  bad = [f"--batch {b} on {n} devices" for b in args.batch for n in counts if b % n]
+    raise ConfigError(f"--devices={_DEVICES.value}: this machine has {available} device(s)")
+  bad = [f"--batch={b} on {n} devices" for b in batches for n in counts if b % n]
   if bad:
-    raise SystemExit(f"each global batch must split evenly over the devices: {', '.join(bad)}")
-  if min(args.prefetch) < 0:
-    raise SystemExit(f"--prefetch {args.prefetch}: batches ahead must be >= 0")
+    raise ConfigError(f"each global batch must split evenly over the devices: {', '.join(bad)}")
+  if min(prefetches) < 0:
+    raise ConfigError(f"--prefetch={_PREFETCH.value}: batches ahead must be >= 0")
   meshes = {n: parallel.data_mesh(devices=jax.devices()[:n]) for n in counts}
-  host = synthetic_frames(base, args.frames)
-  on_device = {n: parallel.replicate(host, meshes[n]) for n in counts} if "device" in args.data else {}
+  host = synthetic_frames(base, frames)
+  on_device = {n: parallel.replicate(host, meshes[n]) for n in counts} if "device" in data_at else {}
   folder = tempfile.TemporaryDirectory(prefix="jaxnav-bench-")
-  split = mapped_split(host, base.train.seq_len, folder.name) if "host" in args.data else None
-  placements = ([(None, None)] if "device" in args.data else []) + (
-      [(split, k) for k in args.prefetch] if split is not None else [])
-  num_windows = args.frames - base.train.seq_len + 1
+  split = mapped_split(host, base.train.seq_len, folder.name) if "host" in data_at else None
+  placements = ([(None, None)] if "device" in data_at else []) + (
+      [(split, k) for k in prefetches] if split is not None else [])
+  num_windows = frames - base.train.seq_len + 1
   rows = []
-  for dtype in args.dtype or [base.model.dtype]:
-    for batch in args.batch:
-      cfg = jconfig.load_config_file(args.config)
+  for dtype in _DTYPE.value or [base.model.dtype]:
+    for batch in batches:
+      cfg = ml_collections.ConfigDict(base.to_dict())
       cfg.model.dtype = dtype
       jconfig.validate(cfg)
       for n in counts:
         for data, prefetch in placements:
-          row = time_step(cfg, on_device[n] if data is None else data, batch, args.steps,
+          row = time_step(cfg, on_device[n] if data is None else data, batch, _STEPS.value,
                           meshes[n], prefetch)
           if counts != [1]:   # one device: the table as it always was
             one = row if n == 1 else next((r for r in rows if r["devices"] == 1 and r["batch"] == batch
@@ -169,8 +172,8 @@ def run(args):
           row["epochs_s"] = round(cfg.train.epochs * steps_per_epoch * row["step_ms"] / 1e3, 1)
           rows.append(row)
   folder.cleanup()
-  print(f"device: {device_name()}; {args.config}, {args.frames} frames, "
+  print(f"device: {device_name()}; {cli.config_file()}, {frames} frames, "
         f"epochs_s = {base.train.epochs} epochs of {num_windows} windows (no evaluation)")
   print_table(rows)
-  print("results:", write_results(args.out, "train", rows, dict(config=args.config,
-                                                                 frames=args.frames)))
+  print("results:", write_results(_OUT.value, "train", rows, dict(config=cli.config_file(),
+                                                                   frames=frames)))

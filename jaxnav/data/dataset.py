@@ -8,7 +8,9 @@ import pathlib
 
 import numpy as np
 
-from jaxnav.data.shards import DataError, map_npz, read_json, read_npz
+from jaxnav.errors import DataError
+from jaxnav.files import read_json
+from jaxnav.data.shards import map_npz, read_npz
 
 MANIFEST = "manifest.json"
 SPLITS = ("train", "val", "test")
@@ -138,7 +140,7 @@ def concat_recordings(parts: list[dict[str, np.ndarray]], num_episodes: int) -> 
 @functools.cache
 def _heading_odometry():
   import jax  # pylint: disable=import-outside-toplevel
-  from jaxnav.sim import transforms  # pylint: disable=import-outside-toplevel
+  from jaxnav import transforms  # pylint: disable=import-outside-toplevel
   return jax.jit(jax.vmap(transforms.heading_odometry))   # compiled once per frame count
 
 

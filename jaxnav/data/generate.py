@@ -19,24 +19,17 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxnav import config as jconfig
-from jaxnav.data import dataset, rollout
+from jaxnav import schema
+from jaxnav.data import config as data_config
+from jaxnav.data import dataset, episodes, overview, recorder
 from jaxnav.data.dataset import MANIFEST, SPLITS
-from jaxnav.data.shards import DataError, atomic_write, read_json, sha256, write_json, write_npz
+from jaxnav.errors import DataError
+from jaxnav.files import atomic_write, read_json, sha256, write_json
+from jaxnav.data.shards import write_npz
 from jaxnav.render import raycast
+from jaxnav.render.camera import Camera, spec_of
+from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
-
-DATA_SECTIONS = ("seed", "scene", "sim", "camera", "expert", "data")
-
-
-def split_of_episodes(num_episodes: int, fractions) -> dict[str, range]:
-  """Contiguous episode-id ranges per split. Scenes are iid, so this is a random split by scene."""
-  n_train = int(round(fractions[0] * num_episodes))
-  n_val = int(round(fractions[1] * num_episodes))
-  n_val = min(n_val, num_episodes - n_train)
-  return {"train": range(0, n_train), "val": range(n_train, n_train + n_val),
-          "test": range(n_train + n_val, num_episodes)}
-
 
 def chunk_length(steps: int, limit: int = 16) -> int:
   """The largest divisor of steps up to limit: one compiled chunk, a progress update per chunk."""
@@ -44,7 +37,8 @@ def chunk_length(steps: int, limit: int = 16) -> int:
 
 
 def data_config_json(cfg) -> str:
-  return jconfig.section_json(cfg, DATA_SECTIONS)
+  """The saved JSON of what a dataset depends on (`data.config.SECTIONS`)."""
+  return schema.dump(cfg, data_config.NAMES)
 
 
 def prepare_dir(out: pathlib.Path, cfg) -> bool:
@@ -61,7 +55,7 @@ def prepare_dir(out: pathlib.Path, cfg) -> bool:
                       "Pick an empty or new --workdir.")
     saved = read_json(cfg_file, f"it says which config made '{out}', so nothing there can be "
                       f"trusted: delete the folder '{out}' and rerun to generate it again")
-    if jconfig.with_added_fields(saved) != json.loads(cfg_json):
+    if schema.migrate(saved, f"'{cfg_file}'") != schema.migrate(json.loads(cfg_json)):
       raise DataError(f"'{out}' holds a dataset made with a different config; refusing to overwrite it. "
                       "Use a new --workdir, or delete that folder yourself.")
     return True
@@ -119,7 +113,7 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
 
   split_of: episode id -> split name. init(ids (W,)) -> (models, states, memories, keys);
   run_chunk(models, states, memories, keys) -> the same and frames of `chunk` steps
-  (`rollout.make_chunk_fn`). Returns (shard records, episodes dropped as too short).
+  (`recorder.make_chunk_fn`). Returns (shard records, episodes dropped as too short).
   """
   dcfg = env.cfg.data
   width = min(dcfg.worlds_per_batch, ids.size)
@@ -145,7 +139,7 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
       bar.set_postfix(worlds=width, fps=f"{bar.n / max(time.time() - t0, 1e-9):.0f}")
     frames = {k: np.concatenate([p[k] for p in parts], axis=1)[:real] for k in parts[0]}
     flat, keep = _episode_frames(frames, batch, dcfg.min_episode_frames)
-    flat = _with_intrinsics(flat, env.camera)
+    flat = _with_intrinsics(flat, spec_of(env.cfg.camera))
     dropped += int((~keep).sum())
     names = np.array([split_of[int(e)] for e in flat["episode"]], dtype=object)
     info = []
@@ -165,7 +159,7 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
 
 def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress: bool = True) -> dict:
   """Generates (or resumes) the dataset of cfg in out_dir; returns the manifest."""
-  jconfig.validate(cfg)
+  schema.validate(cfg, data_config.SECTIONS)
   out = pathlib.Path(out_dir)
   man = finished_manifest(out, progress) if prepare_dir(out, cfg) else None
   if man is not None:                                       # same config, already complete
@@ -174,24 +168,23 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
     return man
   env = Env(cfg)
   dcfg = cfg.data
-  splits = split_of_episodes(dcfg.num_episodes, dcfg.split_fractions)
+  splits = episodes.split_of_episodes(dcfg.num_episodes, dcfg.split_fractions)
   split_of = {e: name for name, r in splits.items() for e in r}
   chunk = chunk_length(dcfg.steps_per_episode)
 
   def init(ids):
-    models, states, keys = rollout.init_batch(env, cfg.seed, ids)
+    models, states, keys = episodes.init_batch(env, cfg.seed, ids)
     return models, states, (), keys
 
   t0 = time.time()
   shards, dropped = record_batches(env, out, np.arange(dcfg.num_episodes), split_of,
-                                   jax.jit(init), rollout.make_chunk_fn(env, chunk), chunk,
+                                   jax.jit(init), recorder.make_chunk_fn(env, Camera(env), chunk), chunk,
                                    progress)
   seconds = time.time() - t0
 
   man = manifest_of(cfg, env, out, shards, splits, dropped)
   write_json(out / MANIFEST, man)
   try:
-    from jaxnav.data import overview
     overview.plot_overview(cfg, out, out / "overview.png", env=env)
   except DataError:
     pass
@@ -221,7 +214,8 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
       episodes[int(e)] = dict(collided=bool(arr["collision"][sel].any()),
                               reached=int(arr["reached"][sel].sum()), frames=int(sel.sum()))
   success = [v["reached"] > 0 and not v["collided"] for v in episodes.values()]
-  fx, fy, cx, cy = raycast.intrinsics(env.camera)
+  spec = spec_of(env.cfg.camera)
+  fx, fy, cx, cy = raycast.intrinsics(spec)
   return dict(
       format="jaxnav-dataset-1", config=json.loads(data_config_json(cfg)), seed=int(cfg.seed),
       action_names=names, num_frames=int(counts.sum()), num_episodes=len(episodes),
@@ -230,8 +224,8 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
       frames_per_split={k: int(sum(s["frames"] for s in shards if s["split"] == k)) for k in SPLITS},
       label_counts=dict(zip(names, counts.tolist())),
       executed_counts=dict(zip(names, executed.tolist())),
-      camera=dict(width=env.camera.width, height=env.camera.height, fovy_deg=env.camera.fovy_deg,
-                  max_range_m=env.camera.max_range_m, fx=fx, fy=fy, cx=cx, cy=cy,
+      camera=dict(width=spec.width, height=spec.height, fovy_deg=spec.fovy_deg,
+                  max_range_m=spec.max_range_m, fx=fx, fy=fy, cx=cx, cy=cy,
                   depth_units="uint16 millimetres, 0 = no return"),
       num_objects=env.layout.num_objects,
       **{pilot: dict(success_rate=float(np.mean(success)) if success else 0.0,
@@ -243,11 +237,10 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
 
 def export_scene_files(cfg, out: pathlib.Path, count: int, env: Env | None = None) -> list[pathlib.Path]:
   """Standalone MJCF files of the first `count` episodes' scenes (open them in MuJoCo's viewer)."""
-  from jaxnav.scene import mjcf
   env = env or Env(cfg)
   folder = out / "scenes"
   folder.mkdir(exist_ok=True)
-  sample = rollout.scene_sampler(env, cfg.seed)
+  sample = episodes.scene_sampler(env, cfg.seed)
   paths = []
   for e in range(min(count, cfg.data.num_episodes)):
     scene = jax.tree.map(np.asarray, sample(jnp.int32(e)))

@@ -8,11 +8,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.training.plots import plt, save_figure
-
-from jaxnav.data import rollout
+from jaxnav.data import episodes
 from jaxnav.data.dataset import load_split, manifest
 from jaxnav.scene import layout as L
+from jaxnav.figures import plt, save_figure
 from jaxnav.sim.env import Env
 
 
@@ -24,7 +23,7 @@ def plot_overview(cfg, dataset_dir: pathlib.Path, out_png: pathlib.Path, episode
   episode = man["splits"][split][0] if episode is None else episode
   sel = frames["episode"] == episode
   env = env or Env(cfg)
-  scene = jax.tree.map(np.asarray, rollout.scene_sampler(env, cfg.seed)(jnp.int32(episode)))
+  scene = jax.tree.map(np.asarray, episodes.scene_sampler(env, cfg.seed)(jnp.int32(episode)))
 
   fig = plt.figure(figsize=(14, 8.5))
   grid = fig.add_gridspec(2, num_frames, height_ratios=[4, 1])

@@ -2,7 +2,7 @@
 
 `np.savez` stamps every member with the current time, so two identical runs differ
 byte for byte; here members get a fixed timestamp and a fixed order. A shard is
-written to `NAME.tmp` and renamed into place only when complete, and the manifest
+written to a temporary file and renamed into place only when complete, and the manifest
 records its sha256, so a killed run never leaves a file a loader would accept.
 No pickle anywhere: `np.load(..., allow_pickle=False)` reads every shard. Members are
 stored uncompressed, so `map_npz` can also memory-map them in place.
@@ -10,75 +10,21 @@ stored uncompressed, so `map_npz` can also memory-map them in place.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
-import json
 import os
 import pathlib
-import shutil
 import struct
 import zipfile
 
 import numpy as np
 
+from jaxnav.errors import DataError
+from jaxnav.files import atomic_write, sha256
+
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 _NPY_HEADERS = {(1, 0): np.lib.format.read_array_header_1_0,
                 (2, 0): np.lib.format.read_array_header_2_0}
-
-
-class DataError(RuntimeError):
-  """A dataset on disk is missing, damaged or does not match what was asked for."""
-
-
-def sha256(path: str | os.PathLike) -> str:
-  h = hashlib.sha256()
-  with open(path, "rb") as f:
-    for block in iter(lambda: f.read(1 << 20), b""):
-      h.update(block)
-  return h.hexdigest()
-
-
-def atomic_write(path: pathlib.Path, payload: bytes) -> None:
-  """Writes payload to path via `NAME.tmp` and a rename: a kill leaves the old file or the new."""
-  tmp = path.with_name(path.name + ".tmp")
-  with open(tmp, "wb") as f:
-    f.write(payload)
-    f.flush()
-    os.fsync(f.fileno())
-  os.replace(tmp, path)
-
-
-def check_free_folder(out: str | os.PathLike, replace: bool = False,
-                      fix: str = "choose another folder") -> pathlib.Path:
-  """FileExistsError unless `out` is absent or an empty folder (or any folder, if `replace`);
-  a file is never taken for one. `fix` tells the user what to do about a full folder."""
-  out = pathlib.Path(out)
-  if out.exists() and not out.is_dir():
-    raise FileExistsError(f"'{out}' is a file; choose a folder")
-  if not replace and out.exists() and any(out.iterdir()):
-    raise FileExistsError(f"'{out}' exists and is not empty; {fix}")
-  return out
-
-
-@contextlib.contextmanager
-def folder_written_whole(out: str | os.PathLike, replace: bool = False):
-  """Yields a hidden sibling folder to write into; moves it to `out` only when the block
-  ends without an error, so a kill or an error leaves `out` as it was (and the partial
-  folder `.NAME.partial`, which the next run clears). `out` must be absent or empty unless
-  `replace`, which removes it just before the move (`check_free_folder`)."""
-  out = check_free_folder(out, replace)
-  tmp = out.with_name(f".{out.name}.partial")
-  shutil.rmtree(tmp, ignore_errors=True)
-  tmp.mkdir(parents=True)
-  try:
-    yield tmp
-  except BaseException:
-    shutil.rmtree(tmp, ignore_errors=True)
-    raise
-  if out.is_dir():
-    shutil.rmtree(out)
-  os.replace(tmp, out)
 
 
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:
@@ -156,27 +102,3 @@ def map_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict
   return out
 
 
-def write_json(path: str | os.PathLike, obj, sort_keys: bool = True) -> None:
-  """Writes obj as indented JSON, atomically (a reader never sees half a report). Keys are
-  sorted unless `sort_keys` is False (reports a person reads keep their own order)."""
-  atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=sort_keys) + "\n").encode())
-
-
-def read_json_text(path: str | os.PathLike, fix: str = "delete it and regenerate",
-                   error: type[Exception] = DataError) -> str:
-  """The text of the JSON file at path, checked to parse; `error` naming the file (and `fix`,
-  how to mend it) when it is missing or damaged: cut short, garbage bytes, not JSON."""
-  path = pathlib.Path(path)
-  try:
-    text = path.read_bytes().decode()
-    json.loads(text)
-  except FileNotFoundError:
-    raise error(f"'{path}' is missing; {fix}") from None
-  except ValueError as e:        # JSONDecodeError, UnicodeDecodeError
-    raise error(f"'{path}' is damaged ({e}); {fix}") from e
-  return text
-
-
-def read_json(path: str | os.PathLike, fix: str = "delete it and regenerate"):
-  """The JSON in path; DataError as `read_json_text` when it is missing or damaged."""
-  return json.loads(read_json_text(path, fix))

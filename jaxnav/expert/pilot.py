@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.expert import planner, route
-from jaxnav.sim import transforms as tf
+from jaxnav import transforms as tf
 from jaxnav.sim.env import Env, EnvState
 
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from jaxnav.sim import birds as B
 from jaxnav.sim import collision
-from jaxnav.sim import transforms as tf
+from jaxnav import transforms as tf
 from jaxnav.sim.env import Env, EnvState
 
 
@@ -136,15 +136,15 @@ def perceived(env: Env, state: EnvState, prims, perception: str | None = None):
     return prims, state.birds
   cam_pos = state.data.cam_xpos[env.camera_id]
   cam_mat = state.data.cam_xmat[env.camera_id].reshape(3, 3)
-  tan_y = np.tan(np.radians(env.camera.fovy_deg) / 2)
-  tan_x = tan_y * env.camera.width / env.camera.height
+  tan_y = np.tan(np.radians(env.cfg.camera.fovy_deg) / 2)
+  tan_x = tan_y * env.cfg.camera.width / env.cfg.camera.height
   sec_x, sec_y = np.sqrt(1 + tan_x ** 2), np.sqrt(1 + tan_y ** 2)
 
   def known(pos, radius):
     v = (pos - cam_pos) @ cam_mat                    # camera frame, looking along -z
     depth = -v[..., 2]
     dist = jnp.linalg.norm(pos - state.data.qpos[:3], axis=-1)
-    in_view = ((depth + radius > 0) & (jnp.linalg.norm(v, axis=-1) - radius < env.camera.max_range_m)
+    in_view = ((depth + radius > 0) & (jnp.linalg.norm(v, axis=-1) - radius < env.cfg.camera.max_range_m)
                & (jnp.abs(v[..., 0]) - radius * sec_x <= depth * tan_x)
                & (jnp.abs(v[..., 1]) - radius * sec_y <= depth * tan_y))
     return in_view | (dist - radius < ecfg.proximity_m)

@@ -1,10 +1,5 @@
-"""Inference on depth streams: a per-frame streaming step (cached CNN features) and frame folders."""
+"""A trained model on recorded frames: reading depth folders, predicting actions, exporting the model."""
 
-from jaxnav.infer.streaming import (
-    StreamState,
-    init_state,
-    make_step,
-    run_sequence,
-)
+import os
 
-__all__ = ['StreamState', 'init_state', 'make_step', 'run_sequence']
+os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")   # before any cv2 import: EXR frames

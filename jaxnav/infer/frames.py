@@ -18,22 +18,17 @@ frame, metres; the frame column and header are optional); labels.csv, `frame,lab
 from __future__ import annotations
 
 import csv
-import os
 import pathlib
 import re
 
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")   # must precede the cv2 import
+import cv2
+import numpy as np
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+from jaxnav.errors import FramesError
 
 IMAGE_EXTS = (".png", ".exr", ".tif", ".tiff", ".npy")
 SKIP_EXTS = (".csv", ".json", ".txt", ".md")
 MAX_MM = 65535
-
-
-class FramesError(ValueError):
-  """A frames folder or side file that cannot be used as model input."""
 
 
 def write_png(path: pathlib.Path, img: np.ndarray) -> None:
@@ -188,7 +183,7 @@ def write_sample_folder(dataset_dir, split: str, episode: int, out_dir) -> pathl
   """Writes one episode of a generated dataset as 16-bit PNGs + victims.csv + odometry.csv +
   labels.csv + actions.csv (the action flown after each frame, the flight log)."""
   from jaxnav.data import dataset
-  from jaxnav.data.shards import folder_written_whole
+  from jaxnav.files import folder_written_whole
   data = dataset.load_split(dataset_dir, split)
   sel = np.flatnonzero(data["episode"] == episode)
   if sel.size == 0:

@@ -1,39 +1,24 @@
-"""Models: depth-frame backbones, a hand-written ConvLSTM, and DroneActionNet."""
+"""What learns: depth-frame backbones, a hand-written ConvLSTM, DroneActionNet and its streaming step."""
 
-from jaxnav.models.backbones import MobileNetV3Small, SmallCNN, make_backbone
-from jaxnav.models.convlstm import ConvLSTM, ConvLSTMCell, zero_carry
+from jaxnav.models.config import MODEL, ModelSpec
 from jaxnav.models.net import (
     ODOMETRY_DIM,
-    ODOMETRY_SCALE,
-    VICTIM_CHANGE_GAIN,
-    VICTIM_SCALE_M,
     DroneActionNet,
     build_model,
+    check_model_config,
     count_params,
-    default_model_config,
     normalize_depth,
-    normalize_victim,
-    validate_model_config,
     with_coordinates,
 )
 
 __all__ = [
-    'ConvLSTM',
-    'ConvLSTMCell',
-    'DroneActionNet',
-    'MobileNetV3Small',
+    'MODEL',
     'ODOMETRY_DIM',
-    'ODOMETRY_SCALE',
-    'SmallCNN',
-    'VICTIM_CHANGE_GAIN',
-    'VICTIM_SCALE_M',
+    'DroneActionNet',
+    'ModelSpec',
     'build_model',
+    'check_model_config',
     'count_params',
-    'default_model_config',
-    'make_backbone',
     'normalize_depth',
-    'normalize_victim',
-    'validate_model_config',
     'with_coordinates',
-    'zero_carry',
 ]

@@ -12,7 +12,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav.numerics import full_precision
-from jaxnav.render.primitives import Primitives
+from jaxnav.scene.geometry import Primitives
 
 TYPES = ('sphere', 'ellipsoid', 'capsule', 'box')  # order of `candidates`
 # Per-frame candidate budget per type. In-view maxima measured over ~6k frames

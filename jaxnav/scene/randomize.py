@@ -7,7 +7,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxnav.scene.layout import VICTIM_RADIUS_M, SceneLayout
-from jaxnav.sim import transforms as tf
+from jaxnav import transforms as tf
 
 
 @struct.dataclass

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav.sim import transforms as tf
+from jaxnav import transforms as tf
 
 TURN_TIME_S = 1.0     # correlation time of the heading rate
 CLIMB_STD_MPS = 0.6   # stationary std of the climb rate

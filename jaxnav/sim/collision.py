@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxnav.render.primitives import Primitives
+from jaxnav.scene.geometry import Primitives
 
 BIG = 1e6
 

@@ -15,7 +15,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav.sim import quadrotor
-from jaxnav.sim import transforms as tf
+from jaxnav import transforms as tf
 
 GRAVITY = 9.81
 

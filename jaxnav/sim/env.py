@@ -11,9 +11,6 @@ Playground randomises domains:
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -21,16 +18,16 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from jaxnav import config as jconfig
+from jaxnav import schema
+from jaxnav import transforms as tf
 from jaxnav.numerics import full_precision
-from jaxnav.render import adapter, raycast
-from jaxnav.render.primitives import Primitives
 from jaxnav.scene import layout as L
-from jaxnav.scene import mjcf
+from jaxnav.scene.config import SCENE
+from jaxnav.scene.geometry import GeomGroups, Primitives
 from jaxnav.scene.randomize import SceneParams, sample_scene
 from jaxnav.sim import birds as B
-from jaxnav.sim import collision, control
-from jaxnav.sim import transforms as tf
+from jaxnav.sim import collision, control, mjcf
+from jaxnav.sim.config import SIM, action_names, action_table
 
 
 @struct.dataclass
@@ -52,18 +49,11 @@ class EnvState:
   route: jnp.ndarray          # (V, G, G) the expert's cost-to-go maps (expert/route.py); (V, 0, 0) until it plans
 
 
-class Observation(NamedTuple):
-  depth_m: jnp.ndarray        # (H, W) z-depth, 0 = no return
-  victim: jnp.ndarray         # (4,) heading-frame vector to the victim (m) and its distance
-  cam_pos: jnp.ndarray        # (3,)
-  cam_mat: jnp.ndarray        # (3, 3) camera-to-world
-
-
 class Env:
   """Host-side description of the batched simulator. Its methods are pure and jit-able."""
 
   def __init__(self, cfg):
-    jconfig.validate(cfg)
+    schema.validate(cfg, (SCENE, SIM))
     self.cfg = cfg
     self.layout = L.SceneLayout.from_config(cfg.scene)
     self.mj_model = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(self.layout, cfg))
@@ -78,15 +68,11 @@ class Env:
     ground = name(mujoco.mjtObj.mjOBJ_GEOM, "ground")
     self.drone_body = name(mujoco.mjtObj.mjOBJ_BODY, "drone")
     self.camera_id = name(mujoco.mjtObj.mjOBJ_CAMERA, "depth")
-    render_ids = np.concatenate([[ground], self.obstacle_geoms, self.bird_geoms, [self.victim_geom]])
-    self.render_groups = adapter.GeomGroups.from_model(m, render_ids)
-    self.obstacle_groups = adapter.GeomGroups.from_model(m, np.concatenate([[ground], self.obstacle_geoms]))
-    self.camera = raycast.CameraSpec(
-        width=cfg.camera.width, height=cfg.camera.height, fovy_deg=cfg.camera.fovy_deg,
-        max_range_m=cfg.camera.max_range_m, candidates=tuple(cfg.camera.candidates))
+    self.ground_geom = ground
+    self.obstacle_groups = GeomGroups.from_model(m, np.concatenate([[ground], self.obstacle_geoms]))
     self.control = control.ControlParams.from_config(cfg.sim)
-    self.actions = jnp.asarray(jconfig.action_table(cfg))
-    self.action_names = jconfig.action_names(cfg)
+    self.actions = jnp.asarray(action_table(cfg.sim))
+    self.action_names = action_names(cfg.sim)
     self.substeps = int(round(cfg.sim.control_dt_s / cfg.sim.physics_dt_s))
     self.dt = float(cfg.sim.physics_dt_s)
     victim_body = m.geom_bodyid[self.victim_geom]
@@ -208,7 +194,7 @@ class Env:
         num_reached=state.num_reached + (reached & state.alive).astype(jnp.int32),
         step=state.step + 1, prev_action=jnp.asarray(action, jnp.int32))
 
-  # ------------------------------------------------------------ observation
+  # ------------------------------------------------------------ the drone's own senses
 
   def victim_vector(self, state: EnvState) -> jnp.ndarray:
     """Eq. 1 of the paper plus direction: the drone->victim vector and its length.
@@ -226,12 +212,3 @@ class Env:
     state estimate (`tf.heading_odometry`), the same as `dataset.odometry` of a stored frame."""
     data = state.data
     return tf.heading_odometry(data.qpos[3:7], data.qvel[:3], data.qvel[3:6])
-
-  @full_precision
-  def observe(self, model: mjx.Model, state: EnvState) -> Observation:
-    data = state.data
-    prims = self.render_groups.gather(data.geom_xpos, data.geom_xmat, model.geom_size)
-    cam_pos = data.cam_xpos[self.camera_id]
-    cam_mat = data.cam_xmat[self.camera_id].reshape(3, 3)
-    depth = raycast.render_depth(prims, cam_pos, cam_mat, self.camera)
-    return Observation(depth, self.victim_vector(state), cam_pos, cam_mat)

@@ -16,9 +16,10 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-from jaxnav import config as jconfig
+from jaxnav import schema
 from jaxnav import models
-from jaxnav.data.shards import atomic_write, read_json_text
+from jaxnav.errors import CheckpointError
+from jaxnav.files import atomic_write, read_json_text
 from jaxnav.training import state as tstate
 
 WHICH = ("latest", "best")
@@ -29,10 +30,6 @@ RESUMABLE_FIELDS = ("train.epochs", "train.eval_batch_size", "train.device_data_
                     "train.prefetch_batches", "train.checkpoint_every_epochs",
                     "train.data_parallel")   # how the step is spread, not what it computes
 RESUMABLE_SECTIONS = ("dagger.",)   # what happens after training, not what it computes
-
-
-class CheckpointError(RuntimeError):
-  """A workdir has no usable checkpoint, or one made with an incompatible config."""
 
 
 # How to mend a damaged checkpoint. `latest` keeps one step, so without it the run starts
@@ -74,52 +71,21 @@ def _config_fix(d: pathlib.Path) -> str:
           f"loaded: delete '{d}' to train again from the start, or use a new --workdir")
 
 
-def _tuples(x):
-  if isinstance(x, dict):
-    return {k: _tuples(v) for k, v in x.items()}
-  if isinstance(x, list):
-    return tuple(_tuples(v) for v in x)
-  return x
-
-
-def config_from_json(text: str) -> ml_collections.ConfigDict:
-  """A config written with `jaxnav.config.to_json` back as a ConfigDict (lists as tuples),
-  with fields added since filled in (`jaxnav.config.FIELDS_ADDED`)."""
-  return ml_collections.ConfigDict(_tuples(jconfig.with_added_fields(json.loads(text))))
-
-
-def _flat(d, prefix=""):
-  out = {}
-  for k, v in d.items():
-    if isinstance(v, dict):
-      out.update(_flat(v, f"{prefix}{k}."))
-    else:
-      out[f"{prefix}{k}"] = v
-  return out
-
-
-def config_differences(a: ml_collections.ConfigDict, b: ml_collections.ConfigDict) -> list[str]:
-  """Dotted fields whose values differ between two configs (missing on one side included)."""
-  fa = _flat(json.loads(jconfig.to_json(a)))
-  fb = _flat(json.loads(jconfig.to_json(b)))
-  return sorted(k for k in set(fa) | set(fb) if fa.get(k, "<missing>") != fb.get(k, "<missing>"))
-
-
 def write_run_files(workdir, cfg, action_names: list[str]) -> None:
   """The config and action names beside the checkpoints; refuses a workdir of another run."""
   d = ckpt_dir(workdir)
   d.mkdir(parents=True, exist_ok=True)
   path = d / CONFIG_FILE
   if path.is_file():
-    old = config_from_json(_run_file(path, _config_fix(d)))
-    diff = [f for f in config_differences(old, cfg)
+    old = schema.load(_run_file(path, _config_fix(d)), f"'{path}'")
+    diff = [f for f in schema.differences(old, cfg)
             if f not in RESUMABLE_FIELDS and not f.startswith(RESUMABLE_SECTIONS)]
     if diff:
       raise CheckpointError(
           f"'{workdir}' holds a training run with a different config ({', '.join(diff[:8])}"
           f"{' ...' if len(diff) > 8 else ''} differ); refusing to mix them. Use a new --workdir, "
           "or pass the same overrides as that run.")
-  atomic_write(path, jconfig.to_json(cfg).encode())    # a kill leaves the old file or the new
+  atomic_write(path, schema.dump(cfg).encode())    # a kill leaves the old file or the new
   atomic_write(d / ACTIONS_FILE, json.dumps(list(action_names)).encode())
 
 
@@ -129,7 +95,7 @@ def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
     raise CheckpointError(f"'{workdir}' has no trained model ({d / CONFIG_FILE} missing); train "
                           f"one with `python -m jaxnav.train --config=configs/default.py "
                           f"--workdir={workdir}`")
-  return (config_from_json(_run_file(d / CONFIG_FILE, _config_fix(d))),
+  return (schema.load(_run_file(d / CONFIG_FILE, _config_fix(d)), f"'{d / CONFIG_FILE}'"),
           json.loads(_run_file(d / ACTIONS_FILE, (
               f"rerun `python -m jaxnav.train` with the run's config and --workdir={workdir}: "
               "it writes the file again"))))

@@ -1,133 +1,40 @@
-"""The training loop: dataset -> device windows -> epochs of jitted steps -> metrics and checkpoints."""
+"""The training loop: setup (dataset, windows, model, state, step, checkpoints), then epochs
+with periodic actions.
+
+`train` builds a `Run` once, then every epoch runs the jitted steps and hands the epoch's
+record to its hooks, in order: `ValScores` (windowed val accuracy, macro-F1, loss),
+`FedBackScores` (val scored with the model's own predictions as the action flown last, for
+a model that takes that input), `LogMetrics` (a line of metrics.jsonl and of the console),
+`KeepBest` (the best checkpoint by val macro-F1) and `SaveLatest` (the resumable checkpoint
+every `train.checkpoint_every_epochs`). A caller can pass its own hooks after these.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import pathlib
 import time
+from typing import Any, Callable
 
-import ml_collections
 import numpy as np
 from tqdm import tqdm
 
-from jaxnav import config as jconfig
-from jaxnav import models
-from jaxnav.data import dataset, shards
-from jaxnav.data.generate import generate
-from jaxnav.infer import streaming
-from jaxnav.training import checkpoint, metrics, parallel, validate_all, windows
+from jaxnav import files, models
+from jaxnav.data import dataset
+from jaxnav.errors import ConfigError, TrainingDiverged
+from jaxnav.models import streaming
+from jaxnav.sim.config import action_table
+from jaxnav.training import checkpoint, fed_back, labels, metrics, parallel, windows
+from jaxnav.training import history as history_
+from jaxnav.training import splits as splits_
 from jaxnav.training import state as tstate
+from jaxnav.training import step as step_
+from jaxnav.training.config import validate
+from jaxnav.training.history import METRICS_FILE
 
-METRICS_FILE = "metrics.jsonl"
 INFO_FILE = "train_info.json"
-
-
-class TrainingDiverged(FloatingPointError):
-  """The loss became NaN/inf; the message names the step. The last good checkpoint is kept."""
-
-
-def prepare_dataset(cfg, workdir, progress: bool = True) -> pathlib.Path:
-  """DIR/dataset, generated first when absent; DataError when it was made with another config."""
-  out = pathlib.Path(workdir) / "dataset"
-  if not (out / dataset.MANIFEST).is_file() and progress:
-    print(f"no dataset in {out}: generating it first")
-  generate(cfg, out, progress=progress)
-  return out
-
-
-def with_dataset(cfg, man: dict) -> ml_collections.ConfigDict:
-  """A copy of cfg with model.num_actions set from the dataset's action table."""
-  cfg = ml_collections.ConfigDict(cfg.to_dict())
-  cfg.model.num_actions = len(man["action_names"])
-  return cfg
-
-
-def action_table(cfg, names: list[str]) -> np.ndarray:
-  """(K, 4) vx, vy, vz, yaw rate of the actions in label order."""
-  table = jconfig.action_table(cfg)
-  order = jconfig.action_names(cfg)
-  return table[[order.index(n) for n in names]]
-
-
-def rules_labels(cfg, frames: dict, progress: bool = False) -> np.ndarray:
-  """(N,) int32 the rule-based pilot's action on every frame of a split, given the action
-  flown into it (`jaxnav.infer.baseline.label_frames`): the labels of train.teacher = "rules",
-  a teacher that knows only what the model sees."""
-  from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
-  from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
-  return baseline.label_frames(Env(cfg), frames, windows.previous_actions(frames),
-                               progress=progress)
-
-
-def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool = True,
-                extra_train=(), mesh=None, progress: bool = False):
-  """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train.
-
-  Every split's labels are train.teacher's: the stored expert's, or the rules' on each frame.
-  extra_train: more recordings (DAgger rounds) whose train frames join the train split.
-  mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
-  progress: a bar while the rules label a split.
-  """
-  out = {}
-  for name in splits:
-    frames = dataset.load_split(data_dir, name, mapped=True)   # depth read when needed
-    if name == "train" and extra_train:
-      frames = dataset.concat_recordings(
-          [frames] + [dataset.load_split(d, "train", mapped=True) for d in extra_train],
-          cfg.data.num_episodes)
-    if cfg.train.teacher == "rules":
-      frames = dict(frames, label=rules_labels(cfg, frames, progress))
-    labels = None
-    if name == "train" and noisy_train:
-      labels = windows.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
-                                    cfg.train.label_noise, cfg.train.label_noise_mode,
-                                    cfg.train.seed)
-    on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
-    out[name] = windows.Split(frames, cfg.train.seq_len, labels=labels, on_device=on_device,
-                              put=lambda x: parallel.replicate(x, mesh),
-                              prefetch=cfg.train.prefetch_batches)
-  return out
-
-
-def evaluate_split(predict, params, split: windows.Split, batch_size: int, num_classes: int,
-                   mesh=None):
-  """(logits, confusion, accuracy, macro-F1, mean CE) on the split's true labels."""
-  logits = tstate.predict_split(predict, params, split, batch_size, mesh)
-  y = split.true_labels[split.ends]
-  pred = np.argmax(logits, -1)
-  cm = metrics.confusion_matrix(y, pred, num_classes)
-  z = logits - logits.max(-1, keepdims=True)
-  logp = z - np.log(np.exp(z).sum(-1, keepdims=True))
-  ce = float(-np.mean(logp[np.arange(y.shape[0]), y]))
-  return logits, cm, metrics.accuracy(y, pred), metrics.macro_f1(cm), ce
-
-
-def read_metrics(path: pathlib.Path) -> list[dict]:
-  """The epochs of a metrics.jsonl file (empty when it does not exist).
-
-  A last line without its newline was cut by a kill while being written: it is left out (its
-  epoch comes after the last checkpoint, so a resume redoes it). Any other damaged line is a
-  DataError naming the file and line.
-  """
-  if not path.is_file():
-    return []
-  lines = path.read_bytes().split(b"\n")
-  out = []
-  for i, line in enumerate(lines, 1):
-    if not line.strip():
-      continue
-    try:
-      record = json.loads(line)
-    except ValueError as e:         # JSONDecodeError, UnicodeDecodeError
-      if i == len(lines):           # no newline after it
-        break
-      raise shards.DataError(f"line {i} of '{path}' is damaged ({e}); delete that line (its epoch's "
-                      "metrics are lost, the checkpoints are not affected) and rerun") from e
-    if not isinstance(record, dict) or "epoch" not in record:
-      raise shards.DataError(f"line {i} of '{path}' is not an epoch's metrics; delete that line and rerun")
-    out.append(record)
-  return out
 
 
 def _print_histogram(info: dict) -> None:
@@ -186,45 +93,55 @@ def train_epoch(step_fn, state, split: windows.Split, batches: np.ndarray, first
   return state, sums[0] / batches.shape[0], sums[1] / batches.shape[0]
 
 
-def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None) -> dict:
-  """Trains (or resumes) the run of cfg in workdir.
+@dataclasses.dataclass
+class Run:
+  """What the epoch loop and its hooks share: built once by `setup`, the state updated as it goes."""
+  cfg: Any                      # the run's config (model.num_actions and depth_max_m from the data)
+  workdir: pathlib.Path
+  names: list[str]              # action names in label order
+  train_split: windows.Split
+  val_split: windows.Split
+  model: models.DroneActionNet
+  state: tstate.TrainState
+  step_fn: Callable
+  predict: Callable
+  ckpt: checkpoint.Checkpointer
+  mesh: Any
+  meta: dict                    # epoch, step, best_epoch, best (what the latest checkpoint keeps)
+  history: list[dict]           # the epochs logged so far
+  progress: bool = True
+  step: int = 0                 # optimizer steps taken
+  saved_step: int = 0           # the step of the latest checkpoint
 
-  Args:
-    cfg: a full jaxnav config (`jaxnav.config.defaults()` plus changes).
-    workdir: DIR; the dataset is DIR/dataset (generated first when missing), metrics go to
-      DIR/metrics.jsonl, checkpoints to DIR/checkpoints.
-    progress: tqdm bars and printed summaries.
-    extra_train: directories of more recorded frames (DAgger rounds, `jaxnav.training.dagger`)
-      whose train split joins DIR/dataset's.
-    init_params: parameters to start from instead of train.seed's initialisation (a warm
-      start); ignored when the run resumes from its own checkpoint.
+  @property
+  def start_epoch(self) -> int:
+    return int(self.meta["epoch"])
 
-  Returns:
-    {'epoch', 'step', 'final': last epoch's metrics, 'best': best epoch's metrics,
-     'state': the final TrainState}.
-  """
-  validate_all(cfg)
+
+def setup(cfg, workdir, progress: bool = True, extra_train=(), init_params=None) -> Run:
+  """Everything the epochs need: the dataset (generated when missing), its windows on the
+  devices, the model and its state (restored from the latest checkpoint, or train.seed's, or
+  init_params), the jitted step and prediction, and the run files beside the checkpoints."""
+  validate(cfg)
   mesh = parallel.data_mesh(cfg.train.data_parallel)
   parallel.check_batch_sizes(cfg.train, parallel.num_devices(mesh))
   workdir = pathlib.Path(workdir)
   workdir.mkdir(parents=True, exist_ok=True)
-  data_dir = prepare_dataset(cfg, workdir, progress)
+  data_dir = splits_.prepare_dataset(cfg, workdir, progress)
   man = dataset.manifest(data_dir)
   names = list(man["action_names"])
-  cfg = with_dataset(cfg, man)
+  cfg = splits_.with_dataset(cfg, man)
   checkpoint.write_run_files(workdir, cfg, names)
   t = cfg.train
-  max_range_m = float(man["camera"]["max_range_m"])
 
-  splits = load_splits(cfg, data_dir, names, extra_train=extra_train, mesh=mesh, progress=progress)
+  splits = splits_.load_splits(cfg, data_dir, names, extra_train=extra_train, mesh=mesh,
+                               progress=progress)
   train_split, val_split = splits["train"], splits["val"]
   for name, s in splits.items():
     if s.num_windows == 0:
-      raise jconfig.ConfigError(f"the {name} split has no {t.seq_len}-frame windows; "
-                                "lower train.seq_len")
-  weights = windows.class_weights(train_split.labels[train_split.ends], len(names))
-  mirror = windows.mirror_permutation(jconfig.action_table(cfg), names) if t.mirror_prob > 0 else None
-  info = run_info(cfg, names, train_split, val_split, weights)
+      raise ConfigError(f"the {name} split has no {t.seq_len}-frame windows; lower train.seq_len")
+  train_labels = train_split.labels[train_split.ends]
+  info = run_info(cfg, names, train_split, val_split, labels.class_weights(train_labels, len(names)))
 
   model = models.build_model(cfg.model)
   tx = tstate.make_optimizer(t.learning_rate, t.lr_schedule,
@@ -233,10 +150,9 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
                                     t.seed)
   if init_params is not None:
     state = state.replace(params=init_params, opt_state=tx.init(init_params))
-  info["num_params"] = models.count_params(state.params)
-  info["extra_train"] = [str(d) for d in extra_train]
-  info["devices"] = parallel.num_devices(mesh)
-  shards.write_json(workdir / INFO_FILE, info, sort_keys=False)
+  info.update(num_params=models.count_params(state.params),
+              extra_train=[str(d) for d in extra_train], devices=parallel.num_devices(mesh))
+  files.write_json(workdir / INFO_FILE, info, sort_keys=False)
   ckpt = checkpoint.Checkpointer(workdir)
   restored = ckpt.restore_latest(state)
   meta = dict(epoch=0, step=0, best_epoch=0, best=None)
@@ -246,9 +162,9 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   ckpt.drop_best_after(int(meta["step"]))
   start = int(meta["epoch"])
   metrics_path = workdir / METRICS_FILE
-  history = [m for m in read_metrics(metrics_path) if m["epoch"] <= start]
+  history = [m for m in history_.read_metrics(metrics_path) if m["epoch"] <= start]
   # atomic: a kill while it is rewritten must not lose the epochs already logged
-  shards.atomic_write(metrics_path, "".join(json.dumps(m) + "\n" for m in history).encode())
+  files.atomic_write(metrics_path, "".join(json.dumps(m) + "\n" for m in history).encode())
   if progress:
     print(f"{info['num_params']:,} parameters; {train_split.num_windows} train / "
           f"{val_split.num_windows} val windows of {t.seq_len} frames; "
@@ -256,70 +172,148 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
           + (f"; data-parallel over {mesh.size} devices" if mesh is not None else ""))
     _print_histogram(info)
 
-  step_fn = tstate.make_train_step(model, tx, max_range_m, t.seq_len,
-                                   weights if t.class_balance == "weights" else None,
-                                   indexed=train_split.on_device,
-                                   prev_action_dropout=t.prev_action_dropout,
-                                   mirror=mirror, mirror_prob=t.mirror_prob,
-                                   change_weight=t.change_weight,
-                                   logit_prior=t.logit_adjust_tau * windows.log_prior(
-                                       train_split.labels[train_split.ends], len(names))
-                                   if t.class_balance == "logit_adjust" else None,
-                                   mesh=mesh)
-  predict = tstate.make_predict(model, max_range_m, t.seq_len, indexed=val_split.on_device,
-                                mesh=mesh)
-  # Fed its own predictions as the action flown last, what a policy would have. A model
-  # without that input gets the windowed logits from the stream too (tested), so its fed-
-  # back scores are the windowed ones and the stream is not run.
-  fed_back = bool(model.prev_action_embed_dim)
-  if fed_back:
-    stream_fn = streaming.make_stream_fn(model, t.seq_len)
-    val_streams, val_y = tstate.EpisodeStreams(val_split), val_split.true_labels[val_split.ends]
-  best_f1 = -math.inf if meta.get("best") is None else meta["best"]["val/macro_f1"]
-  step = saved_step = int(meta["step"])
-  last = history[-1] if history else None
+  hp = step_.StepConfig.of(t, train_labels, names, action_table(cfg.sim))
+  step_fn = step_.make_train_step(model, tx, hp, indexed=train_split.on_device, mesh=mesh)
+  predict = step_.make_predict(model, t.seq_len, indexed=val_split.on_device, mesh=mesh)
+  return Run(cfg=cfg, workdir=workdir, names=names, train_split=train_split, val_split=val_split,
+             model=model, state=state, step_fn=step_fn, predict=predict, ckpt=ckpt, mesh=mesh,
+             meta=meta, history=history, progress=progress, step=int(meta["step"]),
+             saved_step=int(meta["step"]))
+
+
+# ------------------------------------------------------------------------ hooks
+# Each hook is called as hook(run, record) after every epoch, in order; it may add fields
+# to the epoch's record (a dict of slash-namespaced metrics) or act on the run.
+
+
+class ValScores:
+  """val/loss, val/accuracy, val/macro_f1 of the windowed val split."""
+
+  def __call__(self, run: Run, record: dict) -> None:
+    _, _, acc, f1, loss = step_.evaluate_split(run.predict, run.state.params, run.val_split,
+                                              run.cfg.train.eval_batch_size, len(run.names),
+                                              run.mesh)
+    record.update({"val/loss": loss, "val/accuracy": acc, "val/macro_f1": f1})
+
+
+class FedBackScores:
+  """val/own_accuracy, val/own_macro_f1: the val episodes streamed with the model's own
+  previous prediction as the action flown last, what a policy would have. A model without
+  that input gets the windowed logits from the stream too (tested), so it copies val/*."""
+
+  def __init__(self, run: Run):
+    self.active = bool(run.model.spec.prev_action_embed_dim)
+    if self.active:
+      self.stream_fn = streaming.make_stream_fn(run.model, run.cfg.train.seq_len)
+      self.streams = fed_back.EpisodeStreams(run.val_split)
+      self.y = run.val_split.true_labels[run.val_split.ends]
+
+  def __call__(self, run: Run, record: dict) -> None:
+    if not self.active:
+      record.update({"val/own_accuracy": record["val/accuracy"],
+                     "val/own_macro_f1": record["val/macro_f1"]})
+      return
+    logits = self.streams.logits(self.stream_fn, run.state.params, run.model, run.mesh)
+    own = metrics.scores(self.y, np.argmax(logits, -1), len(run.names))
+    record.update({"val/own_accuracy": own["accuracy"], "val/own_macro_f1": own["macro_f1"]})
+
+
+class LogMetrics:
+  """Appends the epoch's record to metrics.jsonl and prints it."""
+
+  def __call__(self, run: Run, record: dict) -> None:
+    record["time/epoch_s"] = time.time() - record.pop("_started")
+    run.history.append(record)
+    with (run.workdir / METRICS_FILE).open("a") as f:
+      f.write(json.dumps(record) + "\n")
+    if run.progress:
+      own = record["val/own_macro_f1"]
+      tqdm.write(f"epoch {record['epoch']:3d}  step {record['step']:6d}  "
+                 f"train/loss {record['train/loss']:.4f}  train/accuracy {record['train/accuracy']:.3f}  "
+                 f"val/accuracy {record['val/accuracy']:.3f}  val/macro_f1 {record['val/macro_f1']:.3f}  "
+                 + (f"(fed its own: {own:.3f})  " if run.model.spec.prev_action_embed_dim else "")
+                 + f"({record['train/steps_per_s']:.1f} steps/s)")
+
+
+def _score(record: dict) -> float:
+  f1 = record["val/macro_f1"]
+  return f1 if math.isfinite(f1) else -math.inf
+
+
+class KeepBest:
+  """The best checkpoint (params) of the epoch with the highest val/macro_f1 so far."""
+
+  def __call__(self, run: Run, record: dict) -> None:
+    best = run.meta.get("best")
+    if best is None or _score(record) > _score(best):
+      run.meta = dict(run.meta, best_epoch=record["epoch"], best=record)
+      run.ckpt.save_best(run.state.params, dict(epoch=record["epoch"], step=record["step"],
+                                                metrics=record))
+
+
+class SaveLatest:
+  """The resumable checkpoint (full state and meta) every train.checkpoint_every_epochs, and
+  after the last epoch."""
+
+  def __call__(self, run: Run, record: dict) -> None:
+    epoch, t = record["epoch"], run.cfg.train
+    run.meta = dict(run.meta, epoch=epoch, step=record["step"])
+    if epoch % t.checkpoint_every_epochs == 0 or epoch == t.epochs:
+      run.ckpt.save_latest(run.state, run.meta)
+      run.saved_step = record["step"]
+
+
+def default_hooks(run: Run) -> list:
+  return [ValScores(), FedBackScores(run), LogMetrics(), KeepBest(), SaveLatest()]
+
+
+# ------------------------------------------------------------------------ the loop
+
+
+def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None,
+          hooks=()) -> dict:
+  """Trains (or resumes) the run of cfg in workdir.
+
+  Args:
+    cfg: a full jaxnav config (`jaxnav.config.defaults()` plus changes).
+    workdir: DIR; the dataset is DIR/dataset (generated first when missing), metrics go to
+      DIR/metrics.jsonl, checkpoints to DIR/checkpoints.
+    progress: tqdm bars and printed summaries.
+    extra_train: directories of more recorded frames (DAgger rounds) whose train split joins
+      DIR/dataset's.
+    init_params: parameters to start from instead of train.seed's initialisation (a warm
+      start); ignored when the run resumes from its own checkpoint.
+    hooks: more hook(run, record) callables, run after the default ones every epoch.
+
+  Returns:
+    {'epoch', 'step', 'final': last epoch's metrics, 'best': best epoch's metrics,
+     'state': the final TrainState}.
+  """
+  run = setup(cfg, workdir, progress, extra_train, init_params)
+  t = run.cfg.train
+  every_epoch = default_hooks(run) + list(hooks)
   try:
-    for epoch in range(start + 1, t.epochs + 1):
-      batches = windows.epoch_batches(train_split, t.batch_size, epoch, t.seed, t.class_balance)
+    for epoch in range(run.start_epoch + 1, t.epochs + 1):
+      batches = windows.epoch_batches(run.train_split, t.batch_size, epoch, t.seed,
+                                      t.class_balance)
       t0 = time.time()
       with tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
                 leave=False, unit="step") as bar:
         try:
-          state, loss, acc = train_epoch(step_fn, state, train_split, batches, step, bar, mesh)
+          run.state, loss, acc = train_epoch(run.step_fn, run.state, run.train_split, batches,
+                                             run.step, bar, run.mesh)
         except TrainingDiverged as e:
           raise TrainingDiverged(f"{e} (epoch {epoch}); stopping. The last good checkpoint "
-                                 f"(step {saved_step}) is kept in {checkpoint.ckpt_dir(workdir)}"
-                                 ) from None
-      step += batches.shape[0]
-      train_s = time.time() - t0
-      _, _, val_acc, val_f1, val_loss = evaluate_split(predict, state.params, val_split,
-                                                       t.eval_batch_size, len(names), mesh)
-      own = (metrics.scores(val_y, np.argmax(val_streams.logits(stream_fn, state.params,
-                                                                max_range_m, mesh), -1), len(names))
-             if fed_back else dict(accuracy=val_acc, macro_f1=val_f1))
-      last = {"epoch": epoch, "step": step, "train/loss": loss, "train/accuracy": acc,
-              "val/loss": val_loss, "val/accuracy": val_acc, "val/macro_f1": val_f1,
-              "val/own_accuracy": own["accuracy"], "val/own_macro_f1": own["macro_f1"],
-              "train/steps_per_s": batches.shape[0] / max(train_s, 1e-9),
-              "time/epoch_s": time.time() - t0}
-      with metrics_path.open("a") as f:
-        f.write(json.dumps(last) + "\n")
-      if progress:
-        tqdm.write(f"epoch {epoch:3d}  step {step:6d}  train/loss {loss:.4f}  "
-                   f"train/accuracy {acc:.3f}  val/accuracy {val_acc:.3f}  "
-                   f"val/macro_f1 {val_f1:.3f}  "
-                   + (f"(fed its own: {own['macro_f1']:.3f})  " if fed_back else "")
-                   + f"({last['train/steps_per_s']:.1f} steps/s)")
-      score = val_f1 if math.isfinite(val_f1) else -math.inf
-      if score > best_f1 or meta.get("best") is None:
-        best_f1 = score
-        meta = dict(meta, best_epoch=epoch, best=last)
-        ckpt.save_best(state.params, dict(epoch=epoch, step=step, metrics=last))
-      meta = dict(meta, epoch=epoch, step=step)
-      if epoch % t.checkpoint_every_epochs == 0 or epoch == t.epochs:
-        ckpt.save_latest(state, meta)
-        saved_step = step
+                                 f"(step {run.saved_step}) is kept in "
+                                 f"{checkpoint.ckpt_dir(run.workdir)}") from None
+      run.step += batches.shape[0]
+      record = {"epoch": epoch, "step": run.step, "train/loss": loss, "train/accuracy": acc,
+                "train/steps_per_s": batches.shape[0] / max(time.time() - t0, 1e-9),
+                "_started": t0}
+      for hook in every_epoch:
+        hook(run, record)
   finally:
-    ckpt.close()
-  return dict(epoch=max(start, t.epochs), step=step, final=last, best=meta.get("best"),
-              state=state)
+    run.ckpt.close()
+  return dict(epoch=max(run.start_epoch, t.epochs), step=run.step,
+              final=run.history[-1] if run.history else None, best=run.meta.get("best"),
+              state=run.state)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
-from jaxnav import config as jconfig
+from jaxnav.errors import ConfigError
 
 AXIS = "data"
 
@@ -83,4 +83,4 @@ def check_batch_sizes(train_cfg, devices: int) -> None:
             "train.data_parallel=False"
             for f in ("batch_size", "eval_batch_size") if train_cfg[f] % devices]
   if errors:
-    raise jconfig.ConfigError("invalid config:\n  " + "\n  ".join(errors))
+    raise ConfigError("invalid config:\n  " + "\n  ".join(errors))

@@ -22,8 +22,7 @@ import numpy as np
 from jaxnav.data import dataset
 from jaxnav.training import parallel
 
-NOISE_STREAM = 1      # sub-streams of np.random.default_rng([train.seed, stream, ...])
-ORDER_STREAM = 2
+ORDER_STREAM = 2      # sub-stream of np.random.default_rng([train.seed, stream, ...]) (1: label noise)
 
 
 class Split:
@@ -117,81 +116,6 @@ def split_bytes(frames: dict[str, np.ndarray]) -> int:
 # ------------------------------------------------------------------------ labels
 
 
-def mirror_permutation(action_table: np.ndarray, names: list[str]) -> np.ndarray:
-  """(K,) int32: the action that mirrors each one left-right (vy and yaw rate negated).
-
-  A depth frame flipped left-right, with the victim's dy negated, is the mirror world,
-  where the expert flies the mirrored action: the augmentation `train.mirror_prob` uses
-  this map. Raises ValueError naming an action whose mirror is not in the table.
-  """
-  table = np.asarray(action_table, np.float64)
-  mirrored = table * np.array([1.0, -1.0, 1.0, -1.0])
-  perm = []
-  for i, m in enumerate(mirrored):
-    match = np.flatnonzero(np.all(np.abs(table - m) < 1e-6, axis=1))
-    if match.size == 0:
-      raise ValueError(f"action '{names[i]}' has no left-right mirror in sim.actions (an action "
-                       f"with vy and yaw rate negated); add one or set train.mirror_prob = 0")
-    perm.append(int(match[0]))
-  return np.asarray(perm, np.int32)
-
-
-def target_motion_labels(victim: np.ndarray, action_table: np.ndarray) -> np.ndarray:
-  """The paper's faulty labelling: the action that moves straight toward the victim.
-
-  Looks only at the heading-frame victim vector (dx, dy, dz), ignoring obstacles: each action
-  scores the cosine between its commanded velocity and the victim direction; pure yaw
-  actions score half the sine of the victim's bearing toward their side; hover scores 0.
-  Returns (N,) int32 action ids.
-  """
-  d = victim[:, :3].astype(np.float64)
-  u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-  vel = action_table[:, :3].astype(np.float64)
-  speed = np.linalg.norm(vel, axis=1)
-  cos = u @ (vel / np.maximum(speed, 1e-9)[:, None]).T                # (N, K)
-  bearing_sin = u[:, 1] / np.maximum(np.linalg.norm(u[:, :2], axis=1), 1e-9)  # +: victim left
-  yaw = np.sign(action_table[:, 3])
-  score = np.where(speed[None, :] > 0, cos, 0.5 * yaw[None, :] * bearing_sin[:, None])
-  return np.argmax(score, axis=1).astype(np.int32)
-
-
-def noisy_labels(labels: np.ndarray, victim: np.ndarray, action_table: np.ndarray,
-                 fraction: float, mode: str, seed: int) -> np.ndarray:
-  """Training labels with `fraction` of frames corrupted, deterministically from seed.
-
-  mode 'random': a uniformly random *other* action; 'target_motion': the action toward the
-  victim (`target_motion_labels`), which may coincide with the expert's.
-  """
-  labels = np.asarray(labels, np.int32)
-  if fraction <= 0:
-    return labels.copy()
-  rng = np.random.default_rng([seed, NOISE_STREAM])
-  hit = rng.random(labels.shape[0]) < fraction
-  k = action_table.shape[0]
-  if mode == "random":
-    other = (labels + rng.integers(1, k, size=labels.shape[0])) % k
-  elif mode == "target_motion":
-    other = target_motion_labels(victim, action_table)
-  else:
-    raise ValueError(f"unknown label noise mode {mode!r}")
-  return np.where(hit, other, labels).astype(np.int32)
-
-
-def class_weights(labels: np.ndarray, num_classes: int) -> np.ndarray:
-  """Inverse-frequency weights n / (K_present * n_c), mean 1 over samples; 0 for absent classes."""
-  counts = np.bincount(labels, minlength=num_classes).astype(np.float64)
-  present = counts > 0
-  w = np.zeros(num_classes)
-  w[present] = labels.shape[0] / (present.sum() * counts[present])
-  return w.astype(np.float32)
-
-
-def log_prior(labels: np.ndarray, num_classes: int) -> np.ndarray:
-  """log of each class's training frequency (a class never seen counts as half a sample)."""
-  counts = np.bincount(labels, minlength=num_classes).astype(np.float64)
-  return np.log(np.maximum(counts, 0.5) / labels.shape[0]).astype(np.float32)
-
-
 # ------------------------------------------------------------------------ order
 
 
@@ -238,3 +162,5 @@ def eval_batches(split: Split, batch_size: int) -> tuple[np.ndarray, np.ndarray]
 
 def histogram(labels: np.ndarray, names: list[str]) -> dict[str, int]:
   return dict(zip(names, np.bincount(labels, minlength=len(names)).tolist()))
+
+

@@ -36,12 +36,17 @@ import jax
 import ml_collections
 import numpy as np
 
-from jaxnav.data import dataset, rollout
+from jaxnav.data import dataset, episodes, recorder
 from jaxnav.data import generate as gen
-from jaxnav.data.shards import DataError, atomic_write, read_json, write_json
-from jaxnav.infer import policy as learned
+from jaxnav.errors import DataError
+from jaxnav.evaluation import plots
+from jaxnav.files import atomic_write, read_json, write_json
+from jaxnav.render.camera import Camera
+from jaxnav.reporting import markdown_table, write_results
+from jaxnav.rollout import closed_loop, policies
 from jaxnav.sim.env import Env
-from jaxnav.training import checkpoint, loop, validate_all
+from jaxnav.pipelines.config import validate
+from jaxnav.training import checkpoint, loop
 
 FORMAT = "jaxnav-dagger-1"
 
@@ -62,7 +67,7 @@ def round_config(cfg) -> ml_collections.ConfigDict:
 
 def flown_episodes(cfg) -> np.ndarray:
   """The train scenes a round flies: the first `dagger.episodes` of the train split (all: 0)."""
-  ids = np.asarray(gen.split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)["train"])
+  ids = np.asarray(episodes.split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)["train"])
   return ids[:cfg.dagger.episodes] if cfg.dagger.episodes else ids
 
 
@@ -97,18 +102,19 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
     write_json(cfg_file, want)
 
   env = Env(cfg)
-  pilot = learned.learned_policy(model, params, run_cfg.train.seq_len, cfg.camera.max_range_m)
+  camera = Camera(env)
+  pilot = policies.learned_policy(model, params, run_cfg.train.seq_len, camera)
   chunk = gen.chunk_length(cfg.data.steps_per_episode)
 
   def init(ids):
-    models, states, keys = rollout.init_batch(env, cfg.seed, ids)
+    models, states, keys = episodes.init_batch(env, cfg.seed, ids)
     keys = jax.vmap(lambda k: jax.random.fold_in(k, r))(keys)   # expert_prob draws per round
-    return models, states, rollout.init_memories(env, models, states, pilot), keys
+    return models, states, recorder.init_memories(env, models, states, pilot), keys
 
   ids = flown_episodes(cfg)
   shards, dropped = gen.record_batches(
       env, out, ids, {int(e): "train" for e in ids}, jax.jit(init),
-      rollout.make_chunk_fn(env, chunk, pilot, cfg.dagger.expert_prob), chunk, progress,
+      recorder.make_chunk_fn(env, camera, chunk, pilot, cfg.dagger.expert_prob), chunk, progress,
       desc=f"dagger round {r}: flights")
   man = gen.manifest_of(cfg, env, out, shards, dict(train=ids.tolist(), val=[], test=[]),
                         dropped, pilot="model")
@@ -151,14 +157,13 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
   Returns one row per round (val scores of its best checkpoint, what it recorded, and its
   closed-loop flights) and writes them to DIR/dagger/rounds.{json,md,png}.
   """
-  from jaxnav.infer import closed_loop  # pylint: disable=import-outside-toplevel
-  validate_all(cfg)
+  validate(cfg)
   base = pathlib.Path(workdir)
   d = cfg.dagger
   loop.train(cfg, base, progress)
   split = d.fly_split
 
-  ids = None if split == "none" else closed_loop.episode_ids(cfg, split).tolist()
+  ids = None if split == "none" else episodes.episode_ids(cfg, split).tolist()
   theirs = None   # the rule-based pilot's and the expert's flights, flown once
 
   def fly(run_path):
@@ -217,8 +222,6 @@ def _link(link: pathlib.Path, run: pathlib.Path) -> None:
 
 def write_rounds(out: pathlib.Path, rows: list[dict], title: str, split: str = "val") -> None:
   """rounds.json, a markdown table and a picture of the rounds."""
-  from jaxnav.benchmarks import markdown_table, write_results  # pylint: disable=import-outside-toplevel
-  from jaxnav.training import plots  # pylint: disable=import-outside-toplevel
   out.mkdir(parents=True, exist_ok=True)
   write_results(out, "rounds", rows)
   keys = list(dict.fromkeys(k for r in rows for k in r))

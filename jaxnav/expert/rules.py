@@ -1,4 +1,4 @@
-"""A rule-based pilot that sees what the model sees: the yardstick a learned policy must beat.
+"""The rule-based pilot: the expert's rules on what the camera sees, the yardstick a learned policy must beat.
 
 The expert's rules (`jaxnav/expert/pilot.py`: turn toward the victim, climb to its height,
 fly on while the tube ahead is open, back off when the scenery is close, detour to the
@@ -22,18 +22,17 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxnav.data import rollout
+from jaxnav import transforms as tf
 from jaxnav.expert import pilot
 from jaxnav.render import raycast
-from jaxnav.sim import transforms as tf
-from jaxnav.sim.env import Observation
+from jaxnav.render.camera import Observation, spec_of
 
 
 def points(env, obs, pos, quat) -> tuple[jnp.ndarray, jnp.ndarray]:
   """The depth frame as (H*W, 3) points in the heading frame (x forward, y left, z up, from
   the drone's centre `pos`; yaw only, the tilt taken out) and (H*W,) whether the pixel has a
   return. quat: the drone's attitude (what its IMU reports)."""
-  rays = raycast.ray_directions(env.camera)                           # MuJoCo camera frame
+  rays = raycast.ray_directions(spec_of(env.cfg.camera))                           # MuJoCo camera frame
   z = obs.depth_m.reshape(-1)                                         # along the optical axis
   cam = jnp.asarray(rays) * (z / -rays[:, 2])[:, None]
   world = obs.cam_pos + cam @ obs.cam_mat.T
@@ -101,20 +100,6 @@ def command(env, obs, pos, quat, prev: jnp.ndarray) -> jnp.ndarray:
   climb = zero.at[2].set(jnp.sign(height_error) * vmax[2])
   turn = zero.at[3].set(jnp.sign(bearing) * vmax[3])
   return jnp.where(turning, turn, jnp.where(climbing, climb, cruise))
-
-
-def reactive_policy() -> rollout.Policy:
-  """The rules as a `rollout.Policy`: renders the camera each step and flies the configured
-  action nearest to `command`; its carry is the action flown last (-1 at first)."""
-
-  def act(flown, env, model, state):
-    table = np.asarray(env.actions)
-    prev = jnp.where(flown >= 0, jnp.asarray(table)[jnp.maximum(flown, 0)], jnp.zeros(4))
-    want = command(env, env.observe(model, state), state.data.qpos[:3], state.data.qpos[3:7], prev)
-    action = pilot.nearest_action(table, want)
-    return action, action
-
-  return rollout.Policy(init=lambda env, model, state: jnp.int32(-1), act=act)
 
 
 def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,

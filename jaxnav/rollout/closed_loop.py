@@ -9,35 +9,17 @@ from __future__ import annotations
 import pathlib
 import time
 
-import numpy as np
-
-from jaxnav.benchmarks import device_name, print_table, write_results
-from jaxnav.benchmarks import expert as flights
-from jaxnav.data.generate import split_of_episodes
-from jaxnav.data.shards import DataError
-from jaxnav.infer import baseline, policy
+from jaxnav.data.episodes import episode_ids
+from jaxnav.render.camera import Camera
+from jaxnav.reporting import device_name, print_table, write_results
+from jaxnav.rollout import flights, policies
+from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint
-
-
-UNSEEN_EPISODES = 200   # scenes flown for split "unseen" unless told otherwise
-
-
-def episode_ids(cfg, split: str, episodes: int | None = None) -> np.ndarray:
-  """The episode ids a split flies, the first `episodes` of them. "unseen": scenes after the
-  dataset's last (ids num_episodes, num_episodes + 1, ...), in no split: as many held-out
-  scenes as asked for (UNSEEN_EPISODES by default), none of them ever trained or validated on."""
-  if split == "unseen":
-    return np.arange(cfg.data.num_episodes, cfg.data.num_episodes + (episodes or UNSEEN_EPISODES))
-  ids = np.asarray(split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)[split])
-  if not ids.size:
-    raise DataError(f"the run's config gives the '{split}' split no episodes "
-                    f"(data.split_fractions={tuple(cfg.data.split_fractions)})")
-  return ids[:episodes]
 
 
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None) -> dict:
-  """Flies the model of `workdir`, the rule-based pilot (`jaxnav.infer.baseline`: the
+  """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone) and the expert over the split's episodes
   (`episode_ids`).
 
@@ -46,21 +28,23 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   rounds): those flights depend on nothing else, so they are reused instead of flown again.
   Returns the report written to DIR/fly/<split>.json (rows: model, rules, expert), plus
   `flights`: {'model', 'rules', 'expert'} dicts of per-step arrays (episodes, steps)
-  (`rollout.make_flight_fn`'s outputs).
+  (`flights.make_flight_fn`'s outputs).
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
   ids = episode_ids(cfg, split, episodes)
   worlds = min(cfg.data.worlds_per_batch, ids.size)
-  pilot = policy.learned_policy(model, params, cfg.train.seq_len, cfg.camera.max_range_m)
+  env = Env(cfg)
+  camera = Camera(env)
+  pilot = policies.learned_policy(model, params, cfg.train.seq_len, camera)
   t = time.time()
-  ours = flights.fly(cfg, ids, [0.0], worlds, progress, policy=pilot, desc="model flights")[0]
+  ours = flights.fly(env, ids, [0.0], worlds, progress, policy=pilot, desc="model flights")[0]
   seconds = time.time() - t
   refs = dict(reference_flights or {})
   if "rules" not in refs:
-    refs["rules"] = flights.fly(cfg, ids, [0.0], worlds, progress, policy=baseline.reactive_policy(),
+    refs["rules"] = flights.fly(env, ids, [0.0], worlds, progress, policy=policies.rules_policy(camera),
                                 desc="rule-based flights")[0]
   if "expert" not in refs:
-    refs["expert"] = flights.fly(cfg, ids, [0.0], worlds, progress, desc="expert flights")[0]
+    refs["expert"] = flights.fly(env, ids, [0.0], worlds, progress, desc="expert flights")[0]
   dt = cfg.sim.control_dt_s
   rows = [flights.summary(ours, dt, pilot="model")] + [
       flights.summary(refs[k], dt, pilot=k) for k in ("rules", "expert")]

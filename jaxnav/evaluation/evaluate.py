@@ -6,11 +6,11 @@ import pathlib
 
 import numpy as np
 
-from jaxnav import models
 from jaxnav.data import dataset
-from jaxnav.data.shards import write_json, write_npz
-from jaxnav.training import checkpoint, loop, metrics, plots, windows
-from jaxnav.training import state as tstate
+from jaxnav.files import write_json
+from jaxnav.data.shards import write_npz
+from jaxnav.evaluation import plots
+from jaxnav.training import checkpoint, fed_back, history, labels, metrics, splits, step, windows
 
 
 def evaluate(workdir, split: str = "test", which: str = "best", num_examples: int = 4,
@@ -20,7 +20,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
 
   Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion, the
   errors at manoeuvre onsets, the copy-the-action-flown-last baseline, the rule-based pilot's
-  scores on the same windows (`jaxnav.infer.baseline`), and the scores with
+  scores on the same windows (`jaxnav.expert.rules`), and the scores with
   the model's own previous predictions fed back: `own_predictions`, for a model that takes
   the action flown last),
   DIR/eval/<split>_predictions.npz and PNGs: accuracy_curves.png (Fig. 4), f1_curve.png
@@ -36,11 +36,10 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   if list(man["action_names"]) != list(names):
     raise checkpoint.CheckpointError(
         f"the dataset in {data_dir} has actions {man['action_names']}, the model {names}")
-  max_range_m = float(man["camera"]["max_range_m"])
-  s = loop.load_splits(cfg, data_dir, names, splits=(split,), noisy_train=False,
+  s = splits.load_splits(cfg, data_dir, names, splits=(split,), noisy_train=False,
                        progress=progress)[split]
-  predict = tstate.make_predict(model, max_range_m, cfg.train.seq_len, indexed=s.on_device)
-  logits = tstate.predict_split(predict, params, s, cfg.train.eval_batch_size)
+  predict = step.make_predict(model, cfg.train.seq_len, indexed=s.on_device)
+  logits = step.predict_split(predict, params, s, cfg.train.eval_batch_size)
   y = s.true_labels[s.ends]
   pred = np.argmax(logits, -1).astype(np.int32)
   report = metrics.classification_report(y, pred, names)
@@ -49,8 +48,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
                                           flown_last)
   report["copy_baseline"] = metrics.copy_baseline(y, flown_last, len(names))
   report["rules_baseline"] = rules_scores(cfg, data_dir, split, s, y, len(names), progress)
-  if model.prev_action_embed_dim:   # without the input, fed back = windowed (tested)
-    own = tstate.own_logits(model, params, s, max_range_m, cfg.train.seq_len)
+  if model.spec.prev_action_embed_dim:   # without the input, fed back = windowed (tested)
+    own = fed_back.own_logits(model, params, s, cfg.train.seq_len)
     report["own_predictions"] = metrics.scores(y, np.argmax(own, -1), len(names))
   meta = checkpoint.load_meta(workdir, which) or {}
   report.update(split=split, teacher=cfg.train.teacher, checkpoint=which,
@@ -63,7 +62,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   write_npz(out / f"{split}_predictions.npz", dict(
       window_end=s.ends, episode=s.episode[s.ends], step=s.step[s.ends], label=y, pred=pred,
       logits=logits.astype(np.float32)))
-  figures = write_figures(workdir, out, s, y, pred, names, report, max_range_m, split,
+  figures = write_figures(workdir, out, model, s, y, pred, names, report, split,
                           num_examples)
   report["figures"] = [str(p) for p in figures]
   if progress:
@@ -82,7 +81,7 @@ def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: 
   if cfg.train.teacher == "rules":
     rules = s.true_labels
   else:
-    rules = loop.rules_labels(cfg, dataset.load_split(data_dir, split, mapped=True), progress)
+    rules = labels.rules_labels(cfg, dataset.load_split(data_dir, split, mapped=True), progress)
   return metrics.scores(y, rules[s.ends], k)
 
 
@@ -94,13 +93,13 @@ def pick_examples(y: np.ndarray, pred: np.ndarray, count: int) -> np.ndarray:
   return np.concatenate([take(wrong, n_wrong), take(right, min(len(right), count - n_wrong))])
 
 
-def write_figures(workdir, out, s: windows.Split, y, pred, names, report, max_range_m, split,
+def write_figures(workdir, out, model, s: windows.Split, y, pred, names, report, split,
                   num_examples) -> list[pathlib.Path]:
   paths = []
-  history = loop.read_metrics(pathlib.Path(workdir) / loop.METRICS_FILE)
-  if history:
-    paths.append(plots.accuracy_curves(history, out / "accuracy_curves.png"))
-    paths.append(plots.f1_curve(history, out / "f1_curve.png"))
+  epochs = history.read_metrics(pathlib.Path(workdir) / history.METRICS_FILE)
+  if epochs:
+    paths.append(plots.accuracy_curves(epochs, out / "accuracy_curves.png"))
+    paths.append(plots.f1_curve(epochs, out / "f1_curve.png"))
   paths.append(plots.confusion(np.asarray(report["confusion"]), names, out / f"confusion_{split}.png",
                                title=f"Confusion matrix ({split}, accuracy {report['accuracy']:.3f}, "
                                      f"macro-F1 {report['macro_f1']:.3f})"))
@@ -108,10 +107,11 @@ def write_figures(workdir, out, s: windows.Split, y, pred, names, report, max_ra
   for w in pick_examples(y, pred, num_examples):
     i = int(s.ends[w])
     frames = np.asarray(s.host_depth[i - s.seq_len + 1: i + 1])
-    examples.append(dict(depth=models.normalize_depth(frames, max_range_m), gt=names[y[w]],
+    examples.append(dict(depth=np.asarray(model.depth01(frames)), gt=names[y[w]],
                          pred=names[pred[w]], episode=int(s.episode[i]), step=int(s.step[i])))
   if examples:
-    paths.append(plots.example_sequences(examples, out / f"examples_{split}.png", max_range_m))
+    paths.append(plots.example_sequences(examples, out / f"examples_{split}.png",
+                                         model.spec.depth_max_m))
   ep = s.episode[s.ends]
   first = ep == ep[0]
   paths.append(plots.label_timeline(s.step[s.ends][first], y[first], pred[first], names,

@@ -21,12 +21,16 @@ import re
 
 import ml_collections
 
-from jaxnav import config as jconfig
-from jaxnav.benchmarks import markdown_table
+from jaxnav import schema
+from jaxnav.errors import ConfigError
 from jaxnav.data import dataset
 from jaxnav.data.generate import data_config_json, generate
-from jaxnav.data.shards import atomic_write, write_json
-from jaxnav.training import checkpoint, loop, parallel, validate_all
+from jaxnav.errors import TrainingDiverged
+from jaxnav.files import atomic_write, write_json
+from jaxnav.reporting import markdown_table
+from jaxnav.rollout import closed_loop
+from jaxnav.pipelines.config import SECTIONS, validate
+from jaxnav.training import history, loop, parallel
 
 COLUMNS = ("run", "overrides", "status", "epochs", "final/train_accuracy", "final/val_accuracy",
            "final/val_macro_f1", "final/val_own_macro_f1", "best/val_accuracy", "best/val_macro_f1",
@@ -38,12 +42,12 @@ def load_sweep(path) -> list[dict]:
   """The runs of a sweep file: a list of {dotted.key: value} dicts."""
   path = pathlib.Path(path)
   if not path.is_file():
-    raise jconfig.ConfigError(f"sweep file '{path}' does not exist")
+    raise ConfigError(f"sweep file '{path}' does not exist")
   spec = importlib.util.spec_from_file_location(f"_jaxnav_sweep_{path.stem}", path)
   module = importlib.util.module_from_spec(spec)
   spec.loader.exec_module(module)
   if not hasattr(module, "get_sweep"):
-    raise jconfig.ConfigError(f"sweep file '{path}' has no get_sweep() function")
+    raise ConfigError(f"sweep file '{path}' has no get_sweep() function")
   return expand(module.get_sweep())
 
 
@@ -53,31 +57,18 @@ def expand(spec) -> list[dict]:
     keys = list(spec)
     for k in keys:
       if not isinstance(spec[k], (list, tuple)):
-        raise jconfig.ConfigError(f"sweep grid entry '{k}' must be a list of values")
+        raise ConfigError(f"sweep grid entry '{k}' must be a list of values")
     return [dict(zip(keys, values)) for values in itertools.product(*(spec[k] for k in keys))]
   if isinstance(spec, (list, tuple)) and all(isinstance(r, dict) for r in spec) and spec:
     return [dict(r) for r in spec]
-  raise jconfig.ConfigError("get_sweep() must return a non-empty list of {dotted.key: value} "
+  raise ConfigError("get_sweep() must return a non-empty list of {dotted.key: value} "
                             "dicts or a grid {dotted.key: [values]}")
 
 
 def apply_overrides(cfg: ml_collections.ConfigDict, overrides: dict) -> ml_collections.ConfigDict:
-  """A copy of cfg with each dotted key set; unknown keys and wrong types raise ConfigError."""
-  out = ml_collections.ConfigDict(cfg.to_dict())
-  for key, value in overrides.items():
-    *parents, leaf = key.split(".")
-    node = out
-    for p in parents:
-      if p not in node or not isinstance(node[p], ml_collections.ConfigDict):
-        raise jconfig.ConfigError(f"sweep override '{key}': no config section '{p}'")
-      node = node[p]
-    if leaf not in node:
-      raise jconfig.ConfigError(f"sweep override '{key}': unknown config field")
-    try:
-      node[leaf] = value
-    except (TypeError, ValueError) as e:
-      raise jconfig.ConfigError(f"sweep override '{key}={value!r}': {e}") from e
-  return out
+  """A copy of cfg with each {dotted.field: value} of a sweep run set (the names
+  `--config.x.y=v` uses); an unknown field or a wrong type is a ConfigError naming it."""
+  return schema.override(cfg, overrides, SECTIONS, what="sweep override")
 
 
 def _check_resume(workdir: pathlib.Path, record: dict, base_cfg) -> None:
@@ -87,15 +78,14 @@ def _check_resume(workdir: pathlib.Path, record: dict, base_cfg) -> None:
     return
   old = json.loads(path.read_text())
   if "base_config" in old:
-    diff = checkpoint.config_differences(
-        checkpoint.config_from_json(json.dumps(old["base_config"])), base_cfg)
+    diff = schema.differences(schema.load(json.dumps(old["base_config"])), base_cfg)
     if diff:
-      raise jconfig.ConfigError(
+      raise ConfigError(
           f"'{workdir}' holds a sweep from a different base config ({', '.join(diff[:5])}"
           f"{' ...' if len(diff) > 5 else ''} changed); resume it with the same --config and "
           "overrides, or use a new --workdir")
   if old.get("runs") != record["runs"]:
-    raise jconfig.ConfigError(f"'{workdir}' holds a different sweep ({[r['name'] for r in old['runs']]}); "
+    raise ConfigError(f"'{workdir}' holds a different sweep ({[r['name'] for r in old['runs']]}); "
                               "use a new --workdir")
 
 
@@ -147,12 +137,12 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
   cfgs = [apply_overrides(base_cfg, o) for o in runs]
   for o, c in zip(runs, cfgs):   # every point checked before any compute
     try:
-      validate_all(c)
+      validate(c)
       devices = parallel.num_devices(parallel.data_mesh(c.train.data_parallel))
       parallel.check_batch_sizes(c.train, devices)
-    except jconfig.ConfigError as e:
-      raise jconfig.ConfigError(f"sweep run {o}: {e}") from e
-  record = dict(title=title, base_config=json.loads(jconfig.to_json(base_cfg)),
+    except ConfigError as e:
+      raise ConfigError(f"sweep run {o}: {e}") from e
+  record = dict(title=title, base_config=json.loads(schema.dump(base_cfg)),
                 runs=[{"name": run_name(i, o), "overrides": o} for i, o in enumerate(runs)])
   record = json.loads(json.dumps(record, default=str))
   _check_resume(workdir, record, base_cfg)
@@ -172,11 +162,10 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
     try:
       loop.train(cfg, run_dir, progress=progress)
       row["status"] = "done"
-    except loop.TrainingDiverged as e:
+    except TrainingDiverged as e:
       row["status"] = f"diverged: {e}".split(";")[0]
-    row.update(summarize(loop.read_metrics(run_dir / loop.METRICS_FILE)))
+    row.update(summarize(history.read_metrics(run_dir / history.METRICS_FILE)))
     if fly_split and row["status"] == "done":
-      from jaxnav.infer import closed_loop  # pylint: disable=import-outside-toplevel
       key = dataset_key(cfg)
       flown = closed_loop.fly(run_dir, fly_split, progress=progress,
                               reference_flights=references.get(key))

@@ -1,0 +1,136 @@
+"""What every command-line entry point shares: absl flags, `--config=FILE` with `--config.x.y=v`
+overrides, and one handler that turns a user's mistake into one `error: ...` line.
+
+An entry point defines its flags, then calls `cli.run(main)`; `main(argv)` does the work.
+Flag errors, config errors (an unknown field, with the nearest name; an impossible value),
+damaged or missing files (`jaxnav.errors.UserError`) and OS errors (a missing path, a file
+where a folder should be, a read-only or full disk) print one line naming the thing and exit
+with status 1. Anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import difflib
+import errno
+import sys
+from typing import Callable
+
+import ml_collections
+from absl import app, flags, logging
+from ml_collections import config_flags
+
+from jaxnav import config as jconfig
+from jaxnav.errors import ConfigError, UserError
+
+FLAGS = flags.FLAGS
+
+
+def define_config(default: str | None = None, required: bool = True):
+  """The `--config=configs/<name>.py` flag (with `--config.x.y=v` overrides, typos refused)."""
+  flag = config_flags.DEFINE_config_file(
+      "config", default, "Config file (configs/<name>.py); override fields with "
+      "--config.<section>.<field>=<value>.", lock_config=True)
+  if required and default is None:
+    flags.mark_flag_as_required("config")
+  return flag
+
+
+def config_value(flag) -> ml_collections.ConfigDict:
+  """The parsed config, validated whole (every field, before any compute)."""
+  return jconfig.validate(flag.value)
+
+
+def config_file() -> str:
+  """The --config file as given."""
+  return config_flags.get_config_filename(FLAGS["config"])
+
+
+def overrides() -> list[str]:
+  """The `--config.x.y=v` overrides on the command line, as given."""
+  return [a for a in sys.argv[1:] if a.startswith("--config.")]
+
+
+def ints(values, flag: str) -> list[int]:
+  """A comma-separated list flag's values as integers; ConfigError naming the flag if not."""
+  try:
+    return [int(v) for v in values]
+  except ValueError:
+    raise ConfigError(f"--{flag}={','.join(values)}: expected integers separated by commas") from None
+
+
+def unknown_override(argv: list[str], error: BaseException) -> str:
+  """One line naming the `--config.x.y=v` override(s) whose field the config lacks, with the
+  nearest known field (config_flags raises a KeyError whose text is an escaped repr)."""
+  known = [s.path(f.name) for s in jconfig.SECTIONS for f in s.fields]
+  lines = []
+  for arg in argv[1:]:
+    if not arg.startswith("--config."):
+      continue
+    name = arg[len("--config."):].split("=", 1)[0]
+    if name in known or name.startswith("sim.actions."):
+      continue
+    near = difflib.get_close_matches(name, known, n=1)
+    lines.append(f"{arg}: unknown config field '{name}'"
+                 + (f" (did you mean '{near[0]}'?)" if near else ""))
+  if lines:
+    return "; ".join(lines)
+  text = str(error.args[0] if error.args else error)
+  return ("an override names no config field: "
+          + text.encode().decode("unicode_escape").replace("\n", " "))
+
+
+def parse_flags(argv: list[str]) -> list[str]:
+  """absl's flag parsing; a bad flag, a config file that does not load or an override of an
+  unknown field is one line on stderr and exit status 1, not a traceback."""
+  try:
+    return FLAGS(argv)
+  except flags.Error as e:
+    message = str(e)
+    print(f"error: {message}\nPass --helpshort or --helpfull to see help on flags.",
+          file=sys.stderr)
+  except (KeyError, AttributeError) as e:
+    print(f"error: {unknown_override(argv, e)}", file=sys.stderr)
+  except (ConfigError, OSError) as e:
+    print(f"error: {describe(e)}", file=sys.stderr)
+  sys.exit(1)
+
+
+def describe(error: BaseException) -> str:
+  """The line a user reads for a user error or an OS error."""
+  if isinstance(error, OSError) and not isinstance(error, UserError):
+    where = f" '{error.filename}'" if getattr(error, "filename", None) else ""
+    what = error.strerror or str(error)
+    fix = {errno.ENOSPC: "free some space and rerun the same command: it resumes",
+           errno.EROFS: "choose a writable --workdir or --out",
+           errno.EACCES: "choose a folder you may write to, or fix its permissions",
+           errno.ENOTDIR: "a file stands where a folder is needed; choose another path",
+           errno.EISDIR: "a folder stands where a file is needed; choose another path",
+           errno.ENOENT: "check the path"}.get(error.errno)
+    return f"{what}{where}" + (f"; {fix}" if fix else "")
+  return str(error)
+
+
+def run_cli(fn: Callable[[], object]) -> int:
+  """Runs fn(); a user error or an OS error is printed as 'error: ...', status 1."""
+  try:
+    fn()
+  except (UserError, OSError) as e:
+    print(f"error: {describe(e)}", file=sys.stderr)
+    return 1
+  return 0
+
+
+def run(main: Callable[[list[str]], object]) -> None:
+  """The entry point: parses the flags, runs main(argv) through `run_cli`, exits with its status.
+  Positional arguments that main does not take are refused."""
+
+  def wrapped(argv):
+    logging.set_verbosity(logging.WARNING)   # Orbax logs every file it writes at INFO
+    sys.exit(run_cli(lambda: main(argv)))
+
+  app.run(wrapped, flags_parser=parse_flags)
+
+
+def no_arguments(argv: list[str]) -> None:
+  if len(argv) > 1:
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")

@@ -1,0 +1,33 @@
+"""The `data` config section and the top-level `seed`: what is stored, and what a dataset depends on."""
+
+from jaxnav.expert.config import EXPERT
+from jaxnav.render.config import CAMERA
+from jaxnav.scene.config import SCENE
+from jaxnav.schema import Field, Fractions, Int, Section
+from jaxnav.sim.config import SIM
+
+ROOT = Section("", "the seed every episode's scene, birds and action noise come from", (
+    Field("seed", 0, "episode i of a seed is the same world whatever else is generated", Int(0)),
+))
+
+
+def _check_lengths(cfg) -> list[str]:
+  d = cfg.data
+  if not 1 <= d.min_episode_frames <= d.steps_per_episode:
+    return [f"data.min_episode_frames = {d.min_episode_frames!r}: must be an integer in "
+            f"[1, data.steps_per_episode] ([1, {d.steps_per_episode}])"]
+  return []
+
+
+DATA = Section("data", "what is stored: episodes recorded as verified shards, split by episode", (
+    Field("num_episodes", 30, "30 x 195 = 5,850 frames, the paper's dataset size", Int(1)),
+    Field("steps_per_episode", 195, "control steps (frames) per episode: 19.5 s of flight", Int(1)),
+    Field("worlds_per_batch", 30, "worlds stepped in parallel (one shard per batch and split)", Int(1)),
+    Field("split_fractions", (0.7, 0.2, 0.1), "of the episodes, in id order",
+          Fractions(("train", "val", "test"))),
+    Field("min_episode_frames", 10, "shorter episodes (an early crash) are dropped", Int(1)),
+), checks=(_check_lengths,))
+
+# What a dataset depends on: its config.json holds these, and a rerun must match them.
+SECTIONS = (ROOT, SCENE, SIM, CAMERA, EXPERT, DATA)
+NAMES = ("seed", "scene", "sim", "camera", "expert", "data")

@@ -1,0 +1,1 @@
+"""How well a trained run does on recorded windows: the evaluation report and its figures."""

@@ -1,0 +1,46 @@
+"""The `model` config section: DroneActionNet's architecture and its input contract, saved with it."""
+
+from jaxnav.schema import POSITIVE, Bool, Choice, Field, Int, Num, Section, spec_class
+
+BACKBONES = ("small_cnn", "mobilenet_v3_small")
+NORMS = ("group", "none")
+DTYPES = ("float32", "bfloat16")
+FEATURE_STRIDES = (8, 16)
+
+MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM -> head), and "
+                "how it reads its inputs", (
+    Field("backbone", "small_cnn", "per-frame CNN", Choice(*BACKBONES)),
+    Field("width", 1.0, "channel multiplier of the backbone", POSITIVE),
+    Field("feature_stride", 8, "backbone output stride (64x64 -> 8x8 or 4x4)", Choice(*FEATURE_STRIDES)),
+    Field("coord_channels", False, "also feed pixel coordinates x, y and depth * x, depth * y "
+          "(CoordConv)", Bool()),
+    Field("norm", "group", "GroupNorm or none (no BatchNorm: train == eval == streaming)",
+          Choice(*NORMS)),
+    Field("convlstm_features", 64, "hidden and cell channels", Int(1)),
+    Field("convlstm_kernel", 3, "ConvLSTM kernel size (odd: 'SAME' padding)", Int(1, odd=True)),
+    Field("peepholes", False, "Shi et al. peepholes (their weights depend on the feature-map size)",
+          Bool()),
+    Field("forget_bias", 1.0, "added to the forget-gate pre-activation", Num()),
+    Field("victim_embed_dim", 32, "embedding of the victim vector", Int(1)),
+    Field("victim_change", False, "also embed the victim vector's change between the window's "
+          "last two frames (needs train.seq_len >= 2)", Bool()),
+    Field("prev_action_embed_dim", 0, "embedding of the action flown last (0: not an input)", Int(0)),
+    Field("odometry_embed_dim", 0, "embedding of the drone's velocity and turn rate (0: not an "
+          "input)", Int(0)),
+    Field("head_hidden", 128, "hidden units of the action head", Int(1)),
+    Field("dropout", 0.1, "on the fused vector and the head's hidden layer, in training only",
+          Num(0, 1, open_hi=True)),
+    Field("dtype", "float32", "compute dtype; the parameters stay float32", Choice(*DTYPES)),
+    Field("num_actions", 9, "action logits (the paper's nine)", Int(1), derived=True),
+    # the input contract: how raw sensor values become the network's inputs
+    Field("depth_max_m", 12.0, "z-depth (mm / 1000) is divided by this and clipped to [0, 1]; "
+          "no return (0) reads as 1 (the dataset's camera.max_range_m)", POSITIVE, derived=True),
+    Field("victim_scale_m", 20.0, "the victim vector (m) is divided by this (a victim 20 m away "
+          "has unit distance)", POSITIVE),
+    Field("odometry_scale", 2.0, "velocity (m/s) and turn rate (rad/s) are divided by this", POSITIVE),
+    Field("victim_change_gain", 10.0, "the victim vector's change per frame is multiplied by this "
+          "before scaling (at 10 frames/s: the rate per second)", POSITIVE),
+))
+
+# The model's config as a hashable value (DroneActionNet's one attribute).
+ModelSpec = spec_class(MODEL, "ModelSpec")

@@ -1,0 +1,1 @@
+"""Work made of several runs: DAgger rounds and config sweeps."""

@@ -1,0 +1,146 @@
+"""Batched closed-loop flights: many worlds flown by one policy, their outcomes, a table and a picture.
+
+An episode succeeds when the drone reaches a victim and never collides in its
+`data.steps_per_episode` steps. Failures are split into bird collisions, scenery collisions
+and timeouts; `reached_first` counts a victim reached before any collision (a bird may still
+hit the drone later, on its way to the next victim).
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from jaxnav.data import episodes, recorder
+from jaxnav.figures import plt, save_figure
+from jaxnav.rollout.policies import EXPERT, Policy
+from jaxnav.sim.env import Env
+
+
+def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
+  """jit(models, states, keys, noise_prob) -> per-step outcomes (W, num_steps) of flights
+  without stored frames.
+
+  `policy` flies every world (the expert by default; `jaxnav.rollout.policies` has the
+  rules and a trained model), with `noise_prob` of its actions replaced by random others (an
+  argument, so every noise level runs the same compiled program). Nothing is rendered
+  unless the policy does, so scoring an expert is cheap.
+  """
+
+  def one_world(model, state, key, noise_prob):
+    def body(carry, _):
+      state, memory, key = carry
+      memory, chosen = policy.act(memory, env, model, state)
+      nxt, key, action = recorder.fly_step(env, model, state, key, chosen, noise_prob)
+      bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
+      return (nxt, memory, key), dict(action=action, collision=nxt.collided,
+                                      bird_collision=bird_hit, reached=nxt.reached,
+                                      pos=nxt.data.qpos[:3])
+
+    start = (state, policy.init(env, model, state), key)
+    return jax.lax.scan(body, start, None, length=num_steps)[1]
+
+  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0, None)))
+
+
+def _arrivals(reached: np.ndarray) -> np.ndarray:
+  """(W,) victims reached per episode: the steps where `reached` turns on. It stays on while
+  the drone stays at the last victim (the victim index stops there), so a plain count of
+  steps counted every step spent there."""
+  before = np.concatenate([np.zeros_like(reached[:, :1]), reached[:, :-1]], axis=1)
+  return (reached & ~before).sum(1)
+
+
+def outcomes(flights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+  """Per-episode outcome flags from `make_flight_fn` outputs (W, steps)."""
+  collided = flights["collision"].any(1)
+  reached = flights["reached"].any(1)
+  first_hit = np.where(collided, flights["collision"].argmax(1), -1)
+  bird = collided & flights["bird_collision"][np.arange(len(first_hit)), np.maximum(first_hit, 0)]
+  first_reach = np.where(reached, flights["reached"].argmax(1), -1)
+  return dict(success=reached & ~collided, bird_collision=bird, scenery_collision=collided & ~bird,
+              timeout=~reached & ~collided, victims=_arrivals(flights["reached"]),
+              first_reach_step=first_reach,
+              reached_first=reached & (~collided | (first_reach < first_hit)))
+
+
+def failures(flights: dict[str, np.ndarray], ids) -> dict[str, list[int]]:
+  """The episode ids (`ids`, in the flights' order) of each kind of failure: the episodes to
+  look at first (`python -m jaxnav.benchmark expert --episodes ...` re-flies a range)."""
+  o = outcomes(flights)
+  ids = np.asarray(ids)
+  return {kind: ids[o[kind]].tolist() for kind in ("timeout", "bird_collision", "scenery_collision")}
+
+
+def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
+        policy: Policy = EXPERT, desc: str = "expert flights"):
+  """Flights of every episode at every noise level: one dict of (episodes, steps) arrays per
+  level. ids: a count (ids 0..n-1) or the episode ids. Each batch of worlds is built once
+  and flown at every level, by `policy` (the expert by default)."""
+  ids = np.arange(ids) if np.ndim(ids) == 0 else np.asarray(ids)
+  init = jax.jit(lambda ids: episodes.init_batch(env, env.cfg.seed, ids))
+  flights = make_flight_fn(env, env.cfg.data.steps_per_episode, policy)
+  parts = [[] for _ in noises]
+  for start in tqdm(range(0, len(ids), worlds), disable=not progress, desc=desc, unit="batch"):
+    models, states, keys = init(jnp.asarray(ids[start:start + worlds], jnp.int32))
+    where = dict(start=np.asarray(states.data.qpos[:, :3]), victim=np.asarray(states.victims[:, 0]))
+    for part, noise in zip(parts, noises):
+      out = flights(models, states, keys, noise)
+      part.append({k: np.asarray(v) for k, v in out.items()} | where)
+  return [{k: np.concatenate([p[k] for p in part]) for k in part[0]} for part in parts]
+
+
+def summary(flights: dict, control_dt_s: float, **head) -> dict:
+  """One table row of a batch of flights: `head` items first, then the outcome rates."""
+  o = outcomes(flights)
+  reach = o["first_reach_step"][o["first_reach_step"] >= 0]
+  return dict(**head, episodes=len(o["success"]),
+              success=round(float(o["success"].mean()), 3),
+              reached_first=round(float(o["reached_first"].mean()), 3),
+              timeout=round(float(o["timeout"].mean()), 3),
+              bird_collision=round(float(o["bird_collision"].mean()), 3),
+              scenery_collision=round(float(o["scenery_collision"].mean()), 3),
+              victims=int(o["victims"].sum()),
+              first_victim_s=round(float(reach.mean() * control_dt_s), 1) if reach.size else None)
+
+
+def plot(path: pathlib.Path, rows: list[dict], labels: list[str], flights: dict, title: str,
+         under: dict | None = None, caption: str = "") -> None:
+  """Outcome bars of each row (labelled by `labels`) and the paths of up to 30 episodes of
+  `flights` seen from above, coloured by outcome; `under` (other flights of the same
+  episodes) is drawn beneath in thin grey."""
+  fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
+  kinds = ["success", "timeout", "bird_collision", "scenery_collision"]
+  colours = ["tab:green", "tab:orange", "tab:purple", "tab:red"]
+  x = np.arange(len(rows))
+  bottom = np.zeros(len(rows))
+  for kind, colour in zip(kinds, colours):
+    v = np.array([r[kind] for r in rows])
+    a.bar(x, v, bottom=bottom, color=colour, label=kind.replace("_", " "))
+    bottom += v
+  a.set_xticks(x, labels)
+  a.set_ylabel("fraction of episodes")
+  a.set_ylim(0, 1)
+  a.legend(loc="lower right", fontsize=8)
+  a.set_title(title, fontsize=9)
+  o = outcomes(flights)
+  n = min(len(o["success"]), 30)
+  for e in range(n):
+    if under is not None:
+      q = under["pos"][e] - under["start"][e]
+      b.plot(q[:, 0], q[:, 1], color="0.6", lw=0.6, ls=":")
+    colour = "tab:green" if o["success"][e] else ("tab:orange" if o["timeout"][e] else "tab:red")
+    p = flights["pos"][e] - flights["start"][e]
+    b.plot(p[:, 0], p[:, 1], color=colour, lw=0.8)
+    v = flights["victim"][e] - flights["start"][e]
+    b.plot(v[0], v[1], "x", color=colour, ms=4)
+  b.set_aspect("equal")
+  b.set_title(f"paths of {n} episodes{caption}\nfrom the start (0, 0); x: the first victim", fontsize=9)
+  b.set_xlabel("x (m)")
+  b.set_ylabel("y (m)")
+  fig.tight_layout()
+  save_figure(fig, path, dpi=110, tight=False)

@@ -1,0 +1,91 @@
+"""What flies a drone: the policy interface, and the expert, the rule-based pilot and a trained
+model as policies.
+
+A policy is per world (flights vmap it): `init(env, model, state) -> carry`, then every
+control step `act(carry, env, model, state) -> (carry, action () int32)`. The carry holds
+whatever the policy remembers: nothing for the expert, the action flown last for the rules,
+the streaming state of the last T frames for a learned model.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import expert
+from jaxnav.expert import pilot, rules
+from jaxnav.models import streaming
+from jaxnav.render import raycast
+from jaxnav.render.camera import Camera
+
+
+class Policy(NamedTuple):
+  """What flies a world: `init(env, model, state) -> carry`, then every control step
+  `act(carry, env, model, state) -> (carry, action () int32)`."""
+  init: Callable
+  act: Callable
+
+
+def stateless(fn) -> Policy:
+  """A Policy from `fn(env, state) -> action`, which remembers nothing of its own."""
+  return Policy(init=lambda env, model, state: (),
+                act=lambda carry, env, model, state: (carry, fn(env, state)))
+
+
+EXPERT = stateless(expert.act)   # privileged: every obstacle and bird, its safety rollouts
+
+
+def rules_policy(camera: Camera) -> Policy:
+  """The rule-based pilot (`jaxnav.expert.rules`) flying what `camera` sees: each step it
+  renders the frame and flies the configured action nearest to the rules' command; its carry
+  is the action flown last (-1 at first)."""
+
+  def act(flown, env, model, state):
+    table = np.asarray(env.actions)
+    prev = jnp.where(flown >= 0, jnp.asarray(table)[jnp.maximum(flown, 0)], jnp.zeros(4))
+    obs = camera.observe(model, state)
+    action = pilot.nearest_action(table, rules.command(env, obs, state.data.qpos[:3],
+                                                       state.data.qpos[3:7], prev))
+    return action, action
+
+  return Policy(init=lambda env, model, state: jnp.int32(-1), act=act)
+
+
+@flax.struct.dataclass
+class Memory:
+  stream: streaming.StreamState   # batch 1: the cached features of the last T frames
+  flown: jax.Array                # () int32, the action predicted (and flown) last; -1 at first
+
+
+def learned_policy(model, params, seq_len: int, camera: Camera) -> Policy:
+  """A trained `DroneActionNet` with `params` flying what `camera` sees; greedy (argmax).
+
+  The policy sees exactly what the dataset stores, computed the same way: the depth frame as
+  uint16 millimetres through the model's input contract, the victim vector, the drone's
+  odometry (`Env.odometry`) and the action it flew last (its own previous prediction: nobody
+  else flies this drone). Its memory is the streaming state of `jaxnav.models.streaming`, so
+  the first T-1 steps use a window padded with the first frame, as `predict` does. Flights
+  with executed-action noise replace the action after the policy chose it, and the policy
+  still remembers its own choice; fly it with noise 0 to score it.
+  """
+  step = streaming.make_step(model, "stream")
+  spec = camera.spec
+
+  def init(env, mj_model, state):
+    return Memory(stream=streaming.init_state(model, params, "stream", seq_len, spec.height,
+                                              spec.width, batch=1),
+                  flown=jnp.int32(-1))
+
+  def act(memory, env, mj_model, state):
+    obs = camera.observe(mj_model, state)
+    frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
+    stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
+                          memory.flown[None], env.odometry(state)[None])
+    action = jnp.argmax(logits[0]).astype(jnp.int32)
+    return Memory(stream=stream, flown=action), action
+
+  return Policy(init=init, act=act)

@@ -1,0 +1,66 @@
+"""The `train` config section: how DroneActionNet learns, and every section a training run reads."""
+
+from jaxnav.data import config as data_config
+from jaxnav.models.config import MODEL
+from jaxnav import schema
+from jaxnav.schema import POSITIVE, PROBABILITY, Bool, Choice, Field, Int, Num, Section
+from jaxnav.sim.config import action_names, action_table
+
+TEACHERS = ("expert", "rules")
+
+
+def _check_inputs(cfg) -> list[str]:
+  errors, t = [], cfg.train
+  if cfg.model.victim_change and t.seq_len < 2:
+    errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
+                  f"between the window's last two frames), got train.seq_len = {t.seq_len}")
+  if t.mirror_prob > 0:
+    from jaxnav.training import augment  # pylint: disable=import-outside-toplevel
+    try:
+      augment.mirror_permutation(action_table(cfg.sim), action_names(cfg.sim))
+    except ValueError as e:
+      errors.append(f"train.mirror_prob = {t.mirror_prob!r}: {e}")
+  return errors
+
+
+TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel over the devices", (
+    Field("seq_len", 10, "T frames per window (1: the CNN-only ablation)", Int(1)),
+    Field("batch_size", 32, "windows per optimizer step", Int(1)),
+    Field("eval_batch_size", 256, "windows per validation or evaluation forward pass", Int(1)),
+    Field("learning_rate", 1e-3, "Adam's (peak) learning rate", POSITIVE),
+    Field("lr_schedule", "constant", '"cosine": decayed to 5% over train.epochs',
+          Choice("constant", "cosine")),
+    Field("epochs", 20, "passes over the training windows", Int(1)),
+    Field("class_balance", "weights", '"weights": inverse-frequency CE; "sampling": balanced '
+          'draws; "logit_adjust": the log prior added to the logits in the loss',
+          Choice("none", "weights", "sampling", "logit_adjust")),
+    Field("logit_adjust_tau", 1.0, '"logit_adjust": the prior\'s scale (0: plain CE)', Num(0)),
+    Field("change_weight", 1.0, "loss weight of windows whose label differs from the action "
+          "flown last (manoeuvre onsets; 1: plain)", POSITIVE),
+    Field("prev_action_dropout", 0.25, "the action flown last is hidden (-1) on this fraction of "
+          "training windows, so the model also reads the frames", PROBABILITY),
+    Field("mirror_prob", 0.0, "windows flipped left-right (frames, victim dy, actions mirrored): "
+          "the mirror world, where the expert mirrors too", PROBABILITY),
+    Field("teacher", "expert", 'whose labels every split is learned and scored on: "expert" '
+          '(stored) or "rules" (the rule-based pilot on each stored frame)', Choice(*TEACHERS)),
+    Field("label_noise", 0.0, "fraction of training labels corrupted", PROBABILITY),
+    Field("label_noise_mode", "random", '"random", or "target_motion" (the seed paper\'s '
+          "labelling)", Choice("random", "target_motion")),
+    Field("seed", 0, "model init, dropout, data order, label noise", Int(0)),
+    Field("device_data_max_mb", 4096, "a split larger than this (MiB) stays in its memory-mapped "
+          "shards and its batches are gathered on the host (0: always)", Num(0)),
+    Field("prefetch_batches", 4, "host-gathered batches prepared ahead of the step, each by its "
+          "own thread (0: none)", Int(0)),
+    Field("data_parallel", True, "split each batch over every device (the batch sizes must "
+          "divide by their count)", Bool()),
+    Field("checkpoint_every_epochs", 1, "cadence of the latest checkpoint (the best is kept on "
+          "every gain)", Int(1)),
+), checks=(_check_inputs,))
+
+# What a training run reads: its dataset's sections, the model and the train section.
+SECTIONS = data_config.SECTIONS + (MODEL, TRAIN)
+
+
+def validate(cfg):
+  """Raises ConfigError naming every bad field of the sections a training run reads; returns cfg."""
+  return schema.validate(cfg, SECTIONS)

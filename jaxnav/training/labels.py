@@ -1,0 +1,81 @@
+"""What a window is learned against: the teacher's labels, their statistics, and deliberate corruption.
+
+`train.teacher` picks the labels: the stored expert's, or the rule-based pilot's action on
+every stored frame (a teacher that sees only what the model sees). Class weights and log
+priors balance the loss; `noisy_labels` corrupts a fraction on purpose (the label-noise
+sweep, and `target_motion`: the seed paper's labelling).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxnav.expert import rules
+from jaxnav.sim.env import Env
+from jaxnav.training import windows
+
+NOISE_STREAM = 1      # sub-stream of np.random.default_rng([train.seed, stream, ...])
+
+
+def target_motion_labels(victim: np.ndarray, action_table: np.ndarray) -> np.ndarray:
+  """The paper's faulty labelling: the action that moves straight toward the victim.
+
+  Looks only at the heading-frame victim vector (dx, dy, dz), ignoring obstacles: each action
+  scores the cosine between its commanded velocity and the victim direction; pure yaw
+  actions score half the sine of the victim's bearing toward their side; hover scores 0.
+  Returns (N,) int32 action ids.
+  """
+  d = victim[:, :3].astype(np.float64)
+  u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+  vel = action_table[:, :3].astype(np.float64)
+  speed = np.linalg.norm(vel, axis=1)
+  cos = u @ (vel / np.maximum(speed, 1e-9)[:, None]).T                # (N, K)
+  bearing_sin = u[:, 1] / np.maximum(np.linalg.norm(u[:, :2], axis=1), 1e-9)  # +: victim left
+  yaw = np.sign(action_table[:, 3])
+  score = np.where(speed[None, :] > 0, cos, 0.5 * yaw[None, :] * bearing_sin[:, None])
+  return np.argmax(score, axis=1).astype(np.int32)
+
+
+def noisy_labels(labels: np.ndarray, victim: np.ndarray, action_table: np.ndarray,
+                 fraction: float, mode: str, seed: int) -> np.ndarray:
+  """Training labels with `fraction` of frames corrupted, deterministically from seed.
+
+  mode 'random': a uniformly random *other* action; 'target_motion': the action toward the
+  victim (`target_motion_labels`), which may coincide with the expert's.
+  """
+  labels = np.asarray(labels, np.int32)
+  if fraction <= 0:
+    return labels.copy()
+  rng = np.random.default_rng([seed, NOISE_STREAM])
+  hit = rng.random(labels.shape[0]) < fraction
+  k = action_table.shape[0]
+  if mode == "random":
+    other = (labels + rng.integers(1, k, size=labels.shape[0])) % k
+  elif mode == "target_motion":
+    other = target_motion_labels(victim, action_table)
+  else:
+    raise ValueError(f"unknown label noise mode {mode!r}")
+  return np.where(hit, other, labels).astype(np.int32)
+
+
+def class_weights(labels: np.ndarray, num_classes: int) -> np.ndarray:
+  """Inverse-frequency weights n / (K_present * n_c), mean 1 over samples; 0 for absent classes."""
+  counts = np.bincount(labels, minlength=num_classes).astype(np.float64)
+  present = counts > 0
+  w = np.zeros(num_classes)
+  w[present] = labels.shape[0] / (present.sum() * counts[present])
+  return w.astype(np.float32)
+
+
+def log_prior(labels: np.ndarray, num_classes: int) -> np.ndarray:
+  """log of each class's training frequency (a class never seen counts as half a sample)."""
+  counts = np.bincount(labels, minlength=num_classes).astype(np.float64)
+  return np.log(np.maximum(counts, 0.5) / labels.shape[0]).astype(np.float32)
+
+
+def rules_labels(cfg, frames: dict, progress: bool = False) -> np.ndarray:
+  """(N,) int32 the rule-based pilot's action on every frame of a split, given the action
+  flown into it (`jaxnav.expert.rules.label_frames`): the labels of train.teacher = "rules",
+  a teacher that knows only what the model sees."""
+  return rules.label_frames(Env(cfg), frames, windows.previous_actions(frames),
+                               progress=progress)

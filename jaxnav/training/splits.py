@@ -1,0 +1,68 @@
+"""A run's data: DIR/dataset (generated when missing), its frames labelled and laid out as windows."""
+
+from __future__ import annotations
+
+import pathlib
+
+import ml_collections
+import numpy as np
+
+from jaxnav.data import dataset
+from jaxnav.data.generate import generate
+from jaxnav.sim import config as sim_config
+from jaxnav.training import labels, parallel, windows
+
+
+def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool = True,
+                extra_train=(), mesh=None, progress: bool = False):
+  """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train.
+
+  Every split's labels are train.teacher's: the stored expert's, or the rules' on each frame.
+  extra_train: more recordings (DAgger rounds) whose train frames join the train split.
+  mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
+  progress: a bar while the rules label a split.
+  """
+  out = {}
+  for name in splits:
+    frames = dataset.load_split(data_dir, name, mapped=True)   # depth read when needed
+    if name == "train" and extra_train:
+      frames = dataset.concat_recordings(
+          [frames] + [dataset.load_split(d, "train", mapped=True) for d in extra_train],
+          cfg.data.num_episodes)
+    if cfg.train.teacher == "rules":
+      frames = dict(frames, label=labels.rules_labels(cfg, frames, progress))
+    train_labels = None
+    if name == "train" and noisy_train:
+      train_labels = labels.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
+                                    cfg.train.label_noise, cfg.train.label_noise_mode,
+                                    cfg.train.seed)
+    on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
+    out[name] = windows.Split(frames, cfg.train.seq_len, labels=train_labels, on_device=on_device,
+                              put=lambda x: parallel.replicate(x, mesh),
+                              prefetch=cfg.train.prefetch_batches)
+  return out
+
+
+def prepare_dataset(cfg, workdir, progress: bool = True) -> pathlib.Path:
+  """DIR/dataset, generated first when absent; DataError when it was made with another config."""
+  out = pathlib.Path(workdir) / "dataset"
+  if not (out / dataset.MANIFEST).is_file() and progress:
+    print(f"no dataset in {out}: generating it first")
+  generate(cfg, out, progress=progress)
+  return out
+
+
+def with_dataset(cfg, man: dict) -> ml_collections.ConfigDict:
+  """A copy of cfg with the model's fields that the dataset fixes: its number of actions
+  (model.num_actions) and its depth range (model.depth_max_m = the camera's max_range_m)."""
+  cfg = ml_collections.ConfigDict(cfg.to_dict())
+  cfg.model.num_actions = len(man["action_names"])
+  cfg.model.depth_max_m = float(man["camera"]["max_range_m"])
+  return cfg
+
+
+def action_table(cfg, names: list[str]) -> np.ndarray:
+  """(K, 4) vx, vy, vz, yaw rate of the actions in label order."""
+  table = sim_config.action_table(cfg.sim)
+  order = sim_config.action_names(cfg.sim)
+  return table[[order.index(n) for n in names]]
