@@ -1,4 +1,4 @@
-"""The rule-based pilot (jaxnav/infer/baseline.py): closed-form depth frames give the
+"""The rule-based pilot (jaxnav/expert/rules.py): closed-form depth frames give the
 manoeuvre its rules name, and `jaxnav.fly` flies it beside the model and the expert."""
 
 import jax
@@ -6,12 +6,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import config as jconfig
-from jaxnav.data import rollout
-from jaxnav.expert import pilot
-from jaxnav.infer import baseline
+from jaxnav.data import episodes, recorder
+from jaxnav.expert import pilot, rules
 from jaxnav.render import raycast
-from jaxnav.sim import transforms as tf
+from jaxnav.render.camera import Camera, spec_of
+from jaxnav.rollout import policies
+from jaxnav.sim import config as sim_config
+from jaxnav import transforms as tf
 from jaxnav.sim.env import Env
 
 
@@ -19,19 +20,21 @@ from jaxnav.sim.env import Env
 def view(tiny_cfg):
   """The tiny config's env, a drone at rest after reset, and what its camera sees."""
   env = Env(tiny_cfg)
-  _, model, state, _ = rollout.init_world(env, tiny_cfg.seed, jnp.int32(0))
-  obs = jax.jit(env.observe)(model, state)
-  names = jconfig.action_names(tiny_cfg)
+  camera = Camera(env)
+  _, model, state, _ = episodes.init_world(env, tiny_cfg.seed, jnp.int32(0))
+  obs = jax.jit(camera.observe)(model, state)
+  names = sim_config.action_names(tiny_cfg.sim)
   want = jax.jit(lambda obs, prev: pilot.nearest_action(
-      np.asarray(env.actions), baseline.command(env, obs, state.data.qpos[:3],
-                                                state.data.qpos[3:7], prev)))
-  return env, state, obs, names, want
+      np.asarray(env.actions), rules.command(env, obs, state.data.qpos[:3],
+                                             state.data.qpos[3:7], prev)))
+  return env, state, obs, names, want, camera
 
 
 def frame_of(env, state, obs, inside):
   """A z-depth frame (m) whose pixels see a point of the heading frame where
   `inside(x, y, z)` holds at the z-depth the camera has for it; elsewhere no return."""
-  rays = raycast.ray_directions(env.camera)                         # camera frame, (N, 3)
+  spec = spec_of(env.cfg.camera)
+  rays = raycast.ray_directions(spec)                              # camera frame, (N, 3)
   world_dirs = np.asarray(rays) @ np.asarray(obs.cam_mat).T
   z_axis = -np.asarray(obs.cam_mat)[:, 2]                          # optical axis in the world
   yaw = float(tf.quat_yaw(state.data.qpos[3:7]))
@@ -42,7 +45,7 @@ def frame_of(env, state, obs, inside):
     x, y, z = c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1], p[:, 2]
     hit = (depth == 0) & inside(x, y, z)
     depth[hit] = (t * world_dirs @ z_axis)[hit]
-  return depth.reshape(env.camera.height, env.camera.width)
+  return depth.reshape(spec.height, spec.width)
 
 
 def victim_at(bearing_deg: float, dist: float = 10.0) -> jnp.ndarray:
@@ -52,15 +55,15 @@ def victim_at(bearing_deg: float, dist: float = 10.0) -> jnp.ndarray:
 
 
 def chosen(view, depth, bearing_deg, prev="hover"):
-  env, state, obs, names, want = view
+  env, state, obs, names, want, _ = view
   table = np.asarray(env.actions)
   o = obs._replace(depth_m=jnp.asarray(depth), victim=victim_at(bearing_deg))
   return names[int(want(o, jnp.asarray(table[names.index(prev)])))]
 
 
 def test_open_view_flies_toward_the_victim(view):
-  env, state, obs, _, _ = view
-  empty = np.zeros((env.camera.height, env.camera.width), np.float32)
+  env, state, obs, _, _, camera = view
+  empty = np.zeros((camera.spec.height, camera.spec.width), np.float32)
   assert chosen(view, empty, 0.0) == "forward"
   assert chosen(view, empty, 90.0) == "yaw_left"
   assert chosen(view, empty, -90.0) == "yaw_right"
@@ -69,7 +72,7 @@ def test_open_view_flies_toward_the_victim(view):
 
 
 def test_blocked_ahead_backs_off_detours_or_turns(view):
-  env, state, obs, _, _ = view
+  env, state, obs, _, _, _ = view
   near_wall = frame_of(env, state, obs, lambda x, y, z: x > 1.0)
   assert chosen(view, near_wall, 0.0) == "backward"                # closer than backoff_m
   post = frame_of(env, state, obs, lambda x, y, z: (x > 2.5) & (x < 3.0) & (np.abs(y) < 0.5)
@@ -87,10 +90,11 @@ def test_blocked_ahead_backs_off_detours_or_turns(view):
 def test_the_rules_fly_deterministically_and_decide(view, tiny_cfg):
   """The rules fly `jaxnav.fly`'s flight function on their own frames: several different
   actions, the same ones every time."""
-  from jaxnav.benchmarks import expert as flights
+  from jaxnav.rollout import flights
+  env, camera = view[0], view[5]
   ids = np.arange(2)
-  a = flights.fly(tiny_cfg, ids, [0.0], 2, False, policy=baseline.reactive_policy())[0]
-  b = flights.fly(tiny_cfg, ids, [0.0], 2, False, policy=baseline.reactive_policy())[0]
+  a = flights.fly(env, ids, [0.0], 2, False, policy=policies.rules_policy(camera))[0]
+  b = flights.fly(env, ids, [0.0], 2, False, policy=policies.rules_policy(camera))[0]
   np.testing.assert_array_equal(a["action"], b["action"])
   assert len(np.unique(a["action"])) > 1
 
@@ -98,11 +102,11 @@ def test_the_rules_fly_deterministically_and_decide(view, tiny_cfg):
 def test_the_rules_on_stored_frames_are_what_they_flew(view, tiny_cfg):
   """`label_frames` (the windowed score in `jaxnav.evaluate`) on the frames of a rules flight
   replayed from its seed gives back the actions flown, from the mm-rounded stored depth."""
-  from jaxnav.benchmarks import expert as flights
-  env = view[0]
-  flown = flights.fly(tiny_cfg, np.arange(1), [0.0], 1, False,
-                      policy=baseline.reactive_policy())[0]["action"][0]
+  from jaxnav.rollout import flights
+  env, camera = view[0], view[5]
+  flown = flights.fly(env, np.arange(1), [0.0], 1, False,
+                      policy=policies.rules_policy(camera))[0]["action"][0]
   frames = {k: np.asarray(v) for k, v in
-            rollout.replay(env, tiny_cfg.seed, 0, jnp.asarray(flown)).items()}
+            recorder.replay(env, camera, tiny_cfg.seed, 0, jnp.asarray(flown)).items()}
   prev = np.concatenate([[-1], flown[:-1]]).astype(np.int32)
-  np.testing.assert_array_equal(baseline.label_frames(env, frames, prev, batch=16), flown)
+  np.testing.assert_array_equal(rules.label_frames(env, frames, prev, batch=16), flown)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import hovering, spheres, tiny_config
-from jaxnav import config as jconfig
 from jaxnav import expert
-from jaxnav.data import rollout
+from jaxnav.data import episodes
+from jaxnav.sim import config as sim_config
 from jaxnav.sim.env import Env
 
 
@@ -28,8 +28,8 @@ def _pilot(cfg):
   cfg.expert.policy = "pilot"
   cfg.expert.nearest = (16, 6, 6, 6)     # the hand-built walls below are up to 12 spheres
   env = Env(cfg)
-  _, model, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
-  names = jconfig.action_names(cfg)
+  _, model, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
+  names = sim_config.action_names(cfg.sim)
 
   @jax.jit
   def act(obstacles, victim, bird, prev_action):
@@ -75,7 +75,7 @@ def test_pilot_avoids_scenery_and_birds(pilot):
   assert pilot(bird=(1.5, -2.0, 2.0, 0.0, -4.0, 0.0)) == "forward"   # flying away
   # just past the path, flying away, but within expert.bird_resume_m of the forward rollout:
   # a wait goes on (hysteresis), forward flight is not interrupted for it
-  hover = jconfig.action_names(tiny_config()).index("hover")
+  hover = sim_config.action_names(tiny_config().sim).index("hover")
   passed = (1.5, -0.9, 2.0, 0.0, -4.0, 0.0)
   assert pilot(bird=passed) == "forward"
   assert pilot(bird=passed, prev=hover) == "hover"
@@ -107,7 +107,7 @@ def test_pilot_detours_over_and_under(pilot):
 
 
 def test_pilot_follows_a_wall_and_gets_out_of_corners(pilot):
-  names = jconfig.action_names(tiny_config())
+  names = sim_config.action_names(tiny_config().sim)
   trunk = spheres([[2.5, -0.3, 2.0]], 0.4)
   assert pilot(trunk) == "left"                                   # the nearest gap ...
   assert pilot(trunk, prev=names.index("right")) == "right"       # ... unless already going right
@@ -121,7 +121,7 @@ def test_expert_memory_is_the_action_flown_or_its_own_choice():
   # model is given), "plan" remembers 5
   cfg = tiny_config()
   env = Env(cfg)
-  _, _, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
+  _, _, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
   stepped = state.replace(prev_action=jnp.int32(3))           # what Env.step records
   assert int(expert.remember(env, stepped, jnp.int32(5)).prev_action) == 3
   cfg.expert.memory = "plan"
@@ -129,7 +129,7 @@ def test_expert_memory_is_the_action_flown_or_its_own_choice():
 
 
 def test_benchmark_outcomes_count_victims_not_steps_at_them():
-  from jaxnav.benchmarks import expert as bench
+  from jaxnav.rollout import flights as bench
   reached = np.array([[0, 1, 0, 0, 1, 1, 1],       # two victims, then it stays at the last
                       [0, 0, 0, 0, 0, 0, 0]], bool)
   collision = np.array([[0, 0, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0, 0]], bool)
@@ -141,7 +141,7 @@ def test_benchmark_outcomes_count_victims_not_steps_at_them():
 
 
 def test_benchmark_failures_name_the_episodes():
-  from jaxnav.benchmarks import expert as bench
+  from jaxnav.rollout import flights as bench
   reached = np.array([[0, 1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0]], bool)
   collision = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0], [1, 0, 0]], bool)
   bird = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0], [0, 0, 0]], bool)

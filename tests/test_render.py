@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxnav.render import adapter, raycast, reference
-from jaxnav.render.primitives import Primitives
+from jaxnav.render import raycast, reference
+from jaxnav.scene.geometry import GeomGroups, Primitives
 
 SPEC = raycast.CameraSpec(width=64, height=64, fovy_deg=60.0, max_range_m=12.0)
 ODD = raycast.CameraSpec(width=33, height=33, fovy_deg=60.0, max_range_m=12.0,
@@ -257,17 +257,17 @@ def test_adapter_rejects_unsupported_geoms(geom, type_name):
       '<mujoco><asset><mesh name="tet" vertex="0 0 0 1 0 0 0 1 0 0 0 1"/></asset>'
       f'<worldbody><geom type="sphere" size="1"/>{geom}</worldbody></mujoco>')
   with pytest.raises(ValueError, match=f'trunk.*{type_name}'):
-    adapter.GeomGroups.from_model(m)
+    GeomGroups.from_model(m)
 
 
 def test_adapter_rejects_tilted_or_extra_planes():
   m = mujoco.MjModel.from_xml_string(_xml('<geom type="plane" size="0 0 1" euler="0.3 0 0"/>'))
   with pytest.raises(ValueError, match='horizontal'):
-    adapter.GeomGroups.from_model(m)
+    GeomGroups.from_model(m)
   m = mujoco.MjModel.from_xml_string(_xml('<geom type="plane" size="0 0 1"/>'
                                           '<geom type="plane" size="0 0 1" pos="0 0 1"/>'))
   with pytest.raises(ValueError, match='one plane'):
-    adapter.GeomGroups.from_model(m)
+    GeomGroups.from_model(m)
 
 
 def test_adapter_groups_and_gather_without_plane():
@@ -275,11 +275,11 @@ def test_adapter_groups_and_gather_without_plane():
       '<geom type="plane" size="0 0 1"/><geom type="sphere" size="0.5" pos="3 0 0"/>'
       '<geom type="box" size="1 1 1" pos="9 0 0" rgba="1 1 1 0"/>'
       '<geom type="capsule" size="0.2 1" pos="0 3 1"/>'))
-  groups = adapter.GeomGroups.from_model(m)               # the transparent box is skipped
+  groups = GeomGroups.from_model(m)               # the transparent box is skipped
   assert (groups.sphere.tolist(), groups.capsule.tolist(), groups.box.size) == ([1], [3], 0)
   d = mujoco.MjData(m)
   mujoco.mj_forward(m, d)
-  no_ground = adapter.GeomGroups.from_model(m, [1, 3])
+  no_ground = GeomGroups.from_model(m, [1, 3])
   prims = no_ground.gather(d.geom_xpos, d.geom_xmat, m.geom_size)
   assert prims.capsule_half_length.tolist() == [1.0] and float(prims.ground_z) < -1e6
   depth = raycast.render_depth(prims, jnp.array([0, 0, 1.0]), np.eye(3), SPEC)
@@ -299,7 +299,7 @@ def test_adapter_with_mjx_data_matches_reference():
   qpos = np.array([4.0, -1.0, 1.5, *_axis_quat([1, 2, 3], 0.7)])
   mx = mjx.put_model(m)
   dx = jax.jit(mjx.kinematics)(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(qpos)))
-  groups = adapter.GeomGroups.from_model(m)
+  groups = GeomGroups.from_model(m)
   cam_pos, cam_mat = np.array([0.0, 0.0, 2.0]), _look(0.1, -0.2)
   depth = raycast.render_depth(groups.gather(dx.geom_xpos, dx.geom_xmat, mx.geom_size),
                                cam_pos, cam_mat, SPEC)
@@ -316,7 +316,7 @@ def test_adapter_with_mjx_data_matches_reference():
 
 def test_forest_matches_mj_multiray():
   m, d = _forest(0)
-  groups = adapter.GeomGroups.from_model(m)
+  groups = GeomGroups.from_model(m)
   assert groups.num_geoms == m.ngeom
   prims = groups.gather(d.geom_xpos, d.geom_xmat, m.geom_size)
   cam_pos, cam_mat = random_cameras(np.random.default_rng(1), 12)
@@ -341,7 +341,7 @@ def test_forest_matches_mj_multiray():
 
 def test_batch_chunked_matches_single_and_reference():
   m, d = _forest(1)
-  groups = adapter.GeomGroups.from_model(m)
+  groups = GeomGroups.from_model(m)
   rng = np.random.default_rng(2)
   cam_pos, cam_mat = random_cameras(rng, 5)
   # Different worlds: each frame moves the birds.

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from conftest import hovering, spheres, tiny_config
-from jaxnav import config as jconfig
 from jaxnav import expert
-from jaxnav.data import rollout
+from jaxnav.data import episodes
 from jaxnav.expert import route
+from jaxnav.sim import config as sim_config
 from jaxnav.sim.env import Env
 
 
@@ -76,7 +76,7 @@ def world():
   cfg.expert.route_cell_m = 0.5
   cfg.expert.nearest = (48, 6, 6, 6)     # the hedges below are up to 42 spheres
   env = Env(cfg)
-  _, model, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
+  _, model, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
   data = hovering(env, model, state.data, (0.0, 0.0, 3.0))
   far_birds = state.birds.replace(pos=jnp.full_like(state.birds.pos, 900.0))
   # the victim 11 m ahead, its goal point (2 m above it) at the drone's height
@@ -90,7 +90,7 @@ def world():
     aim, found = route.waypoint(env, s)
     return aim, found, expert.act(env, s)
 
-  names = jconfig.action_names(cfg)
+  names = sim_config.action_names(cfg.sim)
   return lambda obstacles: (lambda a, f, act: (np.asarray(a), bool(f), names[int(act)]))(*run(obstacles))
 
 
@@ -119,11 +119,11 @@ def test_batched_maps_equal_single_world_maps():
   cfg = tiny_config()
   cfg.expert.route_cell_m = 0.5
   env = Env(cfg)
-  states = jax.jit(lambda e: rollout.init_batch(env, cfg.seed, e)[1])(jnp.arange(3))
+  states = jax.jit(lambda e: episodes.init_batch(env, cfg.seed, e)[1])(jnp.arange(3))
   # in blocks of 2: one full block and the remainder
   blocks = jax.jit(lambda s: expert.prepare_batch(env, s, block=2).route)(states)
   for e in range(3):
-    one = jax.jit(lambda i: rollout.init_world(env, cfg.seed, i)[2])(jnp.int32(e))
+    one = jax.jit(lambda i: episodes.init_world(env, cfg.seed, i)[2])(jnp.int32(e))
     assert one.route.shape == (2,) + (route.grid(cfg)[2],) * 2
     np.testing.assert_allclose(np.asarray(states.route[e]), np.asarray(one.route), atol=1e-5)
     np.testing.assert_allclose(np.asarray(blocks[e]), np.asarray(one.route), atol=1e-5)

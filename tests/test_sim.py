@@ -7,12 +7,12 @@ import numpy as np
 from mujoco import mjx
 
 from conftest import tiny_config
-from jaxnav import config as jconfig
-from jaxnav.render.primitives import Primitives
+from jaxnav.scene.geometry import Primitives
 from jaxnav.scene import layout as L
-from jaxnav.scene import mjcf
+from jaxnav.sim import mjcf
 from jaxnav.sim import collision, control
-from jaxnav.sim import transforms as tf
+from jaxnav.sim import config as sim_config
+from jaxnav import transforms as tf
 
 
 def _fly(cfg, command, seconds=2.5, yaw0=0.4):
@@ -36,8 +36,8 @@ def _fly(cfg, command, seconds=2.5, yaw0=0.4):
 
 def test_controller_tracks_velocity_and_yaw_commands():
   cfg = tiny_config()
-  table = jnp.asarray(jconfig.action_table(cfg))
-  names = jconfig.action_names(cfg)
+  table = jnp.asarray(sim_config.action_table(cfg.sim))
+  names = sim_config.action_names(cfg.sim)
   fly = jax.jit(lambda c: _fly(cfg, c))
   for name in ("forward", "left", "up", "yaw_left", "hover"):
     cmd = table[names.index(name)]
@@ -95,13 +95,13 @@ def test_nearest_keeps_the_closest():
 
 
 def test_camera_perception_hides_what_the_camera_cannot_see():
-  from jaxnav.data import rollout
+  from jaxnav.data import episodes
   from jaxnav.expert import planner
   from jaxnav.sim.env import Env
   cfg = tiny_config()
   cfg.expert.perception = "camera"
   env = Env(cfg)
-  _, _, state, _ = jax.jit(lambda e: rollout.init_world(env, cfg.seed, e))(jnp.int32(0))
+  _, _, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
   pos = state.data.qpos[:3]
   fwd = state.data.cam_xmat[env.camera_id].reshape(3, 3)[:, 2] * -1.0   # optical axis
   side = jnp.cross(fwd, jnp.array([0.0, 0.0, 1.0]))
