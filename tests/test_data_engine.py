@@ -11,11 +11,16 @@ import pytest
 
 from conftest import tiny_config
 from jaxnav import config as jconfig
-from jaxnav.data import dataset, rollout
-from jaxnav.data.generate import generate, split_of_episodes
-from jaxnav.data.shards import DataError, map_npz, read_npz, sha256, write_npz
+from jaxnav.data import dataset, episodes, recorder
+from jaxnav.data.episodes import split_of_episodes
+from jaxnav.data.generate import generate
+from jaxnav.errors import DataError
+from jaxnav.files import sha256
+from jaxnav.data.shards import map_npz, read_npz, write_npz
+from jaxnav.render.camera import Camera
 from jaxnav.scene import layout as L
-from jaxnav.scene import mjcf
+from jaxnav.sim import config as sim_config
+from jaxnav.sim import mjcf
 
 
 # ----------------------------------------------------------------- config errors
@@ -55,11 +60,11 @@ def test_action_table_missing_field_and_extension():
   with pytest.raises(jconfig.ConfigError, match=r"sim\.actions\.left.*vy_mps"):
     jconfig.validate(cfg)
   cfg = jconfig.defaults()
-  cfg.sim.actions.forward_left = jconfig.default_actions().forward
+  cfg.sim.actions.forward_left = sim_config.default_actions().forward
   cfg.sim.actions.forward_left.vy_mps = 1.5
   jconfig.validate(cfg)
-  assert "forward_left" in jconfig.action_names(cfg)
-  assert jconfig.action_table(cfg).shape == (10, 4)
+  assert "forward_left" in sim_config.action_names(cfg.sim)
+  assert sim_config.action_table(cfg.sim).shape == (10, 4)
 
 
 # ----------------------------------------------------------------- scene
@@ -79,7 +84,7 @@ def test_exported_scene_opens_in_mujoco_and_matches(tiny_dataset):
   m = mujoco.MjModel.from_xml_path(str(path))
   from jaxnav.sim.env import Env
   env = Env(cfg)
-  scene = rollout.scene_sampler(env, cfg.seed)(jnp.int32(0))
+  scene = episodes.scene_sampler(env, cfg.seed)(jnp.int32(0))
   np.testing.assert_allclose(m.geom_pos[env.obstacle_geoms], np.asarray(scene.geom_pos), atol=1e-6)
   np.testing.assert_allclose(m.geom_size[env.obstacle_geoms], np.asarray(scene.geom_size), atol=1e-6)
   d = mujoco.MjData(m)
@@ -169,10 +174,11 @@ def test_replay_reproduces_trajectory_and_frames(tiny_dataset):
   cfg = tiny_config()
   from jaxnav.sim.env import Env
   env = Env(cfg)
+  camera = Camera(env)
   frames = dataset.load_split(tiny_dataset, "val")
   ep = int(frames["episode"][0])
   sel = frames["episode"] == ep
-  replayed = jax.jit(lambda a: rollout.replay(env, cfg.seed, ep, a))(jnp.asarray(frames["executed"][sel]))
+  replayed = jax.jit(lambda a: recorder.replay(env, camera, cfg.seed, ep, a))(jnp.asarray(frames["executed"][sel]))
   np.testing.assert_allclose(np.asarray(replayed["pos"]), frames["pos"][sel], atol=1e-5)
   # The single-world replay program fuses differently from the batched generator, so a
   # pixel may round to the neighbouring millimetre; nothing more.
@@ -231,12 +237,13 @@ def test_a_dataset_saved_before_a_field_existed_resumes_with_its_old_value(tiny_
   copy = tmp_path / "old"
   shutil.copytree(tiny_dataset, copy)
   saved = json.loads((copy / "config.json").read_text())
-  del saved["expert"]["bird_resume_m"]                  # as written before the field existed
+  del saved["expert"]["bird_resume_m"]                  # as written before the field existed,
+  del saved["config_version"]                           # before saved configs had a version
   (copy / "config.json").write_text(json.dumps(saved))
   with pytest.raises(DataError, match="different config"):
     generate(tiny_config(), copy, progress=False)     # today's default differs from the old pilot
   old = tiny_config()
-  old.expert.bird_resume_m = jconfig.FIELDS_ADDED["expert.bird_resume_m"]
+  old.expert.bird_resume_m = 0.0                      # what the pilot did before the field existed
   generate(old, copy, progress=False)                 # the old value: the same dataset, resumed
 
 
@@ -308,7 +315,7 @@ def test_stored_frames_match_mujoco_ray_caster(tiny_dataset):
   env = Env(cfg)
   m = mujoco.MjModel.from_xml_path(str(tiny_dataset / "scenes" / "episode_00000.xml"))
   d = mujoco.MjData(m)
-  scene = rollout.scene_sampler(env, cfg.seed)(jnp.int32(0))
+  scene = episodes.scene_sampler(env, cfg.seed)(jnp.int32(0))
   frames = dataset.load_split(tiny_dataset, "train")
   for i in np.where(frames["episode"] == 0)[0][::5]:
     d.qpos[:3], d.qpos[3:7] = frames["pos"][i], frames["quat"][i]
@@ -317,6 +324,6 @@ def test_stored_frames_match_mujoco_ray_caster(tiny_dataset):
     mujoco.mj_forward(m, d)
     np.testing.assert_allclose(frames["cam_pos"][i], d.cam_xpos[env.camera_id], atol=1e-4)
     ref = reference.multiray_depth(m, d, d.cam_xpos[env.camera_id], d.cam_xmat[env.camera_id].reshape(3, 3),
-                                   env.camera, bodyexclude=env.drone_body)
+                                   Camera(env).spec, bodyexclude=env.drone_body)
     err = np.abs(frames["depth_mm"][i] / 1000.0 - ref)
     assert np.mean(err > 1.5e-3) <= 1e-3, (i, err.max())  # 1 mm + half a mm of quantisation

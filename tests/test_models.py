@@ -8,11 +8,12 @@ import numpy as np
 import optax
 import pytest
 
-from jaxnav import models
+from jaxnav import models, schema
+from jaxnav.models.convlstm import ConvLSTM, zero_carry
 
 
 def tiny_config(**overrides):
-  cfg = models.default_model_config()
+  cfg = schema.defaults((models.MODEL,)).model
   cfg.width = 0.25
   cfg.convlstm_features = 8
   cfg.victim_embed_dim = 8
@@ -62,7 +63,7 @@ def test_with_coordinates():
   np.testing.assert_allclose(out[..., 4], 0.5 * out[..., 2])                # d * y
   np.testing.assert_array_equal(out[..., 0], 0.5)
   with pytest.raises(ValueError, match='coord_channels'):   # a dict config is not type-checked
-    models.build_model(dict(models.default_model_config(), coord_channels=1))
+    models.build_model(dict(schema.defaults((models.MODEL,)).model, coord_channels=1))
 
 
 def test_count_params():
@@ -83,16 +84,16 @@ def test_count_params():
     ('dropout', 1.0),
 ])
 def test_config_validation(field, value):
-  cfg = models.default_model_config()
+  cfg = schema.defaults((models.MODEL,)).model
   cfg[field] = value
   with pytest.raises(ValueError, match=field):
     models.build_model(cfg)
   with pytest.raises(ValueError, match=field):
-    models.DroneActionNet(**cfg)
+    models.DroneActionNet(models.ModelSpec(**cfg))
 
 
 def test_config_unknown_field():
-  cfg = dict(models.default_model_config())
+  cfg = dict(schema.defaults((models.MODEL,)).model)
   cfg['convlstm_featurs'] = 8
   with pytest.raises(ValueError, match='convlstm_featurs'):
     models.build_model(cfg)
@@ -137,7 +138,7 @@ def np_convlstm(xs, p, features, forget_bias, peepholes):
 @pytest.mark.parametrize('peepholes', [False, True])
 def test_convlstm_matches_numpy(peepholes):
   feats, fb = 4, 1.0
-  layer = models.ConvLSTM(features=feats, kernel_size=3, peepholes=peepholes, forget_bias=fb)
+  layer = ConvLSTM(features=feats, kernel_size=3, peepholes=peepholes, forget_bias=fb)
   xs = jnp.asarray(np.random.default_rng(0).normal(size=(2, 4, 6, 5, 3)), jnp.float32)
   params = randomize(jax.jit(layer.init)(key(1), xs), 2)
   cell_p = params['params']['cell']
@@ -152,7 +153,7 @@ def test_convlstm_matches_numpy(peepholes):
 
   # The streaming path: one `step` at a time from the zero carry gives the same sequence.
   step = jax.jit(functools.partial(layer.apply, method=layer.step))
-  carry = models.zero_carry(2, 6, 5, feats)
+  carry = zero_carry(2, 6, 5, feats)
   for t in range(xs.shape[1]):
     carry, h_t = step(params, carry, xs[:, t])
     np.testing.assert_allclose(np.asarray(h_t), ref[:, t], atol=1e-5)
@@ -230,7 +231,7 @@ def test_victim_change_input():
   params = randomize(jax.jit(m.init)(key(0), depth, victims), 2)
   assert params['params']['victim_embed']['kernel'].shape == (8, 8)         # [v_T, gain dv]
   got = m.apply(params, victims, method=m.victim_input)
-  change = models.VICTIM_CHANGE_GAIN * (victims[:, -1] - victims[:, -2])
+  change = m.spec.victim_change_gain * (victims[:, -1] - victims[:, -2])
   want = np.concatenate([victims[:, -1], change], -1)
   np.testing.assert_allclose(got, want, rtol=1e-6)
   fwd = jax.jit(m.apply)
@@ -246,7 +247,7 @@ def test_victim_change_input():
   np.testing.assert_allclose(plain.apply(p0, depth, victims),
                              plain.apply(p0, depth, victims[:, -1]), atol=1e-6)
   with pytest.raises(ValueError, match='victim_change'):        # a dict config is not type-checked
-    models.build_model(dict(models.default_model_config(), victim_change=1))
+    models.build_model(dict(schema.defaults((models.MODEL,)).model, victim_change=1))
 
 
 def test_bfloat16_close_to_float32():
