@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import pytest
 
 from jaxnav import config as jconfig
-from jaxnav.render.primitives import Primitives
-from jaxnav.sim import transforms as tf
+from jaxnav.scene.geometry import Primitives
+from jaxnav import transforms as tf
 
 
 # Identical programs compiled by several tests (and CI reruns) come from this cache.

@@ -7,8 +7,9 @@ import pytest
 
 from conftest import tiny_config
 from jaxnav import config as jconfig
-from jaxnav.data.generate import split_of_episodes
-from jaxnav.training import sweep, validate_all
+from jaxnav import schema
+from jaxnav.data.episodes import split_of_episodes
+from jaxnav.pipelines import sweep
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
@@ -17,7 +18,7 @@ CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 def test_config_files_load_and_validate(name):
   path = CONFIGS / f"{name}.py"
   cfg = jconfig.load_config_file(path)
-  validate_all(cfg)
+  jconfig.validate(cfg)
   text = path.read_text()
   assert f"--config=configs/{name}.py" in text, "the docstring gives the command that uses it"
 
@@ -44,7 +45,7 @@ def test_sweep_files_apply_to_every_config(name, count):
   for base in ("default", "paper", "gpu"):
     cfg = jconfig.load_config_file(CONFIGS / f"{base}.py")
     for overrides in runs:
-      validate_all(sweep.apply_overrides(cfg, overrides))
+      jconfig.validate(sweep.apply_overrides(cfg, overrides))
 
 
 def test_sweep_overrides_are_checked():
@@ -85,3 +86,51 @@ def test_sweep_of_two_tiny_runs_writes_the_table(tiny_dataset, tmp_path):
   cfg.train.learning_rate = 0.5
   with pytest.raises(jconfig.ConfigError, match="train.learning_rate"):
     sweep.run_sweep(cfg, runs, tmp_path, title="tiny", progress=False)
+
+
+def test_every_field_is_declared_once_with_a_meaning_and_a_check():
+  cfg = jconfig.defaults()
+  jconfig.validate(cfg)                                  # the defaults pass their own checks
+  paths = [s.path(f.name) for s in jconfig.SECTIONS for f in s.fields]
+  assert len(paths) == len(set(paths))
+  for s in jconfig.SECTIONS:
+    for f in s.fields:
+      assert f.doc, f"{s.path(f.name)} has no meaning"
+      assert f.check is not None or f.free_form, f"{s.path(f.name)} has no check"
+  text = jconfig.describe()
+  assert "`data.num_episodes`" in text and "`model.depth_max_m`" in text and "set by jaxnav" in text
+
+
+def test_validation_names_every_bad_field_with_the_nearest_name():
+  cfg = jconfig.defaults()
+  cfg.data.num_episodes = 0
+  cfg.camera.fovy_deg = 200.0
+  cfg.expert.policy = "pilots"
+  with pytest.raises(jconfig.ConfigError) as e:
+    jconfig.validate(cfg)
+  for line in ("data.num_episodes = 0: must be an integer >= 1",
+               "camera.fovy_deg = 200.0: must be a number in (0, 180)",
+               "expert.policy = 'pilots': must be one of 'pilot', 'planner'"):
+    assert line in str(e.value)
+  bad = cfg.to_dict()
+  bad["data"]["num_episode"] = 3
+  with pytest.raises(jconfig.ConfigError, match="'data.num_episode' \\(did you mean 'data.num_episodes'\\?\\)"):
+    jconfig.validate(schema.load(schema.dump(bad)))
+  with pytest.raises(jconfig.ConfigError, match="override 'camera.max_range': unknown config field \\(did you mean 'camera.max_range_m'"):
+    jconfig.override(jconfig.defaults(), {"camera.max_range": 5.0})
+
+
+def test_saved_configs_carry_their_version_and_migrate():
+  cfg = jconfig.defaults()
+  text = schema.dump(cfg)
+  assert f'"{schema.VERSION_KEY}": {schema.CONFIG_VERSION}' in text
+  assert schema.differences(schema.load(text), cfg) == []
+  old = cfg.to_dict()                       # version 0: before the model held its contract
+  for k in ("depth_max_m", "victim_scale_m", "odometry_scale", "victim_change_gain"):
+    del old["model"][k]
+  old["camera"]["max_range_m"] = 8.0
+  migrated = schema.load(__import__("json").dumps(old))
+  assert migrated.model.depth_max_m == 8.0 and migrated.model.victim_scale_m == 20.0
+  newer = __import__("json").dumps({schema.VERSION_KEY: schema.CONFIG_VERSION + 1, **old})
+  with pytest.raises(jconfig.ConfigError, match="newer than this jaxnav"):
+    schema.load(newer, "'run/config.json'")

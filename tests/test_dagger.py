@@ -10,13 +10,15 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
-from jaxnav.benchmarks import expert as flights
-from jaxnav.config import ConfigError
-from jaxnav.data import dataset, rollout
-from jaxnav.data.shards import DataError, sha256
-from jaxnav.infer import policy
+from jaxnav.data import dataset, recorder
+from jaxnav.errors import ConfigError, DataError
+from jaxnav.files import sha256
+from jaxnav.pipelines import dagger
+from jaxnav.pipelines.config import validate as validate_all
+from jaxnav.render.camera import Camera
+from jaxnav.rollout import flights, policies
 from jaxnav.sim.env import Env
-from jaxnav.training import checkpoint, dagger, loop, validate_all
+from jaxnav.training import checkpoint, loop
 
 
 def _config():
@@ -45,10 +47,11 @@ def test_round_records_the_models_own_flights_with_the_experts_labels(dagger_run
 
   # What was flown is what the round-0 model flies on its own (closed loop, no noise) ...
   model, params, run_cfg, _ = checkpoint.load_model(wd)
-  pilot = policy.learned_policy(model, params, run_cfg.train.seq_len, cfg.camera.max_range_m)
-  own = flights.fly(cfg, ids, [0.0], len(ids), progress=False, policy=pilot)[0]["action"]
   env = Env(cfg)
-  replay = jax.jit(lambda e, a: rollout.replay(env, cfg.seed, e, a))
+  camera = Camera(env)
+  pilot = policies.learned_policy(model, params, run_cfg.train.seq_len, camera)
+  own = flights.fly(env, ids, [0.0], len(ids), progress=False, policy=pilot)[0]["action"]
+  replay = jax.jit(lambda e, a: recorder.replay(env, camera, cfg.seed, e, a))
   for i, e in enumerate(ids):
     sel = frames["episode"] == e
     executed = frames["executed"][sel]

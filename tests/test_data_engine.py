@@ -233,18 +233,19 @@ def test_refuses_foreign_or_mismatched_workdir(tiny_dataset, tmp_path):
     generate(tiny_config(), dangling, progress=False)
 
 
-def test_a_dataset_saved_before_a_field_existed_resumes_with_its_old_value(tiny_dataset, tmp_path):
+def test_a_dataset_saved_before_configs_had_a_version_resumes(tiny_dataset, tmp_path):
   copy = tmp_path / "old"
   shutil.copytree(tiny_dataset, copy)
+  before = {p.name: p.read_bytes() for p in copy.glob("*.npz")}
   saved = json.loads((copy / "config.json").read_text())
-  del saved["expert"]["bird_resume_m"]                  # as written before the field existed,
-  del saved["config_version"]                           # before saved configs had a version
+  del saved["config_version"]                           # layout version 0: migrated on reading
+  (copy / "config.json").write_text(json.dumps(saved))
+  generate(tiny_config(), copy, progress=False)         # the same config: resumed, nothing redone
+  assert {p.name: p.read_bytes() for p in copy.glob("*.npz")} == before
+  del saved["expert"]["bird_resume_m"]                  # a field this layout has and it lacks
   (copy / "config.json").write_text(json.dumps(saved))
   with pytest.raises(DataError, match="different config"):
-    generate(tiny_config(), copy, progress=False)     # today's default differs from the old pilot
-  old = tiny_config()
-  old.expert.bird_resume_m = 0.0                      # what the pilot did before the field existed
-  generate(old, copy, progress=False)                 # the old value: the same dataset, resumed
+    generate(tiny_config(), copy, progress=False)
 
 
 def test_damaged_and_partial_shards_are_rejected(tiny_dataset, tmp_path):

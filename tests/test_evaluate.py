@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 
 from conftest import tiny_config
-from jaxnav import config as jconfig
-from jaxnav import models
+from jaxnav import cli, models
 from jaxnav.data import dataset
-from jaxnav.training import checkpoint, cli, evaluation, loop, metrics
+from jaxnav.evaluation import evaluate as evaluation
+from jaxnav.sim.config import action_names
+from jaxnav.training import checkpoint, fed_back, loop, metrics, splits
 from jaxnav.training import state as tstate
+from jaxnav.training import step as step_
 
 
 def test_confusion_accuracy_and_per_class_by_hand():
@@ -82,22 +84,22 @@ def test_own_logits_stream_each_episode_like_its_windows(tiny_dataset):
   # episode side by side must give the windowed logits, frame for frame
   cfg = tiny_config()
   cfg.model.prev_action_embed_dim = 0
-  names = jconfig.action_names(cfg)
-  s = loop.load_splits(cfg, tiny_dataset, names, splits=("val",), noisy_train=False)["val"]
+  names = action_names(cfg.sim)
+  s = splits.load_splits(cfg, tiny_dataset, names, splits=("val",), noisy_train=False)["val"]
   model = models.build_model(cfg.model)
   t, h, w = cfg.train.seq_len, cfg.camera.height, cfg.camera.width
   params = tstate.init_params(model, t, h, w, seed=0)
-  windowed = tstate.predict_split(tstate.make_predict(model, cfg.camera.max_range_m, t,
+  windowed = step_.predict_split(step_.make_predict(model, t,
                                                       indexed=s.on_device), params, s, 16)
-  own = tstate.own_logits(model, params, s, cfg.camera.max_range_m, t)
+  own = fed_back.own_logits(model, params, s, t)
   assert own.shape == windowed.shape == (s.num_windows, len(names))
   np.testing.assert_allclose(own, windowed, atol=1e-4)
   # the 3 train episodes streamed two per call (the second call padded): the same
-  tr = loop.load_splits(cfg, tiny_dataset, names, splits=("train",), noisy_train=False)["train"]
+  tr = splits.load_splits(cfg, tiny_dataset, names, splits=("train",), noisy_train=False)["train"]
   assert len(np.unique(tr.episode)) == 3
   np.testing.assert_allclose(
-      tstate.own_logits(model, params, tr, cfg.camera.max_range_m, t, episodes_per_call=2),
-      tstate.own_logits(model, params, tr, cfg.camera.max_range_m, t), atol=1e-5)
+      fed_back.own_logits(model, params, tr, t, episodes_per_call=2),
+      fed_back.own_logits(model, params, tr, t), atol=1e-5)
   # the streams read their frames from the memory-mapped shards, one block at a time
   assert isinstance(tr.host_depth, dataset.MappedFrames)
 

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from conftest import tiny_config
-from jaxnav import config as jconfig
-from jaxnav import export as jexport
 from jaxnav import models
-from jaxnav import predict
+from jaxnav.errors import CheckpointError, ExportError, FramesError
+from jaxnav.infer import export as jexport
 from jaxnav.infer import frames as jframes
-from jaxnav.infer import streaming
+from jaxnav.infer import predict
+from jaxnav.sim.config import action_names
+from jaxnav.models import streaming
 from jaxnav.training import checkpoint
 from jaxnav.training import state as tstate
 
@@ -36,7 +37,7 @@ def _write_run(wd, params, victim_change=False):
   cfg = tiny_config()
   cfg.train.seq_len, cfg.camera.height, cfg.camera.width = T, H, W
   cfg.model.victim_change = victim_change
-  checkpoint.write_run_files(wd, cfg, jconfig.action_names(cfg))
+  checkpoint.write_run_files(wd, cfg, action_names(cfg.sim))
   ck = checkpoint.Checkpointer(wd)
   ck.save_best(params, dict(step=1, epoch=1))
   ck.close()
@@ -156,7 +157,7 @@ def test_frames_reader_refuses_bad_input(tmp_path, case):
   elif case == "empty":
     (tmp_path / "a.png").unlink()
     bad = tmp_path.name
-  with pytest.raises(jframes.FramesError, match=bad):
+  with pytest.raises(FramesError, match=bad):
     if case == "victims":
       (tmp_path / bad).write_text("frame,dx,dy,dz,d\n0,1,2,3,4\n1,1,2,3,4\n")
       jframes.read_victims(tmp_path / bad, 1)
@@ -184,7 +185,7 @@ def test_simulator_frames_round_trip_exactly(sample_folder):
   assert len(files) == len(depth)
   np.testing.assert_array_equal(out, depth)
   np.testing.assert_array_equal(
-      jframes.read_labels(folder / "labels.csv", len(depth), jconfig.action_names(tiny_config())),
+      jframes.read_labels(folder / "labels.csv", len(depth), action_names(tiny_config().sim)),
       labels)
   assert jframes.read_victims(folder / "victims.csv", len(depth)).shape == (len(depth), 4)
   odo = jframes.read_odometry(folder / "odometry.csv", len(depth))
@@ -196,21 +197,20 @@ def test_predict_asks_for_the_odometry_a_model_takes(tmp_path, sample_folder):
   cfg.model.odometry_embed_dim = 4
   cfg.train.seq_len, cfg.camera.height, cfg.camera.width = T, H, W
   model = models.build_model(cfg.model)
-  checkpoint.write_run_files(tmp_path, cfg, jconfig.action_names(cfg))
+  checkpoint.write_run_files(tmp_path, cfg, action_names(cfg.sim))
   ck = checkpoint.Checkpointer(tmp_path)
   ck.save_best(tstate.init_params(model, T, H, W, seed=0), dict(step=1, epoch=1))
   ck.close()
-  with pytest.raises(SystemExit, match="--odometry"):
-    predict.main([f"--workdir={tmp_path}", f"--frames={sample_folder[0]}",
-                  f"--out={tmp_path / 'pred'}"])
+  with pytest.raises(FramesError, match="--odometry"):
+    predict.predict_folder(tmp_path, sample_folder[0], tmp_path / "pred")
   assert not (tmp_path / "pred").exists()                      # refused before any output
 
 
 def test_predict_end_to_end(workdir, sample_folder, tmp_path):
   folder = sample_folder[0]
   out = tmp_path / "pred"
-  predict.main([f"--workdir={workdir}", f"--frames={folder}", f"--out={out}",
-                f"--victims={folder / 'victims.csv'}", f"--labels={folder / 'labels.csv'}"])
+  predict.predict_folder(workdir, folder, out, victims_csv=folder / "victims.csv",
+                         labels_csv=folder / "labels.csv")
   n = len(sample_folder[1])
   rows = (out / "predictions.csv").read_text().strip().splitlines()
   assert len(rows) == n + 1
@@ -220,14 +220,14 @@ def test_predict_end_to_end(workdir, sample_folder, tmp_path):
     assert (out / f).is_file(), f
   m = json.loads((out / "metrics.json").read_text())
   assert 0.0 <= m["accuracy"] <= 1.0
-  with pytest.raises(SystemExit, match="not empty"):
-    predict.main([f"--workdir={workdir}", f"--frames={folder}", f"--out={out}"])
+  with pytest.raises(FileExistsError, match="not empty"):
+    predict.predict_folder(workdir, folder, out)
   # with the flight log, frame i's previous action is the one flown after frame i-1
-  flown = jframes.read_labels(folder / "actions.csv", n, jconfig.action_names(tiny_config()))
-  predict.main([f"--workdir={workdir}", f"--frames={folder}", f"--out={tmp_path / 'pred2'}",
-                f"--victims={folder / 'victims.csv'}", f"--actions={folder / 'actions.csv'}"])
+  flown = jframes.read_labels(folder / "actions.csv", n, action_names(tiny_config().sim))
+  predict.predict_folder(workdir, folder, tmp_path / "pred2", victims_csv=folder / "victims.csv",
+                         actions_csv=folder / "actions.csv")
   model, params = checkpoint.load_model(workdir)[:2]
-  depth01 = models.normalize_depth(jframes.read_frames(folder, H, W)[0], 8.0)
+  depth01 = models.normalize_depth(jframes.read_frames(folder, H, W)[0], 8.0)   # camera range
   victims = jframes.read_victims(folder / "victims.csv", n)
   want = predict.predict_frames(model, params, T, depth01, victims, flown)
   rows = (tmp_path / "pred2" / "predictions.csv").read_text().strip().splitlines()[1:]
@@ -238,8 +238,9 @@ def test_predict_end_to_end(workdir, sample_folder, tmp_path):
 def test_predict_replaces_its_outputs_whole_and_never_its_inputs(workdir, sample_folder, tmp_path,
                                                                  monkeypatch):
   folder, out = sample_folder[0], tmp_path / "pred"
-  args = [f"--workdir={workdir}", f"--frames={folder}", f"--victims={folder / 'victims.csv'}"]
-  predict.main(args + [f"--out={out}"])
+  run = lambda out, **kw: predict.predict_folder(workdir, folder, out,
+                                                victims_csv=folder / "victims.csv", **kw)
+  run(out)
   before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
   written = []
 
@@ -249,18 +250,18 @@ def test_predict_replaces_its_outputs_whole_and_never_its_inputs(workdir, sample
       raise KeyboardInterrupt("killed")
   monkeypatch.setattr(jframes, "write_png", killed_on_the_third)
   with pytest.raises(KeyboardInterrupt):
-    predict.main(args + [f"--out={out}", "--overwrite"])
+    run(out, overwrite=True)
   assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
   assert sorted(p.name for p in tmp_path.iterdir()) == ["pred"]     # no partial folder left
   monkeypatch.undo()
   frames = sorted(p.name for p in folder.iterdir())
   for bad in (folder, folder.parent):       # --overwrite would delete the frames themselves
-    with pytest.raises(SystemExit, match="holds the input"):
-      predict.main(args + [f"--out={bad}", "--overwrite"])
+    with pytest.raises(FileExistsError, match="holds the input"):
+      run(bad, overwrite=True)
   assert sorted(p.name for p in folder.iterdir()) == frames
   (tmp_path / "notes.txt").write_text("mine")          # a file is never replaced by a folder
-  with pytest.raises(SystemExit, match="is a file"):
-    predict.main(args + [f"--out={tmp_path / 'notes.txt'}", "--overwrite"])
+  with pytest.raises(FileExistsError, match="is a file"):
+    run(tmp_path / "notes.txt", overwrite=True)
   assert (tmp_path / "notes.txt").read_text() == "mine"
 
 
@@ -293,12 +294,14 @@ def test_export_runs_without_jaxnav(change_model, tmp_path):
   out = jexport.export_workdir(_write_run(tmp_path / "run", params, victim_change=True),
                                tmp_path / "exp")
   frames = np.asarray(jax.random.uniform(jax.random.key(5), (6, 1, H, W, 1)))
+  depth_mm = (frames[..., 0] * 1000.0 * model.spec.depth_max_m).astype(np.float32)  # raw input
   victim = np.array([[1.0, -2.0, 0.3, 2.3]], np.float32)
   victims = victim + np.arange(6, dtype=np.float32)[:, None, None] * np.float32([0.3, 0.1, 0, -0.2])
   window = frames[-T:, 0][None]
+  window_mm = depth_mm[-T:, 0][None]
   prev = np.array([4], np.int32)
   odo = np.array([[1.5, 0.2, 0.0, 0.0, 0.0, 0.3]], np.float32)
-  np.savez(out / "inputs.npz", frames=frames, victim=victims, window=window,
+  np.savez(out / "inputs.npz", frames=depth_mm, victim=victims, window=window_mm,
            victims=np.swapaxes(victims[-T:], 0, 1), prev=prev, odo=odo)
   subprocess.run([sys.executable, "-c", _CHILD, str(out)], check=True, cwd=tmp_path)
   child = np.load(out / "child.npz")
@@ -311,17 +314,19 @@ def test_export_runs_without_jaxnav(change_model, tmp_path):
       {"params": params}, window, np.swapaxes(victims[-T:], 0, 1), prev), atol=1e-5)
   np.testing.assert_allclose(child["window"], child["stream"][-1], atol=1e-5)
   meta = json.loads((out / "export.json").read_text())
-  assert meta["action_names"][0] and meta["uses_odometry"] is False
-  assert meta["uses_victim_change"] is True and meta["format"] == jexport.EXPORT_FORMAT
+  assert meta["action_names"][0] and meta["inputs"]["uses_odometry"] is False
+  assert meta["inputs"]["uses_victim_change"] is True and meta["format"] == jexport.EXPORT_FORMAT
+  assert meta["model"]["depth_max_m"] == model.spec.depth_max_m and "millimetres" in meta["inputs"]["depth_mm"]
+  assert set(meta["platforms"]) == {"cpu", "cuda"}
   assert not np.allclose(child["stream"][-1], model.apply(      # the change is read
       {"params": params}, window, np.repeat(victims[-1:], T, 0).swapaxes(0, 1), prev), atol=1e-4)
 
   (out / jexport.WINDOW_FILE).write_bytes(b"garbage")
-  with pytest.raises(jexport.ExportError, match="not a valid"):
+  with pytest.raises(ExportError, match="not a valid"):
     jexport.load_exported(out)
-  with pytest.raises(jexport.ExportError, match="missing"):
+  with pytest.raises(ExportError, match="missing"):
     jexport.load_exported(tmp_path / "nowhere")
-  with pytest.raises(checkpoint.CheckpointError):
+  with pytest.raises(CheckpointError):
     jexport.export_workdir(tmp_path / "no_run", tmp_path / "exp2")
 
 
@@ -346,7 +351,7 @@ def odometry_workdir(tmp_path_factory):
   params = jax.tree_util.tree_map(lambda x: jnp.asarray(0.3 * rng.normal(size=x.shape), x.dtype),
                                   tstate.init_params(model, T, H, W, seed=3))
   wd = tmp_path_factory.mktemp("odometry_run")
-  checkpoint.write_run_files(wd, cfg, jconfig.action_names(cfg))
+  checkpoint.write_run_files(wd, cfg, action_names(cfg.sim))
   ck = checkpoint.Checkpointer(wd)
   ck.save_best(params, dict(step=1, epoch=1))
   ck.close()
@@ -357,8 +362,9 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
   """Closed loop: every action flown is the argmax of the model on the frames, victim vectors
   and odometry that flight produced, given its own previous action; the expert flies the
   same episodes."""
-  from jaxnav.data import dataset, rollout
-  from jaxnav.infer import closed_loop
+  from jaxnav.data import dataset, recorder
+  from jaxnav.render.camera import Camera
+  from jaxnav.rollout import closed_loop
   from jaxnav.sim.env import Env
 
   wd, cfg, model, params = odometry_workdir
@@ -375,8 +381,9 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
       assert set(episodes) <= set(ids) and len(episodes) == round(row[kind] * len(ids))
 
   flown = report["flights"]["model"]["action"][0]                   # (steps,)
-  frames = rollout.replay(Env(cfg), cfg.seed, ids[0], jnp.asarray(flown))
-  depth01 = models.normalize_depth(frames["depth_mm"], cfg.camera.max_range_m)
+  env = Env(cfg)
+  frames = recorder.replay(env, Camera(env), cfg.seed, ids[0], jnp.asarray(flown))
+  depth01 = model.depth01(frames["depth_mm"])
   prev = np.concatenate([[-1], flown[:-1]]).astype(np.int32)
   odometry = dataset.odometry({k: np.asarray(frames[k]) for k in ("quat", "vel", "ang_vel")})
   logits = streaming.stream_logits(model, params, T, depth01[:, None], frames["victim"][:, None],
@@ -386,12 +393,11 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
 
 
 def test_unseen_scenes_are_in_no_split():
-  from jaxnav.data.generate import split_of_episodes
-  from jaxnav.infer import closed_loop
+  from jaxnav.data.episodes import UNSEEN_EPISODES, episode_ids, split_of_episodes
   cfg = tiny_config()
-  ids = closed_loop.episode_ids(cfg, "unseen", 5)
+  ids = episode_ids(cfg, "unseen", 5)
   assert ids.tolist() == list(range(cfg.data.num_episodes, cfg.data.num_episodes + 5))
   splits = split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)
   assert not set(ids.tolist()) & {e for r in splits.values() for e in r}
-  assert closed_loop.episode_ids(cfg, "unseen").size == closed_loop.UNSEEN_EPISODES
-  assert closed_loop.episode_ids(cfg, "val", 1).tolist() == [splits["val"][0]]
+  assert episode_ids(cfg, "unseen").size == UNSEEN_EPISODES
+  assert episode_ids(cfg, "val", 1).tolist() == [splits["val"][0]]

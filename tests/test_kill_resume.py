@@ -18,8 +18,10 @@ import pytest
 from conftest import tiny_config
 from jaxnav.data import dataset
 from jaxnav.data.generate import generate
-from jaxnav.data.shards import DataError
-from jaxnav.training import checkpoint, cli, loop, sweep
+from jaxnav.errors import DataError
+from jaxnav import cli
+from jaxnav.pipelines import sweep
+from jaxnav.training import checkpoint, history, loop
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 TIMEOUT_S = 300           # any wait on a command fails the test after this, never hangs
@@ -149,8 +151,8 @@ def killed_run(tiny_dataset, tmp_path_factory):
   kill_when(proc, lambda: latest.is_dir() and any(p.name.isdigit() for p in latest.iterdir()),
             root / "killed.log")
   killed = dict(meta=checkpoint.load_meta(wd, "latest"),
-                epochs=len(loop.read_metrics(wd / loop.METRICS_FILE)))
-  with (wd / loop.METRICS_FILE).open("a") as f:   # what a kill inside f.write leaves
+                epochs=len(history.read_metrics(wd / history.METRICS_FILE)))
+  with (wd / history.METRICS_FILE).open("a") as f:   # what a kill inside f.write leaves
     f.write(json.dumps(res["final"])[:40])
   log = finish(start("jaxnav.train", wd, TRAIN, root / "resumed.log"), root / "resumed.log")
   return dict(ref=ref, wd=wd, res=res, killed=killed, log=log)
@@ -161,8 +163,8 @@ def test_killed_train_resumes_to_identical_metrics_and_params(killed_run):
   final = killed_run["res"]["step"]
   assert 0 < killed["meta"]["step"] < final and killed["epochs"] < 6   # really killed mid-run
   assert f"resuming after epoch {killed['meta']['epoch']}" in killed_run["log"]
-  ma = [strip_timing(m) for m in loop.read_metrics(ref / loop.METRICS_FILE)]
-  mb = [strip_timing(m) for m in loop.read_metrics(wd / loop.METRICS_FILE)]
+  ma = [strip_timing(m) for m in history.read_metrics(ref / history.METRICS_FILE)]
+  mb = [strip_timing(m) for m in history.read_metrics(wd / history.METRICS_FILE)]
   assert [m["epoch"] for m in mb] == list(range(1, 7)) and ma == mb
   for which in checkpoint.WHICH:
     _, pa, _, _ = checkpoint.load_model(ref, which)
@@ -243,21 +245,21 @@ def test_damaged_run_files_beside_the_checkpoints_fail_naming_them(killed_run, t
 
 
 def test_metrics_lines_cut_by_a_kill_are_dropped_others_fail(tmp_path):
-  path = tmp_path / loop.METRICS_FILE
+  path = tmp_path / history.METRICS_FILE
   lines = [json.dumps({"epoch": e, "val/macro_f1": 0.5}) for e in (1, 2)]
   path.write_text("\n".join(lines) + "\n" + lines[1][:9])
-  assert [m["epoch"] for m in loop.read_metrics(path)] == [1, 2]
+  assert [m["epoch"] for m in history.read_metrics(path)] == [1, 2]
   path.write_bytes(lines[0].encode() + b"\n\xff\xfe\x00garbage\n" + lines[1].encode() + b"\n")
   with pytest.raises(DataError, match=re.escape(f"line 2 of '{path}' is damaged") + ".*delete"):
-    loop.read_metrics(path)
+    history.read_metrics(path)
 
 
 def test_reports_and_pictures_are_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
   """Every JSON report, table and PNG goes through one temporary file and a rename: a kill
   while one is rewritten leaves the previous version, never a cut-off file."""
   import cv2  # pylint: disable=import-outside-toplevel
-  from jaxnav.data import shards  # pylint: disable=import-outside-toplevel
-  from jaxnav.training import plots  # pylint: disable=import-outside-toplevel
+  from jaxnav import files  # pylint: disable=import-outside-toplevel
+  from jaxnav.evaluation import plots  # pylint: disable=import-outside-toplevel
 
   def figure():
     fig, ax = plots.plt.subplots(figsize=(2, 2))
@@ -266,7 +268,7 @@ def test_reports_and_pictures_are_replaced_whole_or_not_at_all(tmp_path, monkeyp
 
   report, table, png = tmp_path / "eval" / "val.json", tmp_path / "results.csv", tmp_path / "p.png"
   report.parent.mkdir()
-  shards.write_json(report, {"split": "val", "accuracy": 0.5}, sort_keys=False)
+  files.write_json(report, {"split": "val", "accuracy": 0.5}, sort_keys=False)
   assert list(json.loads(report.read_text())) == ["split", "accuracy"]   # a person's order kept
   sweep.write_tables([{"name": "a"}], tmp_path, "t")
   plots.save_figure(figure(), png)
@@ -276,12 +278,13 @@ def test_reports_and_pictures_are_replaced_whole_or_not_at_all(tmp_path, monkeyp
   def killed(fd):    # the new bytes are in the temporary file, not yet renamed over the old
     raise KeyboardInterrupt("killed")
   monkeypatch.setattr(os, "fsync", killed)
-  for write in (lambda: shards.write_json(report, {"split": "test"}),
+  for write in (lambda: files.write_json(report, {"split": "test"}),
                 lambda: sweep.write_tables([{"name": "b"}], tmp_path, "t"),
                 lambda: plots.save_figure(figure(), png)):
     with pytest.raises(KeyboardInterrupt):
       write()
   assert {p: p.read_bytes() for p in old} == old
+  assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]   # no temporary left
 
 
 # ------------------------------------------------------------------ dataset files

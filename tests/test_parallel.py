@@ -13,7 +13,8 @@ import pytest
 
 from conftest import tiny_config
 from jaxnav import config as jconfig
-from jaxnav.training import parallel, validate_all
+from jaxnav.training import parallel
+from jaxnav.training.config import validate as validate_all
 
 TESTS = pathlib.Path(__file__).resolve().parent
 
@@ -27,13 +28,13 @@ from conftest import tiny_config          # also points JAX at the tests' compil
 from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.data import dataset
-from jaxnav.training import loop, parallel
-from jaxnav.training import state as tstate
+from jaxnav.training import history, loop, parallel, splits
+from jaxnav.training import step as tstep
 
 data_dir, out = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
 assert jax.device_count() == 2, jax.devices()
 seen = {}
-make_train_step = tstate.make_train_step
+make_train_step = tstep.make_train_step
 
 def spy(*args, **kwargs):                  # records what the loop hands its step
   step = make_train_step(*args, **kwargs)
@@ -42,7 +43,7 @@ def spy(*args, **kwargs):                  # records what the loop hands its ste
     return step(state, data, idx)
   return run
 
-tstate.make_train_step = spy
+tstep.make_train_step = spy
 
 def train(name, **fields):
   wd = out / name
@@ -53,7 +54,7 @@ def train(name, **fields):
   res = loop.train(cfg, wd, progress=False)
   np.savez(out / f"{name}.npz", *[np.asarray(x) for x in jax.tree.leaves(res["state"].params)])
   return res, [{k: v for k, v in m.items() if not k.startswith("time/") and "per_s" not in k}
-               for m in loop.read_metrics(wd / loop.METRICS_FILE)]
+               for m in history.read_metrics(wd / history.METRICS_FILE)]
 
 dp, dp_metrics = train("dp")
 one, one_metrics = train("one", data_parallel=False)
@@ -73,16 +74,16 @@ facts = dict(
     idx_shape=list(idx.shape),
     one_on_a_device=[len(x.sharding.device_set) for x in jax.tree.leaves(one["state"].params)],
     step_all_reduces="all-reduce" in step.lower(dp["state"], data, idx).compile().as_text())
-cfg = loop.with_dataset(tiny_config(), dataset.manifest(data_dir))
+cfg = splits.with_dataset(tiny_config(), dataset.manifest(data_dir))
 model, mesh = models.build_model(cfg.model), parallel.data_mesh()
 logits = []
 for m in (mesh, None):                     # the same params through both predicts
-  s = loop.load_splits(cfg, data_dir, dataset.manifest(data_dir)["action_names"], ("val",),
+  s = splits.load_splits(cfg, data_dir, dataset.manifest(data_dir)["action_names"], ("val",),
                        noisy_train=False, mesh=m)["val"]
   s.ends = s.ends[:41]                     # an odd count: the batch is padded to split evenly
-  predict = tstate.make_predict(model, cfg.camera.max_range_m, cfg.train.seq_len, mesh=m)
+  predict = tstep.make_predict(model, cfg.train.seq_len, mesh=m)
   params = one["state"].params if m is None else parallel.replicate(one["state"].params, m)
-  logits.append(tstate.predict_split(predict, params, s, 256, m))
+  logits.append(tstep.predict_split(predict, params, s, 256, m))
 np.savez(out / "logits.npz", *logits)
 for field, value in (("batch_size", 7), ("eval_batch_size", 255)):
   cfg = tiny_config()
@@ -92,7 +93,7 @@ for field, value in (("batch_size", 7), ("eval_batch_size", 255)):
     facts[field] = None
   except jconfig.ConfigError as e:
     facts[field] = [str(e), (out / f"bad-{field}").exists()]
-from jaxnav.training import sweep         # a sweep refuses such a run before its first one starts
+from jaxnav.pipelines import sweep         # a sweep refuses such a run before its first one starts
 try:
   sweep.run_sweep(tiny_config(), [{}, {"train.batch_size": 7}], out / "bad-sweep", progress=False)
   facts["sweep"] = None

@@ -16,8 +16,12 @@ from conftest import tiny_config
 from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.data import dataset
-from jaxnav.training import checkpoint, loop, sweep, validate_all, windows
+from jaxnav.errors import CheckpointError, TrainingDiverged
+from jaxnav.sim.config import action_names, action_table
+from jaxnav.training import augment, checkpoint, history, labels, losses, loop, splits, windows
 from jaxnav.training import state as tstate
+from jaxnav.training import step as step_
+from jaxnav.training.config import validate as validate_all
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -61,31 +65,17 @@ def test_victim_change_needs_two_frames():
   validate_all(cfg)
 
 
-def test_configs_saved_before_a_field_existed_read_with_its_old_value():
-  cfg = tiny_config()
-  saved = json.loads(jconfig.to_json(cfg))
-  for field in jconfig.FIELDS_ADDED:
-    section, key = field.split(".")
-    del saved[section][key]
-  old = checkpoint.config_from_json(json.dumps(saved))
-  for field, value in jconfig.FIELDS_ADDED.items():
-    section, key = field.split(".")
-    assert old[section][key] == value
-  assert checkpoint.config_differences(old, sweep.apply_overrides(cfg, jconfig.FIELDS_ADDED)) == []
-  assert "expert.bird_resume_m" in checkpoint.config_differences(old, cfg)   # the default moved on
-
-
 def test_weighted_cross_entropy_combines_class_and_sample_weights():
   logits = jnp.array([[2.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
   labels = jnp.array([0, 0, 1])
   ce = np.log(np.exp(np.asarray(logits)).sum(1)) - np.asarray(logits)[np.arange(3), labels]
-  plain = tstate.weighted_cross_entropy(logits, labels, None)
+  plain = losses.weighted_cross_entropy(logits, labels, None)
   np.testing.assert_allclose(plain, ce.mean(), rtol=1e-6)
   cw, sw = jnp.array([1.0, 3.0]), jnp.array([1.0, 2.0, 0.5])
   w = np.array([1.0, 1.0, 3.0]) * np.asarray(sw)
-  np.testing.assert_allclose(tstate.weighted_cross_entropy(logits, labels, cw, sw),
+  np.testing.assert_allclose(losses.weighted_cross_entropy(logits, labels, cw, sw),
                              (w * ce).sum() / w.sum(), rtol=1e-6)
-  np.testing.assert_allclose(tstate.weighted_cross_entropy(logits, labels, None, sw),
+  np.testing.assert_allclose(losses.weighted_cross_entropy(logits, labels, None, sw),
                              (np.asarray(sw) * ce).sum() / np.asarray(sw).sum(), rtol=1e-6)
 
 
@@ -165,47 +155,47 @@ def test_epoch_order_is_a_pure_function_of_seed_and_epoch():
 
 def test_label_noise_is_deterministic_and_targets_the_victim():
   cfg = jconfig.defaults()
-  names = jconfig.action_names(cfg)
-  table = loop.action_table(cfg, names)
+  names = action_names(cfg.sim)
+  table = splits.action_table(cfg, names)
   victims = np.array([[10, 0, 0, 10], [0, 5, 0, 5], [0, -5, 0, 5], [0, 0, 3, 3], [0, 0, -3, 3],
                       [-8, 0, 0, 8]], np.float32)
-  got = [names[i] for i in windows.target_motion_labels(victims, table)]
+  got = [names[i] for i in labels.target_motion_labels(victims, table)]
   assert got == ["forward", "left", "right", "up", "down", "backward"]
 
   rng = np.random.default_rng(0)
-  labels = rng.integers(0, len(names), 2000).astype(np.int32)
+  y = rng.integers(0, len(names), 2000).astype(np.int32)
   vic = rng.normal(size=(2000, 4)).astype(np.float32)
-  a = windows.noisy_labels(labels, vic, table, 0.3, "random", seed=5)
-  np.testing.assert_array_equal(a, windows.noisy_labels(labels, vic, table, 0.3, "random", seed=5))
-  changed = np.mean(a != labels)
+  a = labels.noisy_labels(y, vic, table, 0.3, "random", seed=5)
+  np.testing.assert_array_equal(a, labels.noisy_labels(y, vic, table, 0.3, "random", seed=5))
+  changed = np.mean(a != y)
   assert 0.25 < changed < 0.35, changed          # 'random' always picks another action
-  tm = windows.noisy_labels(labels, vic, table, 1.0, "target_motion", seed=5)
-  np.testing.assert_array_equal(tm, windows.target_motion_labels(vic, table))
-  np.testing.assert_array_equal(windows.noisy_labels(labels, vic, table, 0.0, "random", 5), labels)
+  tm = labels.noisy_labels(y, vic, table, 1.0, "target_motion", seed=5)
+  np.testing.assert_array_equal(tm, labels.target_motion_labels(vic, table))
+  np.testing.assert_array_equal(labels.noisy_labels(y, vic, table, 0.0, "random", 5), y)
 
 
 def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(tiny_dataset,
                                                                               tmp_path):
   """train.teacher = "rules": the rule-based pilot's action on each stored frame (given the
   action flown into it) replaces the expert's label in training, validation and evaluation."""
-  from jaxnav.infer import baseline  # pylint: disable=import-outside-toplevel
+  from jaxnav.expert import rules  # pylint: disable=import-outside-toplevel
   from jaxnav.sim.env import Env  # pylint: disable=import-outside-toplevel
-  from jaxnav.training import evaluation  # pylint: disable=import-outside-toplevel
+  from jaxnav.evaluation import evaluate as evaluation  # pylint: disable=import-outside-toplevel
   man = dataset.manifest(tiny_dataset)
-  cfg = loop.with_dataset(tiny(teacher="rules", epochs=1), man)
-  splits = loop.load_splits(cfg, tiny_dataset, man["action_names"], splits=("train", "val"))
+  cfg = splits.with_dataset(tiny(teacher="rules", epochs=1), man)
+  loaded = splits.load_splits(cfg, tiny_dataset, man["action_names"], splits=("train", "val"))
   differ = 0
-  for name, split in splits.items():
+  for name, split in loaded.items():
     frames = dataset.load_split(tiny_dataset, name)
-    rules = baseline.label_frames(Env(cfg), frames, windows.previous_actions(frames), batch=16)
-    np.testing.assert_array_equal(split.true_labels, rules)
-    differ += int((rules != frames["label"]).sum())
+    by_rules = rules.label_frames(Env(cfg), frames, windows.previous_actions(frames), batch=16)
+    np.testing.assert_array_equal(split.true_labels, by_rules)
+    differ += int((by_rules != frames["label"]).sum())
   assert differ, "the rules and the expert never differ here: the test would not see a swap"
   workdir = workdir_with(tmp_path / "rules", tiny_dataset)
   loop.train(cfg, workdir, progress=False)
   info = json.loads((workdir / loop.INFO_FILE).read_text())
   assert info["label_histogram"]["train"] == windows.histogram(
-      splits["train"].true_labels[splits["train"].ends], man["action_names"])
+      loaded["train"].true_labels[loaded["train"].ends], man["action_names"])
   report = evaluation.evaluate(workdir, "val", num_examples=1, progress=False)
   assert report["teacher"] == "rules"
   assert report["rules_baseline"] == {"accuracy": 1.0, "macro_f1": 1.0}   # it is the teacher
@@ -213,8 +203,8 @@ def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(ti
 
 def test_mirror_swaps_sides_and_is_its_own_inverse():
   cfg = tiny_config()
-  names = jconfig.action_names(cfg)
-  perm = windows.mirror_permutation(jconfig.action_table(cfg), names)
+  names = action_names(cfg.sim)
+  perm = augment.mirror_permutation(action_table(cfg.sim), names)
   swapped = {names[i]: names[j] for i, j in enumerate(perm)}
   assert swapped["left"] == "right" and swapped["yaw_right"] == "yaw_left"
   assert swapped["forward"] == "forward" and swapped["up"] == "up"
@@ -225,7 +215,7 @@ def test_mirror_swaps_sides_and_is_its_own_inverse():
   victim = jnp.asarray(rng.normal(size=(3, 2, 4)), jnp.float32)          # one per frame
   prev, label = jnp.array([-1, 3, 7], jnp.int32), jnp.array([4, 7, 2], jnp.int32)
   odo = jnp.asarray(rng.normal(size=(3, 6)), jnp.float32)
-  d, v, p, o, l = tstate.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, odo, label,
+  d, v, p, o, l = augment.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, odo, label,
                                       perm, 1.0)
   np.testing.assert_array_equal(d, depth[:, :, :, ::-1])                 # columns reversed
   np.testing.assert_array_equal(v[..., 1], -victim[..., 1])
@@ -234,7 +224,7 @@ def test_mirror_swaps_sides_and_is_its_own_inverse():
   np.testing.assert_array_equal(l, perm[np.asarray(label)])
   # y -> -y: vy, and the roll and yaw rates, change sign
   np.testing.assert_array_equal(o, odo * jnp.array([1, -1, 1, -1, 1, -1]))
-  back = tstate.mirror_batch(jax.random.PRNGKey(0), d, v, p, o, l, perm, 1.0)
+  back = augment.mirror_batch(jax.random.PRNGKey(0), d, v, p, o, l, perm, 1.0)
   for a, b in zip(back, (depth, victim, prev, odo, label)):
     np.testing.assert_array_equal(a, b)
 
@@ -247,12 +237,12 @@ def test_mirror_needs_a_mirrored_action_table():
 
 
 def test_log_prior_is_the_log_training_frequency():
-  lp = windows.log_prior(np.array([0, 0, 0, 1], np.int32), 3)
+  lp = labels.log_prior(np.array([0, 0, 0, 1], np.int32), 3)
   np.testing.assert_allclose(lp, np.log([3 / 4, 1 / 4, 0.5 / 4]), rtol=1e-6)
 
 
 def test_class_weights_are_inverse_frequency():
-  w = windows.class_weights(np.array([0, 0, 0, 1, 2, 2], np.int32), 4)
+  w = labels.class_weights(np.array([0, 0, 0, 1, 2, 2], np.int32), 4)
   np.testing.assert_allclose(w, [6 / 9, 6 / 3, 6 / 6, 0.0], rtol=1e-6)
 
 
@@ -267,8 +257,8 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   model = models.build_model(cfg.model)
   tx = tstate.make_optimizer(3e-3)
   state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
-  weights = windows.class_weights(s.labels[s.ends], cfg.model.num_actions)
-  step = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len, weights)
+  weights = labels.class_weights(s.labels[s.ends], cfg.model.num_actions)
+  step = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len, class_weights=weights))
   idx = jnp.asarray(s.ends[:16])
   losses = []
   for _ in range(25):
@@ -278,20 +268,20 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   assert int(state.step) == 25 and state.rng.dtype == jnp.uint32
   assert step._cache_size() == 1                 # traced and compiled once for the whole loop
   assert np.all(np.isfinite(losses)) and losses[-1] < 0.7 * losses[0], losses
-  predict = tstate.make_predict(model, cfg.camera.max_range_m, cfg.train.seq_len)
-  logits = tstate.predict_split(predict, state.params, s, batch_size=16)
+  predict = step_.make_predict(model, cfg.train.seq_len)
+  logits = step_.predict_split(predict, state.params, s, batch_size=16)
   assert logits.shape == (s.num_windows, cfg.model.num_actions)
   # the unrolled ConvLSTM used for training is DroneActionNet.__call__
   batch = windows.gather(s.data, idx, cfg.train.seq_len)
-  depth, victim, prev, _ = tstate.model_inputs(batch, cfg.camera.max_range_m)
+  depth, victim, prev, _ = step_.model_inputs(model, batch)
   assert (np.asarray(prev) >= 0).any()
   ref = jax.jit(model.apply)({"params": state.params}, depth, victim, prev)
   np.testing.assert_allclose(np.asarray(ref), logits[:16], atol=1e-5)
   # prev_action_dropout = 1 hides every previous action: the step equals one on -1 inputs
   hidden = dict(s.data, prev_action=jnp.full_like(s.data["prev_action"], -1))
-  drop_all = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
-                                    prev_action_dropout=1.0)
-  plain = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len)
+  drop_all = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len,
+                                                              prev_action_dropout=1.0))
+  plain = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len))
   _, a = drop_all(jax.tree.map(jnp.copy, state), s.data, idx)
   _, b = plain(jax.tree.map(jnp.copy, state), hidden, idx)
   _, c = plain(jax.tree.map(jnp.copy, state), s.data, idx)
@@ -299,17 +289,17 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   assert float(a["loss"]) != pytest.approx(float(c["loss"]), abs=1e-6)
   # the logit-adjusted loss: a constant prior is a softmax shift (same loss), a skewed one is not
   k = cfg.model.num_actions
-  shifted = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
-                                   logit_prior=np.full(k, -2.0, np.float32))
-  skewed = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
-                                  logit_prior=np.log(np.linspace(1.0, 9.0, k) / 45.0).astype(np.float32))
+  shifted = step_.make_train_step(model, tx, step_.StepConfig(
+      cfg.train.seq_len, logit_prior=np.full(k, -2.0, np.float32)))
+  skewed = step_.make_train_step(model, tx, step_.StepConfig(
+      cfg.train.seq_len, logit_prior=np.log(np.linspace(1.0, 9.0, k) / 45.0).astype(np.float32)))
   _, d = shifted(jax.tree.map(jnp.copy, state), s.data, idx)
   _, e = skewed(jax.tree.map(jnp.copy, state), s.data, idx)
   assert float(d["loss"]) == pytest.approx(float(c["loss"]), abs=1e-5)
   assert float(e["loss"]) != pytest.approx(float(c["loss"]), abs=1e-3)
   # change_weight: only windows whose label differs from the action flown last weigh more
-  changed = tstate.make_train_step(model, tx, cfg.camera.max_range_m, cfg.train.seq_len,
-                                   change_weight=4.0)
+  changed = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len,
+                                                             change_weight=4.0))
   assert ((np.asarray(prev) >= 0) & (np.asarray(prev) != np.asarray(batch["label"]))).any()
   _, f = changed(jax.tree.map(jnp.copy, state), s.data, idx)
   assert float(f["loss"]) != pytest.approx(float(c["loss"]), abs=1e-4)
@@ -355,8 +345,8 @@ def test_resume_equals_uninterrupted(runs):
   _, pa, _, _ = checkpoint.load_model(runs["a"], "latest")
   _, pb, _, _ = checkpoint.load_model(runs["b"], "latest")
   assert_trees_equal(pa, pb)
-  ma = [strip_timing(m) for m in loop.read_metrics(runs["a"] / loop.METRICS_FILE)]
-  mb = [strip_timing(m) for m in loop.read_metrics(runs["b"] / loop.METRICS_FILE)]
+  ma = [strip_timing(m) for m in history.read_metrics(runs["a"] / history.METRICS_FILE)]
+  mb = [strip_timing(m) for m in history.read_metrics(runs["b"] / history.METRICS_FILE)]
   assert ma == mb and [m["epoch"] for m in ma] == [1, 2]
   assert {"train/loss", "train/accuracy", "val/accuracy", "val/macro_f1",
           "val/own_accuracy", "val/own_macro_f1"} <= set(ma[0])
@@ -367,8 +357,8 @@ def test_a_split_streamed_from_its_shards_trains_as_one_on_the_device(runs):
   assert info["data_on_device"] == {"train": False, "val": False}
   assert json.loads((runs["a"] / loop.INFO_FILE).read_text())["data_on_device"]["train"]
   assert_trees_equal(runs["res_a"]["state"].params, runs["res_c"]["state"].params)
-  ma = [strip_timing(m) for m in loop.read_metrics(runs["a"] / loop.METRICS_FILE)]
-  mc = [strip_timing(m) for m in loop.read_metrics(runs["c"] / loop.METRICS_FILE)]
+  ma = [strip_timing(m) for m in history.read_metrics(runs["a"] / history.METRICS_FILE)]
+  mc = [strip_timing(m) for m in history.read_metrics(runs["c"] / history.METRICS_FILE)]
   assert ma == mc
 
 
@@ -378,12 +368,12 @@ def test_checkpoint_round_trip_reproduces_logits(runs, tiny_dataset):
   assert cfg.model.num_actions == len(names) and cfg.train.seq_len == 4
   assert_trees_equal(params, runs["res_a"]["state"].params)
   s = windows.Split(dataset.load_split(tiny_dataset, "val"), cfg.train.seq_len)
-  predict = tstate.make_predict(model, cfg.camera.max_range_m, cfg.train.seq_len)
-  got = tstate.predict_split(predict, params, s, 64)
-  want = tstate.predict_split(predict, runs["res_a"]["state"].params, s, 64)
+  predict = step_.make_predict(model, cfg.train.seq_len)
+  got = step_.predict_split(predict, params, s, 64)
+  want = step_.predict_split(predict, runs["res_a"]["state"].params, s, 64)
   np.testing.assert_array_equal(got, want)
   # best = the epoch with the highest val/macro_f1 (the first one on ties)
-  hist = loop.read_metrics(runs["a"] / loop.METRICS_FILE)
+  hist = history.read_metrics(runs["a"] / history.METRICS_FILE)
   best = max(hist, key=lambda m: m["val/macro_f1"])
   assert checkpoint.load_meta(runs["a"], "best")["epoch"] == best["epoch"]
   checkpoint.load_model(runs["a"], "best")
@@ -392,17 +382,17 @@ def test_checkpoint_round_trip_reproduces_logits(runs, tiny_dataset):
 def test_a_finished_run_is_not_retrained_and_other_configs_are_refused(runs):
   again = loop.train(tiny(epochs=2), runs["a"], progress=False)
   assert again["step"] == runs["res_a"]["step"]
-  with pytest.raises(checkpoint.CheckpointError, match="train.learning_rate"):
+  with pytest.raises(CheckpointError, match="train.learning_rate"):
     loop.train(tiny(epochs=2, learning_rate=0.5), runs["a"], progress=False)
 
 
 def test_nan_loss_raises_naming_the_step_and_keeps_the_checkpoint(runs, monkeypatch):
   wd = runs["root"] / "nan"
   shutil.copytree(runs["a"], wd, symlinks=True)
-  monkeypatch.setattr(tstate, "weighted_cross_entropy",
+  monkeypatch.setattr(losses, "weighted_cross_entropy",
                       lambda logits, labels, w, s=None: jnp.nan * jnp.sum(logits))
   done = runs["res_a"]["step"]
-  with pytest.raises(loop.TrainingDiverged, match=f"at step {done + 1} "):
+  with pytest.raises(TrainingDiverged, match=f"at step {done + 1} "):
     loop.train(tiny(epochs=3), wd, progress=False)
   meta = checkpoint.load_meta(wd, "latest")
   assert meta["step"] == done and meta["epoch"] == 2
@@ -433,8 +423,8 @@ def test_bad_overrides_fail_before_any_compute(tmp_path, override, message):
 
 
 def test_a_bad_value_fails_before_any_compute(tmp_path, capsys):
-  from jaxnav.training import cli
+  from jaxnav import cli
   cfg = tiny(class_balance="oversample")
-  assert cli.run_cli(lambda: cli.train_main(cfg, tmp_path / "wd")) == 1
+  assert cli.run_cli(lambda: loop.train(cfg, tmp_path / "wd")) == 1
   assert "train.class_balance" in capsys.readouterr().err
   assert not (tmp_path / "wd").exists()
