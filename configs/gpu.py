@@ -3,6 +3,8 @@ batch 256 in bfloat16, plain cross-entropy, half the windows mirrored left-right
 
   python -m jaxnav.train --config=configs/gpu.py --workdir=runs/gpu
   python -m jaxnav.evaluate --workdir=runs/gpu --split=test
+
+Measured: experiments/results.md, "Current figures" and "GPU training".
 """
 
 from jaxnav import config as jconfig

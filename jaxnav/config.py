@@ -26,8 +26,12 @@ __all__ = ["SECTIONS", "ConfigError", "defaults", "describe", "load_config_file"
 
 
 def defaults() -> ml_collections.ConfigDict:
-  """Every config field of jaxnav at its default."""
-  return schema.defaults(SECTIONS)
+  """Every config field of jaxnav at its default. The model's depth range follows the
+  camera's (`model.depth_max_m` is a reference to `camera.max_range_m`): a config that
+  changes one changes both."""
+  c = schema.defaults(SECTIONS)
+  c.model.depth_max_m = c.camera.get_ref("max_range_m")
+  return c
 
 
 def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:

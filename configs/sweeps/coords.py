@@ -4,10 +4,9 @@ the tube the drone flies through.
 
   python -m jaxnav.sweep --config=configs/default.py --sweep=configs/sweeps/coords.py
 
-Two runs on one shared dataset. Measured on the CPU default (experiments/sweeps/coords.md):
-no gain (val macro-F1 0.798 without, 0.792 with), so the option stays off. Measured with the
-action flown last as a model input, the default then: add
-`--config.model.prev_action_embed_dim=16` to run it that way.
+Two runs on one shared dataset. Measured: experiments/training/sweeps/coords/results.md (no
+gain, so the option stays off; measured with the action flown last as an input:
+`--config.model.prev_action_embed_dim=16` runs it that way).
 """
 
 

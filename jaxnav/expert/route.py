@@ -2,7 +2,7 @@
 
 A reactive pilot that aims at the victim falls into loops in clutter: blocked ahead, it
 detours to the nearest gap, flies on, meets the next wall, detours back toward where it
-came from, and so on until the episode times out (experiments/results.md, session 5).
+came from, and so on until the episode times out (experiments/results.md, "The expert").
 Every planner with a global map avoids that; the expert is privileged, so it may have
 one. At reset it computes, once per victim, the shortest-path length from every cell of
 a grid over the site to the point above that victim:
@@ -21,8 +21,8 @@ camera shows as open space.
 
 Off by default (`expert.route_cell_m = 0`): the pilot flies better with it (93.9% against
 85.6% of 180 default episodes) but its turns toward the corners of routes are harder to
-learn from the frames (CPU default val macro-F1 0.724 against 0.798; results.md,
-session 5). `plan` runs once per episode, a block of worlds at a time
+learn from the frames (CPU default val macro-F1 0.724 against 0.798; results.md, "The
+expert", an expert with a map). `plan` runs once per episode, a block of worlds at a time
 (`expert.prepare_batch`): its clearance of every cell to every primitive is large.
 """
 

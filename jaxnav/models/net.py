@@ -5,6 +5,8 @@ millimetres becomes [0, 1] by `depth01`, the victim vector and the odometry are 
 `readout`. Training, evaluation, flights, `predict` and `export` all go through them.
 """
 
+import dataclasses
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -56,6 +58,10 @@ class DroneActionNet(nn.Module):
   """
 
   spec: ModelSpec = ModelSpec()
+
+  def __post_init__(self):
+    check_model_config(dataclasses.asdict(self.spec))
+    super().__post_init__()
 
   def setup(self):
     s = self.spec

@@ -3,7 +3,8 @@ expert labels every state the model visits, and the model trains again on all th
 
 The dataset shows the model only states the expert's drone reached (with its executed-action
 noise). Flying on its own, the model drifts into states the expert never was in, and there it
-has seen no label (session 7: the model fed the action it flew last learnt to keep flying it).
+has seen no label (a model fed the action it flew last learns to keep flying it:
+experiments/results.md, "Closed loop").
 Each round records where the model actually goes, with the expert's choice from that exact
 state as the label, so what it learns next is how to get back.
 
@@ -144,9 +145,9 @@ def _row(r: int, run: pathlib.Path, train_frames: int, flown: dict | None,
                recorded_success=round(recorded["model"]["success_rate"], 3),
                expert_agrees=round(recorded["expert_agrees"], 3))
   if flown is not None:
-    by = {x["pilot"]: x for x in flown["rows"]}    # a report flown before session 9 has no rules row
+    by = {x["pilot"]: x for x in flown["rows"]}
     row.update(fly_reached_first=by["model"]["reached_first"], fly_success=by["model"]["success"],
-               rules_reached_first=by.get("rules", {}).get("reached_first"),
+               rules_reached_first=by["rules"]["reached_first"],
                expert_reached_first=by["expert"]["reached_first"])
   return row
 
@@ -204,7 +205,7 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
   write_rounds(base / "dagger", rows, f"DAgger rounds of {base} (flown: {split} scenes)", split)
   if d.rounds:
     _link(base / "dagger" / "last", round_dir(base, d.rounds))
-  if split == "val":   # rounds are not monotone (results.md, session 8): pick by flying
+  if split == "val":   # rounds are not monotone (results.md, "Closed loop"): pick by flying
     best = max(rows, key=lambda row: row["fly_reached_first"])["round"]
     _link(base / "dagger" / "best", round_dir(base, best) if best else base)
     if progress:

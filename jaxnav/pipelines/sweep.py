@@ -4,7 +4,8 @@ A sweep file defines `get_sweep()` returning either a list of runs, each a dict
 {dotted.key: value}, or a grid {dotted.key: [values]} (every combination). Runs whose
 data sections are identical share one dataset in DIR/datasets/<hash>. After training, each
 run's model flies the episodes of a split in closed loop (`jaxnav.fly`), beside the
-expert: the windowed scores alone ranked models backwards (results.md, session 7).
+expert: the windowed scores alone ranked models backwards (experiments/results.md, "Closed
+loop", first flights).
 """
 
 from __future__ import annotations

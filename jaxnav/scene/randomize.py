@@ -197,7 +197,7 @@ def sample_scene(key: jax.Array, layout: SceneLayout, scene_cfg, sim_cfg) -> Sce
   bird_xy = jnp.where(crossing[:, None], cross_xy, bird_xy)
   bird_heading = jnp.where(crossing, cross_heading, bird_heading)
   bird_z = u((nbird, 1), *scene_cfg.bird_height_m)
-  bird_speed = u((nbird,), *scene_cfg.bird_speed_mps)   # drawn in this order since session 1
+  bird_speed = u((nbird,), *scene_cfg.bird_speed_mps)   # the draw order fixes every scene: keep it
   bird_radius = u((nbird,), 0.15, 0.3)
   if scene_cfg.birds_keep_out:   # else a bird may start inside the drone (1 of 400 episodes did)
     bird_xy = _push_out(bird_xy, bird_radius, start_xy[None], scene_cfg.keepout_m)
