@@ -393,10 +393,13 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
 
 
 def test_unseen_scenes_are_in_no_split():
-  from jaxnav.data.episodes import UNSEEN_EPISODES, episode_ids, split_of_episodes
+  from jaxnav.data.episodes import UNSEEN_BASE, UNSEEN_EPISODES, episode_ids, split_of_episodes
   cfg = tiny_config()
   ids = episode_ids(cfg, "unseen", 5)
-  assert ids.tolist() == list(range(cfg.data.num_episodes, cfg.data.num_episodes + 5))
+  assert ids.tolist() == list(range(UNSEEN_BASE, UNSEEN_BASE + 5))
+  bigger = tiny_config()
+  bigger.data.num_episodes = 600               # the same unseen scenes whatever the dataset size
+  assert episode_ids(bigger, "unseen", 5).tolist() == ids.tolist()
   splits = split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)
   assert not set(ids.tolist()) & {e for r in splits.values() for e in r}
   assert episode_ids(cfg, "unseen").size == UNSEEN_EPISODES

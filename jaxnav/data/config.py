@@ -20,7 +20,7 @@ def _check_lengths(cfg) -> list[str]:
 
 
 DATA = Section("data", "what is stored: episodes recorded as verified shards, split by episode", (
-    Field("num_episodes", 30, "30 x 195 = 5,850 frames, the paper's dataset size", Int(1)),
+    Field("num_episodes", 30, "30 x 195 = 5,850 frames, the paper's dataset size", Int(1, 1 << 28)),
     Field("steps_per_episode", 195, "control steps (frames) per episode: 19.5 s of flight", Int(1)),
     Field("worlds_per_batch", 30, "worlds stepped in parallel (one shard per batch and split)", Int(1)),
     Field("split_fractions", (0.7, 0.2, 0.1), "of the episodes, in id order",

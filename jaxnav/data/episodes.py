@@ -1,9 +1,15 @@
 """Episodes: which world episode id `i` is, and which ids each split (and the unseen scenes) holds.
 
 Every episode is a pure function of (config, seed, episode id): its scene, its birds' noise
-and its action noise come from `episode_keys(seed, id)`, whatever else is generated. Ids
-`0 .. data.num_episodes - 1` are the dataset's, split in order (train first); ids from
-`data.num_episodes` on are scenes no run trains or validates on ("unseen").
+and its action noise come from `episode_keys(seed, id)`, whatever else is generated. The ids
+fall in three ranges that never meet, whatever the dataset's size:
+
+  0 .. data.num_episodes - 1      the dataset's, split in order (train first, then val, test)
+  TUNE_BASE + i                   "tune": scenes in no dataset for choosing a recipe or a
+                                  DAgger round by flying (never reported)
+  UNSEEN_BASE + i                 "unseen": scenes in no dataset that reports fly and nothing
+                                  else ever sees, the same for every run of a seed
+  FRESH_BASE + r * 2**20 + i      the fresh scenes DAgger round r flies (`dagger.scenes`)
 """
 
 from __future__ import annotations
@@ -55,17 +61,39 @@ def split_of_episodes(num_episodes: int, fractions) -> dict[str, range]:
           "test": range(n_train + n_val, num_episodes)}
 
 
-UNSEEN_EPISODES = 200   # scenes flown for split "unseen" unless told otherwise
+UNSEEN_EPISODES = 200   # scenes flown for "tune" and "unseen" unless told otherwise
+TUNE_BASE = 1 << 28     # data.num_episodes stays below this (its check)
+UNSEEN_BASE = 1 << 29
+FRESH_BASE = 1 << 30
+FRESH_PER_ROUND = 1 << 20
+SPLITS = ("train", "val", "test", "tune", "unseen")
+HELD_OUT = {"tune": TUNE_BASE, "unseen": UNSEEN_BASE}
 
 
 def episode_ids(cfg, split: str, episodes: int | None = None) -> np.ndarray:
-  """The episode ids a split flies, the first `episodes` of them. "unseen": scenes after the
-  dataset's last (ids num_episodes, num_episodes + 1, ...), in no split: as many held-out
-  scenes as asked for (UNSEEN_EPISODES by default), none of them ever trained or validated on."""
-  if split == "unseen":
-    return np.arange(cfg.data.num_episodes, cfg.data.num_episodes + (episodes or UNSEEN_EPISODES))
+  """The episode ids a split flies, the first `episodes` of them. "tune" and "unseen": scenes
+  in no dataset, as many as asked for (UNSEEN_EPISODES by default); "tune" to choose by,
+  "unseen" to report (none of them ever trained, validated or tuned on)."""
+  if split not in SPLITS:
+    raise DataError(f"unknown split '{split}'; one of {', '.join(SPLITS)}")
+  if split in HELD_OUT:
+    count = UNSEEN_EPISODES if episodes is None else episodes
+    if not 0 < count <= TUNE_BASE:
+      raise DataError(f"{count} {split} episodes asked for; between 1 and {TUNE_BASE}")
+    return np.arange(HELD_OUT[split], HELD_OUT[split] + count)
   ids = np.asarray(split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)[split])
   if not ids.size:
     raise DataError(f"the run's config gives the '{split}' split no episodes "
                     f"(data.split_fractions={tuple(cfg.data.split_fractions)})")
+  if episodes is not None and episodes > ids.size:
+    raise DataError(f"{episodes} episodes asked for, but the '{split}' split holds {ids.size}; "
+                    "ask for fewer, or fly --split=unseen (new scenes)")
   return ids[:episodes]
+
+
+def fresh_ids(round_: int, count: int) -> np.ndarray:
+  """The ids of `count` fresh scenes for DAgger round `round_` (1-based): new in every round,
+  never a dataset's or an unseen report's scene."""
+  if not 0 < count <= FRESH_PER_ROUND or not 0 < round_ < FRESH_BASE // FRESH_PER_ROUND - 1:
+    raise DataError(f"fresh scenes: round {round_}, {count} scenes is out of range")
+  return FRESH_BASE + round_ * FRESH_PER_ROUND + np.arange(count)
