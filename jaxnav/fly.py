@@ -9,8 +9,9 @@ config and seed), all without executed-action noise, for `data.steps_per_episode
 episode succeeds when the drone reaches a victim and never collides; `reached_first` counts
 a victim reached before any collision.
 
-Prints a table and writes DIR/fly/<split>.json and DIR/fly/<split>.png (outcomes of the
-three, and the model's paths over the expert's, seen from above).
+Prints a table and writes DIR/fly/<split>.json, DIR/fly/<split>.png (outcomes of the three,
+and the model's paths over the expert's, seen from above) and DIR/fly/<split>.mp4 (one
+episode flown by the model beside the expert, with the depth frames it saw).
 """
 
 from absl import flags
@@ -19,18 +20,21 @@ from jaxnav import cli
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "A directory written by jaxnav.train.",
                                required=True)
-_SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test", "unseen"],
-                           "Whose episodes to fly; 'unseen': scenes after the dataset's last, in "
-                           "no split (200 unless --episodes says otherwise).")
+_SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test", "tune", "unseen"],
+                           "Whose episodes to fly; 'tune' (to choose by) and 'unseen' (to "
+                           "report): scenes in no dataset (200 unless --episodes says otherwise).")
 _WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "Checkpoint: best val F1 or latest.")
 _EPISODES = flags.DEFINE_integer("episodes", None, "Fly only the split's first N episodes "
                                  "('unseen': N new scenes).", lower_bound=1)
+_VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<split>.mp4: one episode flown "
+                              "by the model beside the expert (one it failed, if any).")
 
 
 def main(argv):
   cli.no_arguments(argv)
   from jaxnav.rollout import closed_loop  # pylint: disable=import-outside-toplevel
-  closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value)
+  closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value,
+                  video=_VIDEO.value)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ _CONFIG = cli.define_config()
 _SWEEP = flags.DEFINE_string("sweep", None, "Sweep file (configs/sweeps/<name>.py).", required=True)
 _WORKDIR = flags.DEFINE_string("workdir", None,
                                "Sweep directory (default runs/sweeps/<sweep>-<config>).")
-_FLY = flags.DEFINE_enum("fly", "val", ["val", "test", "unseen", "none"],
+_FLY = flags.DEFINE_enum("fly", "val", ["val", "test", "tune", "unseen", "none"],
                          "Split whose episodes each run flies in closed loop (none: skip).")
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
-from jaxnav.data import dataset, recorder
+from jaxnav.data import dataset, episodes, recorder
 from jaxnav.errors import ConfigError, DataError
 from jaxnav.files import sha256
 from jaxnav.pipelines import dagger
@@ -158,3 +158,52 @@ def test_the_rounds_learn_the_teacher_dagger_teacher_names():
   assert dagger.round_config(cfg).train.teacher == "rules"          # "same": round 0's
   cfg.dagger.teacher = "expert"
   assert dagger.round_config(cfg).train.teacher == "expert" and cfg.train.teacher == "rules"
+
+
+def test_fresh_scenes_never_meet_a_dataset_a_tune_or_an_unseen_scene():
+  cfg = tiny_config()
+  cfg.dagger.scenes, cfg.dagger.episodes = "fresh", 5
+  held = set()
+  for split in ("train", "val", "test"):
+    held |= set(episodes.episode_ids(cfg, split).tolist())
+  tune = set(episodes.episode_ids(cfg, "tune").tolist())
+  unseen = set(episodes.episode_ids(cfg, "unseen", 1000).tolist())
+  rounds = [set(dagger.flown_episodes(cfg, r).tolist()) for r in (1, 2, 3)]
+  assert all(len(r) == 5 for r in rounds) and not rounds[0] & rounds[1]
+  for r in rounds:
+    assert not r & held and not r & tune and not r & unseen
+  assert not tune & unseen and not (tune | unseen) & held
+  cfg.data.num_episodes = 1 << 28           # the largest dataset: still below every other range
+  assert max(episodes.episode_ids(cfg, "test").tolist()) < min(tune)
+  cfg.dagger.expert_prob, cfg.dagger.expert_decay = 0.5, 0.5
+  assert [dagger.expert_prob(cfg, r) for r in (1, 2, 3)] == [0.5, 0.25, 0.125]
+
+
+def test_splits_and_episode_counts_a_user_gets_wrong_are_named():
+  cfg = tiny_config()
+  with pytest.raises(DataError, match="unknown split 'valid'"):
+    episodes.episode_ids(cfg, "valid")
+  with pytest.raises(DataError, match="the 'val' split holds 2"):
+    episodes.episode_ids(cfg, "val", 50)
+  with pytest.raises(DataError, match="unseen episodes asked for"):
+    episodes.episode_ids(cfg, "unseen", 0)
+  cfg.dagger.patience, cfg.dagger.fly_split = 2, "test"     # never choose by the test scenes
+  with pytest.raises(ConfigError, match="dagger.patience"):
+    validate_all(cfg)
+
+
+def test_fresh_rounds_stop_when_the_val_flights_stop_improving(tmp_path):
+  cfg = _config()
+  cfg.dagger.update(dict(scenes="fresh", episodes=3, rounds=3, patience=1, fly_split="val"))
+  rows = dagger.run(cfg, tmp_path, progress=False)
+  ran = [r["round"] for r in rows]
+  assert ran[0] == 0 and len(ran) >= 2
+  best = [max(r["fly_reached_first"] for r in rows[:i]) for i in range(1, len(rows))]
+  gains = [rows[i]["fly_reached_first"] > best[i - 1] for i in range(1, len(rows))]
+  assert all(gains[:-1]) and (not gains[-1] or len(rows) == 4)   # stopped after one without a gain
+  for r in rows[1:]:
+    frames = dataset.load_split(dagger.round_dir(tmp_path, r["round"]) / "data", "train")
+    assert (np.unique(frames["episode"]) >= episodes.FRESH_BASE).all()
+    np.testing.assert_array_equal(frames["label"], np.argmax(frames["scores"], -1))
+  movie = (tmp_path / "dagger" / "last" / "fly" / "val.mp4")
+  assert movie.is_file() and movie.stat().st_size > 1000

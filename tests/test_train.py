@@ -428,3 +428,36 @@ def test_a_bad_value_fails_before_any_compute(tmp_path, capsys):
   assert cli.run_cli(lambda: loop.train(cfg, tmp_path / "wd")) == 1
   assert "train.class_balance" in capsys.readouterr().err
   assert not (tmp_path / "wd").exists()
+
+
+def test_soft_targets_are_the_experts_scores_at_a_temperature(tiny_dataset):
+  logits = jnp.array([[2.0, 0.0, -1.0], [0.0, 1.0, 0.5]])
+  scores = jnp.array([[0.0, -1.0, -50.0], [-2.0, 0.0, -0.1]])
+  labels_ = jnp.argmax(scores, -1)
+  cold = losses.score_targets(scores, 1e-3)                       # the argmax, one-hot
+  np.testing.assert_allclose(losses.weighted_soft_cross_entropy(logits, cold, labels_, None),
+                             losses.weighted_cross_entropy(logits, labels_, None), rtol=1e-5)
+  warm = losses.score_targets(scores, 1.0)
+  assert float(warm[0, 2]) < 1e-20 and 0.2 < float(warm[1, 2]) < 0.5   # a crash gets none
+  # the step learns them: the tiny dataset stores the expert's scores beside each label
+  cfg = tiny_config()
+  frames = dataset.load_split(tiny_dataset, "train")
+  np.testing.assert_array_equal(frames["label"], np.argmax(frames["scores"], -1))
+  cfg.model.num_actions = frames["scores"].shape[1]
+  s = windows.Split(frames, cfg.train.seq_len)
+  model = models.build_model(cfg.model)
+  tx = tstate.make_optimizer(3e-3)
+  state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
+  idx = jnp.asarray(s.ends[:16])
+  hard = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len))
+  soft = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len, score_temperature=1.0))
+  icy = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len, score_temperature=1e-4))
+  _, h = hard(jax.tree.map(jnp.copy, state), s.data, idx)
+  _, w = soft(jax.tree.map(jnp.copy, state), s.data, idx)
+  _, c = icy(jax.tree.map(jnp.copy, state), s.data, idx)
+  assert float(c["loss"]) == pytest.approx(float(h["loss"]), rel=1e-4)
+  assert float(w["loss"]) != pytest.approx(float(h["loss"]), rel=1e-3)
+  bad = tiny_config()
+  bad.train.score_temperature, bad.train.teacher = 0.5, "rules"
+  with pytest.raises(jconfig.ConfigError, match="train.score_temperature"):
+    validate_all(bad)

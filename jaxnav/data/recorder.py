@@ -20,15 +20,18 @@ from jaxnav.sim.env import Env, EnvState
 
 
 def record(env: Env, camera: Camera, model, state: EnvState) -> tuple[dict, jnp.ndarray]:
-  """The stored fields of the current frame (before the action), and the expert's label."""
+  """The stored fields of the current frame (before the action; the expert's score of every
+  action among them), and the expert's label."""
   obs = camera.observe(model, state)
+  scores = expert.scores(env, state)
   data = state.data
   frame = dict(
       depth_mm=raycast.depth_to_mm(obs.depth_m), victim=obs.victim,
       pos=data.qpos[:3], quat=data.qpos[3:7], vel=data.qvel[:3], ang_vel=data.qvel[3:6],
       cam_pos=obs.cam_pos, cam_mat=obs.cam_mat.reshape(9), birds=state.birds.pos,
-      victim_index=state.victim_index, alive=state.alive, step=state.step)
-  return frame, expert.act(env, state)
+      victim_index=state.victim_index, alive=state.alive, step=state.step,
+      scores=scores.astype(jnp.float32))
+  return frame, expert.label(scores)
 
 
 def fly_step(env: Env, model, state: EnvState, key, chosen, noise_prob, plan=None):

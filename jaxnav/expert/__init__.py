@@ -37,9 +37,21 @@ def prepare_batch(env, states, block: int = 32):
 
 
 @full_precision
+def scores(env, state) -> jnp.ndarray:
+  """(A,) the expert's score of every action from this state (higher is better; a predicted
+  collision costs `expert.collision_penalty`)."""
+  return POLICIES[env.cfg.expert.policy](env, state)
+
+
+def label(scores_: jnp.ndarray) -> jnp.ndarray:
+  """The expert's action (int32) of its scores: the argmax (first on ties)."""
+  return jnp.argmax(scores_).astype(jnp.int32)
+
+
+@full_precision
 def act(env, state) -> jnp.ndarray:
-  """The expert's action (int32) from this state: the argmax of its scores (first on ties)."""
-  return jnp.argmax(POLICIES[env.cfg.expert.policy](env, state)).astype(jnp.int32)
+  """The expert's action (int32) from this state."""
+  return label(scores(env, state))
 
 
 def remember(env, stepped, chosen: jnp.ndarray):

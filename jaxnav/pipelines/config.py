@@ -4,18 +4,39 @@ from jaxnav import schema
 from jaxnav.schema import PROBABILITY, Choice, Field, Int, Section
 from jaxnav.training import config as train_config
 
+CHOOSE_BY = ("val", "tune")   # flights a round may be chosen by (never "test" or "unseen")
+
+
+def _check_patience(cfg) -> list[str]:
+  d = cfg.dagger
+  if d.patience and d.fly_split not in CHOOSE_BY:
+    return [f"dagger.patience = {d.patience}: rounds are stopped by flights one may choose "
+            f"by; set dagger.fly_split to \"val\" or \"tune\" (got {d.fly_split!r}) or "
+            "dagger.patience = 0"]
+  return []
+
+
 DAGGER = Section("dagger", "DAgger after training: the model flies, the expert labels where it went", (
     Field("rounds", 3, "each: the model flies the train scenes, the expert labels them, it "
           "trains on all", Int(0)),
-    Field("episodes", 0, "train scenes flown per round (0: all of them)", Int(0)),
-    Field("expert_prob", 0.0, "each step flies the expert's label instead with this probability",
+    Field("episodes", 0, "scenes flown per round (0: as many as the train split holds)", Int(0)),
+    Field("scenes", "train", 'which scenes a round flies: "train" (the dataset\'s train split, '
+          'every round) or "fresh" (new scenes every round, in no dataset and never flown by a '
+          'report: data/episodes.py)', Choice("train", "fresh")),
+    Field("expert_prob", 0.0, "each step of round 1 flies the expert's label instead with this "
+          "probability", PROBABILITY),
+    Field("expert_decay", 1.0, "... and round r with expert_prob * expert_decay ** (r - 1)",
           PROBABILITY),
     Field("epochs", 2, "epochs per round over all the frames so far (warm start)", Int(0)),
     Field("teacher", "same", 'whose labels the rounds learn: "same" (train.teacher\'s), "expert" '
           'or "rules"', Choice("same", *train_config.TEACHERS)),
-    Field("fly_split", "val", 'whose scenes score every round in closed loop ("unseen": 200 '
-          'scenes in no split; "none": no flights)', Choice("val", "test", "unseen", "none")),
-))
+    Field("fly_split", "val", 'whose scenes score every round in closed loop ("tune": 200 '
+          'scenes in no dataset to choose by; "unseen": 200 to report; "none": no flights); '
+          'with "val" or "tune" the best round is the one that flew best', Choice(
+              "val", "test", "tune", "unseen", "none")),
+    Field("patience", 0, "stop after this many rounds in a row without a better flight over "
+          'fly_split (0: fly every round; needs fly_split "val" or "tune")', Int(0)),
+), checks=(_check_patience,))
 
 SECTIONS = train_config.SECTIONS + (DAGGER,)
 

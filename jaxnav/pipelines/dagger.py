@@ -8,8 +8,14 @@ experiments/results.md, "Closed loop").
 Each round records where the model actually goes, with the expert's choice from that exact
 state as the label, so what it learns next is how to get back.
 
+A round flies the dataset's train scenes again (`dagger.scenes = "train"`) or new ones
+(`"fresh"`: ids in a range no dataset and no report's "unseen" flight holds,
+`jaxnav.data.episodes.fresh_ids`), with the expert's label flown instead on a fraction
+`dagger.expert_prob * dagger.expert_decay ** (r - 1)` of the steps. With `dagger.patience`
+the rounds stop once that many in a row have not flown the val scenes better.
+
 Layout of DIR/dagger/ (DIR holds the trained run, round 0):
-  round-01/data/       the model of round 0 flown over the train scenes: shards + manifest
+  round-01/data/       the model of round 0 flown over the round's scenes: shards + manifest
                        as a dataset's ('label' is the expert's action, 'executed' the model's)
   round-01/            a training run on DIR/dataset's train split + the data of rounds
                        1..r, started from the previous round's best parameters; its
@@ -17,7 +23,8 @@ Layout of DIR/dagger/ (DIR holds the trained run, round 0):
   round-01/fly/        its closed-loop flights over `dagger.fly_split` (`jaxnav.fly`'s output)
   rounds.json / rounds.md / rounds.png   one row per round: val scores and closed loop
   last -> round-NN     the last round's run, for `jaxnav.evaluate`, `fly`, `export`, `predict`
-  best -> round-NN     with fly_split "val": the round that flew best there (DIR itself for round 0)
+  best -> round-NN     with fly_split "val" or "tune": the round that flew best there (DIR
+                       itself for round 0)
 
 Every split is labelled by `train.teacher` when it is loaded (recordings too: with "rules",
 the rule-based pilot relabels each recorded frame); `dagger.teacher` can give the rounds
@@ -45,8 +52,8 @@ from jaxnav.files import atomic_write, read_json, write_json
 from jaxnav.render.camera import Camera
 from jaxnav.reporting import markdown_table, write_results
 from jaxnav.rollout import closed_loop, policies
+from jaxnav.pipelines.config import CHOOSE_BY, validate
 from jaxnav.sim.env import Env
-from jaxnav.pipelines.config import validate
 from jaxnav.training import checkpoint, loop
 
 FORMAT = "jaxnav-dagger-1"
@@ -66,23 +73,32 @@ def round_config(cfg) -> ml_collections.ConfigDict:
   return out
 
 
-def flown_episodes(cfg) -> np.ndarray:
-  """The train scenes a round flies: the first `dagger.episodes` of the train split (all: 0)."""
+def flown_episodes(cfg, r: int = 1) -> np.ndarray:
+  """The scenes round r flies: the first `dagger.episodes` of the train split (0: all), or
+  as many fresh scenes of round r (`dagger.scenes = "fresh"`; 0: as many as the train split)."""
   ids = np.asarray(episodes.split_of_episodes(cfg.data.num_episodes, cfg.data.split_fractions)["train"])
+  if cfg.dagger.scenes == "fresh":
+    return episodes.fresh_ids(r, cfg.dagger.episodes or ids.size)
   return ids[:cfg.dagger.episodes] if cfg.dagger.episodes else ids
+
+
+def expert_prob(cfg, r: int) -> float:
+  """The fraction of round r's steps flown by the expert's label (DAgger's beta_r)."""
+  return float(cfg.dagger.expert_prob * cfg.dagger.expert_decay ** (r - 1))
 
 
 def _recording_config(cfg, r: int, policy_dir: pathlib.Path, policy_step: int) -> dict:
   """What a recording depends on: the scenes, how it is flown, and by which checkpoint (more
   rounds or epochs, or another fly_split, leave the recordings made so far valid)."""
   return dict(format=FORMAT, round=r, data=json.loads(gen.data_config_json(cfg)),
-              dagger=dict(expert_prob=cfg.dagger.expert_prob, episodes=cfg.dagger.episodes),
+              dagger=dict(expert_prob=expert_prob(cfg, r), episodes=cfg.dagger.episodes,
+                          scenes=cfg.dagger.scenes),
               policy=dict(run=policy_dir.name, step=policy_step))
 
 
 def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
                  progress: bool = True) -> dict:
-  """Flies the best model of `policy_dir` over the train scenes and stores every frame with
+  """Flies the best model of `policy_dir` over round r's scenes and stores every frame with
   the expert's label (resumes a killed recording; a finished one is returned as it is)."""
   model, params, run_cfg, _ = checkpoint.load_model(policy_dir)
   step = int(checkpoint.load_meta(policy_dir)["step"])
@@ -112,10 +128,10 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
     keys = jax.vmap(lambda k: jax.random.fold_in(k, r))(keys)   # expert_prob draws per round
     return models, states, recorder.init_memories(env, models, states, pilot), keys
 
-  ids = flown_episodes(cfg)
+  ids = flown_episodes(cfg, r)
   shards, dropped = gen.record_batches(
       env, out, ids, {int(e): "train" for e in ids}, jax.jit(init),
-      recorder.make_chunk_fn(env, camera, chunk, pilot, cfg.dagger.expert_prob), chunk, progress,
+      recorder.make_chunk_fn(env, camera, chunk, pilot, expert_prob(cfg, r)), chunk, progress,
       desc=f"dagger round {r}: flights")
   man = gen.manifest_of(cfg, env, out, shards, dict(train=ids.tolist(), val=[], test=[]),
                         dropped, pilot="model")
@@ -166,6 +182,7 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
 
   ids = None if split == "none" else episodes.episode_ids(cfg, split).tolist()
   theirs = None   # the rule-based pilot's and the expert's flights, flown once
+  flown_now = {}  # run -> its flights, where flown in this call (for the last round's video)
 
   def fly(run_path):
     nonlocal theirs
@@ -183,12 +200,18 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
         return report
     flown = closed_loop.fly(run_path, split, progress=progress, reference_flights=theirs)
     theirs = {k: flown["flights"][k] for k in ("rules", "expert")}
+    flown_now[run_path] = flown
     return flown
 
   frames = dataset.manifest(base / "dataset")["frames_per_split"]["train"]
   rows = [_row(0, base, frames, fly(base), None)]
-  data_dirs, prev = [], base
+  data_dirs, prev, since_best = [], base, 0
   for r in range(1, d.rounds + 1):
+    if d.patience and since_best >= d.patience:
+      if progress:
+        print(f"dagger: {since_best} rounds without a better val flight; stopping after round "
+              f"{r - 1}")
+      break
     run_path = round_dir(base, r)
     recorded = record_round(cfg, prev, run_path / "data", r, progress)
     data_dirs.append(run_path / "data")
@@ -196,20 +219,32 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
     _, params, _, _ = checkpoint.load_model(prev)
     if progress:
       print(f"dagger round {r}: the model of {prev.name} reached a victim without collision in "
-            f"{100 * recorded['model']['success_rate']:.1f}% of {recorded['num_episodes']} train "
-            f"scenes; training on {len(data_dirs)} recording(s) + the dataset")
+            f"{100 * recorded['model']['success_rate']:.1f}% of {recorded['num_episodes']} "
+            f"{'fresh' if d.scenes == 'fresh' else 'train'} scenes; training on "
+            f"{len(data_dirs)} recording(s) + the dataset")
     loop.train(round_config(cfg), run_path, progress, extra_train=data_dirs, init_params=params)
     frames += recorded["num_frames"]
     rows.append(_row(r, run_path, frames, fly(run_path), recorded))
     prev = run_path
+    if split in CHOOSE_BY:
+      best_so_far = max(row["fly_reached_first"] for row in rows[:-1])
+      since_best = 0 if rows[-1]["fly_reached_first"] > best_so_far else since_best + 1
   write_rounds(base / "dagger", rows, f"DAgger rounds of {base} (flown: {split} scenes)", split)
-  if d.rounds:
-    _link(base / "dagger" / "last", round_dir(base, d.rounds))
-  if split == "val":   # rounds are not monotone (results.md, "Closed loop"): pick by flying
+  if len(rows) > 1:
+    _link(base / "dagger" / "last", round_dir(base, rows[-1]["round"]))
+  last = round_dir(base, rows[-1]["round"]) if len(rows) > 1 else base
+  if last in flown_now:     # one flight of the last model beside the expert, as a video
+    env = Env(cfg)
+    f = flown_now[last]["flights"]
+    movie = closed_loop.write_video(env, Camera(env), np.asarray(ids), f["model"], f["expert"],
+                                    last / "fly" / f"{split}.mp4")
+    if progress:
+      print(f"a flight of the last model beside the expert: {movie}")
+  if split in CHOOSE_BY:   # rounds are not monotone (results.md, "Closed loop"): pick by flying
     best = max(rows, key=lambda row: row["fly_reached_first"])["round"]
     _link(base / "dagger" / "best", round_dir(base, best) if best else base)
     if progress:
-      print(f"best round by its val flights: {best} ({base / 'dagger' / 'best'})")
+      print(f"best round by its {split} flights: {best} ({base / 'dagger' / 'best'})")
   return rows
 
 

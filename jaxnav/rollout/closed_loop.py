@@ -7,18 +7,21 @@ The CLI is `python -m jaxnav.fly`; sweeps call `fly` after each run.
 from __future__ import annotations
 
 import pathlib
-import time
+
+import numpy as np
 
 from jaxnav.data.episodes import episode_ids
 from jaxnav.render.camera import Camera
 from jaxnav.reporting import device_name, print_table, write_results
 from jaxnav.rollout import flights, policies
+from jaxnav.rollout import video as rollout_video
 from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint
 
 
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
-        progress: bool = True, reference_flights: dict | None = None) -> dict:
+        progress: bool = True, reference_flights: dict | None = None,
+        video: bool = False) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone) and the expert over the split's episodes
   (`episode_ids`).
@@ -28,7 +31,9 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   rounds): those flights depend on nothing else, so they are reused instead of flown again.
   Returns the report written to DIR/fly/<split>.json (rows: model, rules, expert), plus
   `flights`: {'model', 'rules', 'expert'} dicts of per-step arrays (episodes, steps)
-  (`flights.make_flight_fn`'s outputs).
+  (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<split>.mp4, one episode flown
+  by the model beside the expert (`jaxnav.rollout.video`): the first the model failed and the
+  expert did not, else the first.
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
   ids = episode_ids(cfg, split, episodes)
@@ -36,9 +41,10 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   env = Env(cfg)
   camera = Camera(env)
   pilot = policies.learned_policy(model, params, cfg.train.seq_len, camera)
-  t = time.time()
-  ours = flights.fly(env, ids, [0.0], worlds, progress, policy=pilot, desc="model flights")[0]
-  seconds = time.time() - t
+  clock = {}
+  ours = flights.fly(env, ids, [0.0], worlds, progress, policy=pilot, desc="model flights",
+                     clock=clock)[0]
+  seconds = clock["seconds"]
   refs = dict(reference_flights or {})
   if "rules" not in refs:
     refs["rules"] = flights.fly(env, ids, [0.0], worlds, progress, policy=policies.rules_policy(camera),
@@ -50,7 +56,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
       flights.summary(refs[k], dt, pilot=k) for k in ("rules", "expert")]
   if progress:
     print(f"device: {device_name()}; {ids.size} '{split}' episodes of {workdir}, checkpoint "
-          f"'{which}', no action noise ({seconds:.0f} s of model flights)")
+          f"'{which}', no action noise ({seconds:.0f} s of model flights, "
+          f"{clock['steps_per_s']:.0f} flown steps/s)")
     print_table(rows)
   out = pathlib.Path(workdir) / "fly"
   out.mkdir(parents=True, exist_ok=True)
@@ -59,8 +66,28 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                caption=" flown by the model (dotted grey: the expert's)")
   report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
+                model_steps_per_s=clock["steps_per_s"],
                 failures={k: flights.failures(f, ids) for k, f in (("model", ours), *refs.items())})
+  if video:
+    report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{split}.mp4"))
   path = write_results(out, split, rows, report)
   if progress:
-    print(f"wrote {path} and {out / (split + '.png')}")
+    print(f"wrote {path} and {out / (split + '.png')}" + (f" and {report['video']}" if video else ""))
   return dict(rows=rows, flights=dict(model=ours, **refs), **report)
+
+
+def write_video(env, camera, ids, ours: dict, expert: dict, path: pathlib.Path) -> pathlib.Path:
+  """The video of one episode of these flights: the first the model failed (no victim
+  reached first) and the expert did not, else the first (`jaxnav.rollout.video`)."""
+  mine, theirs = flights.outcomes(ours), flights.outcomes(expert)
+  pick = np.flatnonzero(~mine["reached_first"] & theirs["reached_first"])
+  e = int(pick[0]) if pick.size else 0
+  what = {"scenery_collision": "hit the scenery", "bird_collision": "was hit by a bird",
+          "timeout": "timed out"}
+  kinds = [v for k, v in what.items() if mine[k][e]]
+  outcome = ("reached a victim first" if mine["reached_first"][e] else
+             kinds[0] if kinds else "reached a victim after a collision")
+  return rollout_video.flight_video(
+      env, camera, int(ids[e]), ours["action"][e], ours["collision"][e], expert["pos"][e],
+      f"{outcome}; the expert {'reached one first' if theirs['reached_first'][e] else 'failed'}",
+      path)

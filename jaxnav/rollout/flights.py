@@ -9,6 +9,7 @@ hit the drone later, on its way to the next victim).
 from __future__ import annotations
 
 import pathlib
+import time
 
 import jax
 import jax.numpy as jnp
@@ -77,20 +78,33 @@ def failures(flights: dict[str, np.ndarray], ids) -> dict[str, list[int]]:
 
 
 def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
-        policy: Policy = EXPERT, desc: str = "expert flights"):
+        policy: Policy = EXPERT, desc: str = "expert flights", clock: dict | None = None):
   """Flights of every episode at every noise level: one dict of (episodes, steps) arrays per
   level. ids: a count (ids 0..n-1) or the episode ids. Each batch of worlds is built once
-  and flown at every level, by `policy` (the expert by default)."""
+  and flown at every level, by `policy` (the expert by default).
+
+  clock: a dict to fill with the flown steps and seconds, all batches and those after the
+  first (which compiles): `steps_per_s` is the steady rate, compile excluded where there are
+  two batches or more."""
   ids = np.arange(ids) if np.ndim(ids) == 0 else np.asarray(ids)
   init = jax.jit(lambda ids: episodes.init_batch(env, env.cfg.seed, ids))
   flights = make_flight_fn(env, env.cfg.data.steps_per_episode, policy)
   parts = [[] for _ in noises]
+  times = []
   for start in tqdm(range(0, len(ids), worlds), disable=not progress, desc=desc, unit="batch"):
-    models, states, keys = init(jnp.asarray(ids[start:start + worlds], jnp.int32))
+    t0 = time.perf_counter()
+    batch = jnp.asarray(ids[start:start + worlds], jnp.int32)
+    models, states, keys = init(batch)
     where = dict(start=np.asarray(states.data.qpos[:, :3]), victim=np.asarray(states.victims[:, 0]))
     for part, noise in zip(parts, noises):
       out = flights(models, states, keys, noise)
       part.append({k: np.asarray(v) for k, v in out.items()} | where)
+    times.append((int(batch.size) * len(noises) * env.cfg.data.steps_per_episode,
+                  time.perf_counter() - t0))
+  if clock is not None:
+    steady = times[1:] or times
+    clock.update(steps=sum(n for n, _ in times), seconds=sum(s for _, s in times),
+                 steps_per_s=sum(n for n, _ in steady) / max(sum(s for _, s in steady), 1e-9))
   return [{k: np.concatenate([p[k] for p in part]) for k in part[0]} for part in parts]
 
 

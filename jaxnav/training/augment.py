@@ -11,10 +11,12 @@ import numpy as np
 MIRROR_ODOMETRY = (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
 
 
-def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: float):
+def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: float,
+                 scores=None):
   """Each window, with probability prob, as seen in the left-right mirror world: frames
   flipped, the victim's dy negated, odometry mirrored, actions (label and the one flown
-  last) mirrored by perm."""
+  last) mirrored by perm. With scores (B, K), the teacher's scores of each action are
+  mirrored too and returned sixth."""
   flip = jax.random.uniform(key, label.shape) < prob
   perm = jnp.asarray(perm)
   depth = jnp.where(flip[:, None, None, None, None], depth[:, :, :, ::-1], depth)
@@ -22,7 +24,10 @@ def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: f
   victim = jnp.where(flip.reshape(along), victim * jnp.array([1.0, -1.0, 1.0, 1.0]), victim)
   prev_action = jnp.where(flip & (prev_action >= 0), perm[jnp.maximum(prev_action, 0)], prev_action)
   odometry = jnp.where(flip[:, None], odometry * jnp.array(MIRROR_ODOMETRY), odometry)
-  return depth, victim, prev_action, odometry, jnp.where(flip, perm[label], label)
+  out = depth, victim, prev_action, odometry, jnp.where(flip, perm[label], label)
+  if scores is None:
+    return out
+  return out + (jnp.where(flip[:, None], scores[:, perm], scores),)
 
 
 def mirror_permutation(action_table: np.ndarray, names: list[str]) -> np.ndarray:

@@ -14,6 +14,12 @@ def _check_inputs(cfg) -> list[str]:
   if cfg.model.victim_change and t.seq_len < 2:
     errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
                   f"between the window's last two frames), got train.seq_len = {t.seq_len}")
+  if t.score_temperature > 0 and t.teacher != "expert":
+    errors.append(f"train.score_temperature = {t.score_temperature!r}: the scores are the "
+                  f"expert's; set train.teacher = \"expert\" (got {t.teacher!r}) or 0")
+  if t.score_temperature > 0 and t.label_noise > 0:
+    errors.append("train.score_temperature > 0 learns the expert's scores, which "
+                  "train.label_noise does not corrupt; set one of them to 0")
   if t.mirror_prob > 0:
     from jaxnav.training import augment  # pylint: disable=import-outside-toplevel
     try:
@@ -43,6 +49,9 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
           "the mirror world, where the expert mirrors too", PROBABILITY),
     Field("teacher", "expert", 'whose labels every split is learned and scored on: "expert" '
           '(stored) or "rules" (the rule-based pilot on each stored frame)', Choice(*TEACHERS)),
+    Field("score_temperature", 0.0, "0: learn the expert's label; > 0: the softmax of its "
+          "scores of every action at this temperature (equally good actions share the target)",
+          Num(0)),
     Field("label_noise", 0.0, "fraction of training labels corrupted", PROBABILITY),
     Field("label_noise_mode", "random", '"random", or "target_motion" (the seed paper\'s '
           "labelling)", Choice("random", "target_motion")),

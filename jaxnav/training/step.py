@@ -31,6 +31,8 @@ class StepConfig:
   mirror: (K,) the mirror permutation of the actions, used on mirror_prob of the windows.
   change_weight: the loss weight of windows whose label differs from the action flown last
     (the first frame of a manoeuvre, where the image has barely changed; 1 = plain).
+  score_temperature: > 0: learn the softmax of the expert's scores at this temperature
+    (stored beside each label) instead of the label alone.
   """
   seq_len: int
   class_weights: np.ndarray | None = None
@@ -39,6 +41,7 @@ class StepConfig:
   mirror: np.ndarray | None = None
   mirror_prob: float = 0.0
   change_weight: float = 1.0
+  score_temperature: float = 0.0
 
   @classmethod
   def of(cls, train_cfg, train_labels: np.ndarray, names: list[str], table: np.ndarray):
@@ -52,7 +55,8 @@ class StepConfig:
                      if t.class_balance == "logit_adjust" else None),
         prev_action_dropout=float(t.prev_action_dropout),
         mirror=augment.mirror_permutation(table, names) if t.mirror_prob > 0 else None,
-        mirror_prob=float(t.mirror_prob), change_weight=float(t.change_weight))
+        mirror_prob=float(t.mirror_prob), change_weight=float(t.change_weight),
+        score_temperature=float(t.score_temperature))
 
 
 def model_inputs(model, batch):
@@ -64,7 +68,7 @@ def model_inputs(model, batch):
 
 def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
-               logit_prior=None, change_weight: float = 1.0):
+               logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
   odometry (B,6), label (B,)} (the keyword arguments: `StepConfig`).
 
@@ -80,16 +84,23 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
   if prev_action_dropout > 0:   # teach the "not known" input (-1): recorded frames, first frames
     hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
     prev_action = jnp.where(hide, -1, prev_action)
+  scores = batch["scores"] if score_temperature > 0 else None
   if mirror is not None and mirror_prob > 0:
-    depth, victim, prev_action, odometry, label = augment.mirror_batch(
+    mirrored = augment.mirror_batch(
         jax.random.fold_in(hide_key, 1), depth, victim, prev_action, odometry, label, mirror,
-        mirror_prob)
+        mirror_prob, scores)
+    depth, victim, prev_action, odometry, label = mirrored[:5]
+    scores = mirrored[5] if scores is not None else None
 
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=True,
                          rngs={"dropout": dropout_key}, method="unrolled")
     fitted = logits if logit_prior is None else logits + logit_prior
-    return losses.weighted_cross_entropy(fitted, label, class_weights, changes), logits
+    if scores is None:
+      return losses.weighted_cross_entropy(fitted, label, class_weights, changes), logits
+    targets = losses.score_targets(scores, score_temperature)
+    return (losses.weighted_soft_cross_entropy(fitted, targets, label, class_weights, changes),
+            logits)
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
   updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -114,7 +125,8 @@ def make_train_step(model, tx, hp: StepConfig, indexed: bool = True, mesh=None):
                            prev_action_dropout=hp.prev_action_dropout,
                            mirror=None if hp.mirror is None else np.asarray(hp.mirror, np.int32),
                            mirror_prob=hp.mirror_prob, change_weight=hp.change_weight,
-                           logit_prior=as_jnp(hp.logit_prior))
+                           logit_prior=as_jnp(hp.logit_prior),
+                           score_temperature=hp.score_temperature)
   seq_len = hp.seq_len
   if mesh is None:
     if indexed:

@@ -47,6 +47,8 @@ class Split:
                      prev_action=xp(previous_actions(frames)),
                      odometry=xp(dataset.odometry(frames)),
                      label=xp(self.labels))
+    if "scores" in frames:    # the expert's score of every action (soft targets)
+      self.data["scores"] = xp(np.asarray(frames["scores"], np.float32))
     self.host_depth = depth
 
   @property
@@ -105,7 +107,8 @@ def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
   xp = jnp if isinstance(data["depth_mm"], jax.Array) else np    # traced: a jax.Array too
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
   return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][frames],
-              **{k: data[k][idx] for k in ("prev_action", "odometry", "label")})
+              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores")
+                 if k in data})
 
 
 def split_bytes(frames: dict[str, np.ndarray]) -> int:
