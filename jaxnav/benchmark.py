@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency,train,expert} [--flags]`.
+"""Benchmarks: `python -m jaxnav.benchmark {render,generate,latency,train,expert,fly} [--flags]`.
 
 Each takes `--config=FILE` with `--config.x.y=v` overrides (where it reads a config), prints a
 table and writes JSON (and a PNG where useful) to --out. Timings are taken after warm-up with
@@ -16,6 +16,7 @@ COMMANDS = {
     "latency": "jaxnav.benchmarks.latency",    # per-frame inference latency (streaming vs window)
     "train": "jaxnav.benchmarks.train",        # training sequences/s of the jitted step
     "expert": "jaxnav.benchmarks.expert",      # expert success / collisions / timeouts
+    "fly": "jaxnav.benchmarks.fly",            # closed-loop rates over training seeds
 }
 
 

@@ -1,0 +1,120 @@
+"""Closed-loop rates over training seeds: the learned pilot, the rule-based pilot and the expert.
+
+  python -m jaxnav.benchmark fly --workdir=runs/default/dagger/last,runs/seed1/dagger/last --split=unseen
+  python -m jaxnav.benchmark fly --workdir=runs/gpu/dagger/best --split=unseen --episodes=1000
+
+Each --workdir is one trained run (one training seed) of the same data config; every run's
+model flies the same episodes of --split ("unseen": scenes no run trained, validated or
+tuned on), and the rules and the expert fly them once beside it. The table gives each rate of
+the model as the mean and standard error over the runs (with every run's value), and the
+rules' and the expert's: reached a victim before any collision, success (a victim and no
+collision), scenery and bird collisions, timeouts, the time to the first victim, and the
+model's flown steps per second (compile excluded). Writes fly_<split>.{json,md,png} to --out.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+from absl import flags
+
+from jaxnav.data import episodes as episodes_
+from jaxnav.data.generate import data_config_json
+from jaxnav.errors import ConfigError
+from jaxnav.figures import plt, save_figure
+from jaxnav.files import atomic_write
+from jaxnav.reporting import device_name, markdown_table, print_table, write_results
+from jaxnav.rollout import closed_loop
+from jaxnav.training import checkpoint
+
+_WORKDIRS = flags.DEFINE_list("workdir", None, "Trained runs, one per training seed.",
+                              required=True)
+_SPLIT = flags.DEFINE_enum("split", "unseen", list(episodes_.SPLITS), "Whose episodes to fly.")
+_EPISODES = flags.DEFINE_integer("episodes", None, "The split's first N episodes ('unseen': N "
+                                 "new scenes, 200 by default).", lower_bound=1)
+_WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "Checkpoint of each run.")
+_OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
+
+RATES = ("reached_first", "success", "scenery_collision", "bird_collision", "timeout")
+
+
+def mean_se(values) -> tuple[float, float]:
+  """Mean and standard error (sample std / sqrt(n); 0 for one value)."""
+  v = np.asarray(values, np.float64)
+  se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
+  return float(v.mean()), se
+
+
+def aggregate(reports: list[dict]) -> list[dict]:
+  """One row per pilot: the model's rates as mean and standard error over the runs (and each
+  run's), the rules' and the expert's as flown once."""
+  model = [next(r for r in rep["rows"] if r["pilot"] == "model") for rep in reports]
+  row = dict(pilot="model", runs=len(model), episodes=model[0]["episodes"])
+  for k in RATES:
+    m, se = mean_se([r[k] for r in model])
+    row[k] = round(m, 4)
+    row[f"{k}_se"] = round(se, 4)
+  row["reached_first_each"] = [r["reached_first"] for r in model]
+  times = [r["first_victim_s"] for r in model if r["first_victim_s"] is not None]
+  row["first_victim_s"] = round(float(np.mean(times)), 1) if times else None
+  row["steps_per_s"] = round(float(np.mean([rep["model_steps_per_s"] for rep in reports])))
+  rows = [row]
+  for pilot in ("rules", "expert"):
+    r = next(x for x in reports[0]["rows"] if x["pilot"] == pilot)
+    rows.append(dict(pilot=pilot, runs=1, episodes=r["episodes"],
+                     **{k: r[k] for k in RATES}, first_victim_s=r["first_victim_s"]))
+  return rows
+
+
+def plot(path: pathlib.Path, rows: list[dict], title: str) -> pathlib.Path:
+  fig, ax = plt.subplots(figsize=(8, 3.8))
+  x = np.arange(len(RATES))
+  width = 0.8 / len(rows)
+  for i, (row, colour) in enumerate(zip(rows, ("tab:blue", "tab:orange", "tab:green"))):
+    err = [row.get(f"{k}_se", 0.0) for k in RATES]
+    label = f"{row['pilot']} ({row['runs']} run{'s' if row['runs'] > 1 else ''})"
+    ax.bar(x + (i - (len(rows) - 1) / 2) * width, [row[k] for k in RATES], width, yerr=err,
+           capsize=3, color=colour, label=label)
+  ax.set_xticks(x, [k.replace("_", " ") for k in RATES])
+  ax.set_ylabel("fraction of episodes")
+  ax.set_ylim(0, 1)
+  ax.set_title(title, fontsize=9)
+  ax.legend(fontsize=8)
+  fig.tight_layout()
+  return save_figure(fig, path, dpi=110, tight=False)
+
+
+def run():
+  workdirs = [pathlib.Path(w) for w in _WORKDIRS.value]
+  split = _SPLIT.value
+  data = set()
+  for wd in workdirs:             # the same scenes for every run, before any flight
+    cfg, _ = checkpoint.read_run_files(wd)
+    data.add(data_config_json(cfg))
+  if len(data) > 1:
+    raise ConfigError(f"the runs {', '.join(map(str, workdirs))} were trained on different data "
+                      "configs (scenes, camera, expert or seed): their flights are not comparable")
+  reports, theirs = [], None
+  for wd in workdirs:
+    report = closed_loop.fly(wd, split, _WHICH.value, _EPISODES.value, reference_flights=theirs)
+    theirs = {k: report["flights"][k] for k in ("rules", "expert")}
+    reports.append(report)
+  rows = aggregate(reports)
+  title = (f"{rows[0]['episodes']} '{split}' episodes, {len(workdirs)} run(s): "
+           f"{', '.join(map(str, workdirs))}")
+  print(f"device: {device_name()}; {title}")
+  print_table([{k: v for k, v in r.items() if k != "reached_first_each"} for r in rows])
+  out = pathlib.Path(_OUT.value)
+  extra = dict(split=split, workdirs=[str(w) for w in workdirs], which=_WHICH.value,
+               episode_ids=reports[0]["episode_ids"],
+               per_run=[{"workdir": str(w), "rows": r["rows"], "steps_per_s": r["model_steps_per_s"]}
+                        for w, r in zip(workdirs, reports)])
+  path = write_results(out, f"fly_{split}", rows, extra)
+  keys = list(dict.fromkeys(k for r in rows for k in r))
+  atomic_write(out / f"fly_{split}.md", ("\n".join(
+      [f"# Closed loop: {title}", "", *markdown_table(rows, keys)]) + "\n").encode())
+  png = plot(out / f"fly_{split}.png", rows, title)
+  print(f"results: {path}, {out / f'fly_{split}.md'} and {png}")
+  return json.loads(path.read_text())
