@@ -1,6 +1,7 @@
 """Inference: streaming step == windowed model, frames folders, predict CLI, jax.export."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -263,6 +264,48 @@ def test_predict_replaces_its_outputs_whole_and_never_its_inputs(workdir, sample
   with pytest.raises(FileExistsError, match="is a file"):
     run(tmp_path / "notes.txt", overwrite=True)
   assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def _as_recorded_by_a_wider_camera(folder, out):
+  """The simulator's 32x32 frames (fovy 60) as a 160x120 (4:3) float EXR recording in
+  millimetres of a wider camera: 3x upsampled, inside a border of near obstacles (600 mm) the
+  model's camera never saw. Returns the recording and its vertical field of view."""
+  from test_frames import write_exr
+  out.mkdir()
+  for p in jframes.list_frames(folder):
+    big = np.full((120, 160), 600.0, np.float32)
+    big[12:108, 32:128] = np.kron(jframes.read_depth_mm(p), np.ones((3, 3))).astype(np.float32)
+    write_exr(out / f"{p.stem}.exr", {"Z": big})
+  return out, math.degrees(2 * math.atan(120 / 96 * math.tan(math.radians(30.0))))
+
+
+def test_predict_on_another_camera_recording_equals_the_model_camera(workdir, sample_folder,
+                                                                     tmp_path):
+  """A 4:3 EXR recording in mm with a wider field of view, given --fov and --depth_unit=mm,
+  is cropped to the model's camera: the same predictions as on the simulator's own frames;
+  through the command line too."""
+  folder = sample_folder[0]
+  rec, fov = _as_recorded_by_a_wider_camera(folder, tmp_path / "rec")
+  victims = folder / "victims.csv"
+  with pytest.warns(UserWarning, match="wider than the model's"):
+    predict.predict_folder(workdir, rec, tmp_path / "pred", victims_csv=victims, fovy_deg=fov,
+                           depth_unit="mm")
+  n = len(sample_folder[1])
+  model, params = checkpoint.load_model(workdir)[:2]
+  want = predict.predict_frames(model, params, T, model.depth01(jframes.read_frames(folder, H, W)[0]),
+                                jframes.read_victims(victims, n))
+  rows = (tmp_path / "pred" / "predictions.csv").read_text().strip().splitlines()[1:]
+  got = np.array([[float(x) for x in r.split(",")[5:]] for r in rows])
+  np.testing.assert_allclose(got, np.asarray(jax.nn.softmax(want, -1)), atol=1e-4)
+
+  r = subprocess.run([sys.executable, "-m", "jaxnav.predict", f"--workdir={workdir}",
+                      f"--frames={rec}", f"--victims={victims}", f"--out={tmp_path / 'cli'}",
+                      f"--fov={fov!r}", "--depth_unit=mm"], capture_output=True, text=True,
+                     cwd=tmp_path)
+  assert r.returncode == 0, r.stderr
+  assert "wider than the model's" in r.stderr
+  assert (tmp_path / "cli" / "predictions.csv").read_text() == (
+      tmp_path / "pred" / "predictions.csv").read_text()
 
 
 # ---------------------------------------------------------------- export

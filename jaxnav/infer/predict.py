@@ -70,8 +70,15 @@ def check_out(out, overwrite: bool, keep=()) -> pathlib.Path:
 
 def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
                    which: str = "best", overwrite: bool = False, actions_csv=None,
-                   odometry_csv=None) -> dict:
-  """Runs Algorithm 2 on a frames folder and writes its outputs; returns a summary dict."""
+                   odometry_csv=None, fovy_deg=None, intrinsics=None, depth_unit: str = "m",
+                   aspect: str = "crop") -> dict:
+  """Runs Algorithm 2 on a frames folder and writes its outputs; returns a summary dict.
+
+  fovy_deg (vertical, degrees) or intrinsics (fx, fy, cx, cy pixels): the recorded camera's
+  view, cropped to the model's `camera.fovy_deg`; depth_unit: of float files ("m" or "mm");
+  aspect: "crop" frames of another aspect ratio to the model's, or "refuse" them
+  (`jaxnav.infer.frames.read_frames`).
+  """
   model, params, cfg, names = checkpoint.load_model(workdir, which)
   if model.spec.odometry_embed_dim and odometry_csv is None:
     raise FramesError(
@@ -79,7 +86,8 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
         f"{model.spec.odometry_embed_dim}): pass --odometry=CSV with one row per frame of "
         f"{', '.join(jframes.ODOMETRY_COLUMNS)}")
   h, w, t = cfg.camera.height, cfg.camera.width, cfg.train.seq_len
-  depth_mm, files = jframes.read_frames(frames_dir, h, w)
+  depth_mm, files = jframes.read_frames(frames_dir, h, w, cfg.camera.fovy_deg, fovy_deg,
+                                        intrinsics, depth_unit, aspect)
   n = len(files)
   if victims_csv is None:
     warnings.warn("no --victims: using a zero victim vector for every frame")
