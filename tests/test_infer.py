@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -311,10 +312,21 @@ def test_predict_on_another_camera_recording_equals_the_model_camera(workdir, sa
 # ---------------------------------------------------------------- export
 
 _CHILD = r"""
-import sys, json, numpy as np, jax
+import sys
+jax_only, flatbuffers = sys.argv[2], sys.argv[3]   # site folders: jax and what it needs; flatbuffers
+sys.path.append(jax_only)
+import json, numpy as np, jax
 d = sys.argv[1]
-s = jax.export.deserialize(bytearray(open(d + '/stream_step.jaxexport', 'rb').read()))
-w = jax.export.deserialize(bytearray(open(d + '/window.jaxexport', 'rb').read()))
+read = lambda name: bytearray(open(d + '/' + name, 'rb').read())
+try:                                     # the export needs flatbuffers, as export.json says
+  jax.export.deserialize(read('window.jaxexport'))
+  raise AssertionError('deserialised without flatbuffers')
+except ImportError as e:
+  assert 'flatbuffers' in str(e), e
+sys.path.append(flatbuffers)
+s = jax.export.deserialize(read('stream_step.jaxexport'))
+w = jax.export.deserialize(read('window.jaxexport'))
+assert set(s.platforms) == set(w.platforms) == {'cpu', 'cuda'}, (s.platforms, w.platforms)
 meta = json.load(open(d + '/export.json'))
 x = np.load(d + '/inputs.npz')
 buf = np.zeros(meta['stream_inputs']['buffer'], np.float32); cnt = np.zeros((1,), np.int32)
@@ -325,12 +337,38 @@ for i in range(x['frames'].shape[0]):
   outs.append(np.asarray(lg))
 np.savez(d + '/child.npz', stream=np.stack(outs),
          window=np.asarray(w.call(x['window'], x['victims'], x['prev'], x['odo'])))
-assert not [m for m in sys.modules if m == 'jaxnav' or m.startswith('jaxnav.')]
+assert 'flatbuffers' in sys.modules
+try:
+  import jaxnav
+  raise AssertionError('jaxnav importable')
+except ImportError:
+  pass
 """
 
 
+def _site_of(folder, names, follow=True):
+  """folder as a site-packages holding only the installed distributions `names` (with what
+  they require, if follow), as links: a venv with nothing else."""
+  from importlib import metadata
+  folder.mkdir()
+  todo, done = list(names), set()
+  while todo:
+    dist = metadata.distribution(todo.pop())
+    if dist.metadata["Name"].lower() in done:
+      continue
+    done.add(dist.metadata["Name"].lower())
+    if follow:
+      todo += [re.match(r"[A-Za-z0-9_.-]+", r).group() for r in dist.requires or () if ";" not in r]
+    assert dist.files is not None, f"{dist.metadata['Name']} was installed without a RECORD"
+    for top in {f.parts[0] for f in dist.files} - {".."}:
+      if not (folder / top).exists():
+        (folder / top).symlink_to(dist.locate_file(top))
+  return folder
+
+
 def test_export_runs_without_jaxnav(change_model, tmp_path):
-  pytest.importorskip("flatbuffers", reason="jax.export serialization needs flatbuffers")
+  """The export loads and runs, on CPU and CUDA platforms, in a process that can import only
+  jax, numpy and flatbuffers (and fails without flatbuffers, as its docs say)."""
   # the model that reads the victim vector's change: the exported stream must carry the
   # vectors of the window (the vector moves here, so a stream without them would differ)
   model, params = change_model
@@ -346,7 +384,12 @@ def test_export_runs_without_jaxnav(change_model, tmp_path):
   odo = np.array([[1.5, 0.2, 0.0, 0.0, 0.0, 0.3]], np.float32)
   np.savez(out / "inputs.npz", frames=depth_mm, victim=victims, window=window_mm,
            victims=np.swapaxes(victims[-T:], 0, 1), prev=prev, odo=odo)
-  subprocess.run([sys.executable, "-c", _CHILD, str(out)], check=True, cwd=tmp_path)
+  # -I -S: no site-packages, no PYTHONPATH; the child adds one folder of jax, then flatbuffers
+  sites = [_site_of(tmp_path / "jax_only", ["jax", "numpy"]),
+           _site_of(tmp_path / "flatbuffers", ["flatbuffers"], follow=False)]
+  r = subprocess.run([sys.executable, "-I", "-S", "-c", _CHILD, str(out), *map(str, sites)],
+                     cwd=tmp_path, capture_output=True, text=True)
+  assert r.returncode == 0, r.stderr
   child = np.load(out / "child.npz")
   step = jax.jit(streaming.make_step(model, "stream"))
   state = streaming.init_state(model, params, "stream", T, H, W, batch=1)
@@ -360,7 +403,7 @@ def test_export_runs_without_jaxnav(change_model, tmp_path):
   assert meta["action_names"][0] and meta["inputs"]["uses_odometry"] is False
   assert meta["inputs"]["uses_victim_change"] is True and meta["format"] == jexport.EXPORT_FORMAT
   assert meta["model"]["depth_max_m"] == model.spec.depth_max_m and "millimetres" in meta["inputs"]["depth_mm"]
-  assert set(meta["platforms"]) == {"cpu", "cuda"}
+  assert set(meta["platforms"]) == {"cpu", "cuda"} and "jax, numpy and flatbuffers" in meta["runtime"]
   assert not np.allclose(child["stream"][-1], model.apply(      # the change is read
       {"params": params}, window, np.repeat(victims[-1:], T, 0).swapaxes(0, 1), prev), atol=1e-4)
 

@@ -82,7 +82,8 @@ def export_model(model, params, seq_len: int, height: int, width: int,
               inputs=contract(model), model=dataclasses.asdict(model.spec),
               buffer_dtype=str(state.buffer.dtype), platforms=list(ex_stream.platforms),
               runtime=("jax.export.deserialize(bytearray(open(path, 'rb').read())).call(*args); "
-                       "needs jax, numpy and flatbuffers"))
+                       "needs jax, numpy and flatbuffers, not jaxnav (pip install jax numpy "
+                       "flatbuffers; a CUDA build of jax to run on the GPU)"))
   return ex_stream, ex_window, meta
 
 
