@@ -34,10 +34,11 @@ def defaults() -> ml_collections.ConfigDict:
   return c
 
 
-def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+def validate(cfg: ml_collections.ConfigDict, reads=None) -> ml_collections.ConfigDict:
   """Raises ConfigError listing every unknown field (with the nearest name) and impossible
-  value, naming the field; returns cfg unchanged if it is valid."""
-  return schema.validate(cfg, SECTIONS, complete=True)
+  value, naming the field; returns cfg unchanged if it is valid. reads: the sections a
+  command reads, whose cross-field checks run (default: all)."""
+  return schema.validate(cfg, SECTIONS, complete=True, checks=reads)
 
 
 def override(cfg: ml_collections.ConfigDict, overrides: dict, what: str = "override"):

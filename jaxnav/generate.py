@@ -22,9 +22,10 @@ _EXPORT = flags.DEFINE_integer("export_scenes", 0, "Also write the first N scene
 
 def main(argv):
   cli.no_arguments(argv)
+  from jaxnav.data import config as data_config  # pylint: disable=import-outside-toplevel
   from jaxnav.data.generate import generate  # pylint: disable=import-outside-toplevel
   out = pathlib.Path(_WORKDIR.value) / "dataset"
-  generate(cli.config_value(_CONFIG), out, export_scenes=_EXPORT.value)
+  generate(cli.config_value(_CONFIG, data_config.SECTIONS), out, export_scenes=_EXPORT.value)
   print(f"overview picture: {out / 'overview.png'}")
 
 

@@ -246,13 +246,14 @@ def _known_paths(sections: Sequence[Section]) -> list[str]:
   return [s.path(f.name) for s in sections for f in s.fields]
 
 
-def validate(cfg, sections: Sequence[Section], complete: bool = False):
+def validate(cfg, sections: Sequence[Section], complete: bool = False, checks=None):
   """Raises ConfigError listing every bad field of the `sections` present in cfg; returns cfg.
 
   Unknown fields (with the nearest known name), missing fields, values their check refuses,
   then the sections' cross-field checks. complete: cfg must hold these sections and nothing
   else (an unknown top-level name is an error too); otherwise only the sections present are
-  checked (a stage validates what it reads).
+  checked (a stage validates what it reads). checks: the sections whose cross-field checks
+  run (default: all of `sections`; a command that reads only some of them runs theirs).
   """
   errors: list[str] = []
   known = _known_paths(sections)
@@ -288,6 +289,8 @@ def validate(cfg, sections: Sequence[Section], complete: bool = False):
         errors.append(f"{s.path(f.name)} = {node[f.name]!r}: {problem}")
   if not errors:    # cross-field checks assume well-typed fields
     for s in present:
+      if checks is not None and s not in checks:
+        continue
       for check in s.checks:
         errors.extend(check(cfg))
   if errors:

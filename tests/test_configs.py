@@ -108,7 +108,7 @@ def test_validation_names_every_bad_field_with_the_nearest_name():
   cfg.expert.policy = "pilots"
   with pytest.raises(jconfig.ConfigError) as e:
     jconfig.validate(cfg)
-  for line in ("data.num_episodes = 0: must be an integer >= 1",
+  for line in ("data.num_episodes = 0: must be an integer in [1, 268435456]",
                "camera.fovy_deg = 200.0: must be a number in (0, 180)",
                "expert.policy = 'pilots': must be one of 'pilot', 'planner'"):
     assert line in str(e.value)
@@ -134,3 +134,17 @@ def test_saved_configs_carry_their_version_and_migrate():
   newer = __import__("json").dumps({schema.VERSION_KEY: schema.CONFIG_VERSION + 1, **old})
   with pytest.raises(jconfig.ConfigError, match="newer than this jaxnav"):
     schema.load(newer, "'run/config.json'")
+
+
+@pytest.mark.parametrize("fields,message", [
+    ({"camera.width": 3000, "camera.height": 3000}, "lower camera.width / camera.height or data.worlds_per_batch"),
+    ({"data.num_episodes": 1}, "gives the val split no episode"),
+    ({"train.seq_len": 50}, "train.seq_len = 50: longer than an episode"),
+    ({"train.batch_size": 4000}, "train.batch_size = 4000: the 3 train episodes hold at most"),
+])
+def test_impossible_runs_are_refused_before_any_compute(fields, message, tmp_path):
+  from jaxnav.training import loop
+  cfg = jconfig.override(tiny_config(), fields)
+  with pytest.raises(jconfig.ConfigError, match=message.replace("(", "\\(").replace(")", "\\)")):
+    loop.train(cfg, tmp_path / "wd", progress=False)
+  assert not (tmp_path / "wd").exists()            # nothing generated, nothing written

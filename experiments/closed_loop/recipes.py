@@ -20,14 +20,19 @@ import time
 
 BASE = ["--config=configs/default.py", "--config.dagger.fly_split=tune"]
 FRESH = ["--config.dagger.scenes=fresh", "--config.dagger.rounds=4"]
+# the CPU budget: fewer recorded scenes, a shorter round 0, rounds of a flat cost
+LEAN = ["--config.data.num_episodes=120", "--config.data.worlds_per_batch=60",
+        "--config.train.epochs=4", "--config.dagger.scenes=fresh", "--config.dagger.rounds=4",
+        "--config.dagger.episodes=60", "--config.dagger.epochs=1",
+        "--config.dagger.steps_per_epoch=600"]
 RECIPES = {
     "readme": [],                                              # one round over the train scenes
     "fresh4": FRESH,                                           # four rounds of fresh scenes
-    "fresh4_soft": FRESH + ["--config.train.score_temperature=0.3"],
-    "fresh4_beta": FRESH + ["--config.dagger.expert_prob=0.5", "--config.dagger.expert_decay=0.5"],
-    "fresh4_fov90": FRESH + ["--config.camera.fovy_deg=90.0", "--config.camera.candidates=(32,48,36,36)"],
+    "lean": LEAN,
+    "lean_soft": LEAN + ["--config.train.score_temperature=0.3"],
+    "lean_beta": LEAN + ["--config.dagger.expert_prob=0.5", "--config.dagger.expert_decay=0.5"],
 }
-DATA_FLAGS = ("--config.camera.",)   # the overrides that change the dataset
+DATA_FLAGS = ("--config.camera.", "--config.data.")   # the overrides that change the dataset
 
 
 def main():

@@ -1,5 +1,7 @@
 """The `data` config section and the top-level `seed`: what is stored, and what a dataset depends on."""
 
+import os
+
 from jaxnav.expert.config import EXPERT
 from jaxnav.render.config import CAMERA
 from jaxnav.scene.config import SCENE
@@ -11,12 +13,34 @@ ROOT = Section("", "the seed every episode's scene, birds and action noise come 
 ))
 
 
+def physical_memory_bytes() -> int:
+  """This machine's memory (0 where the OS does not say)."""
+  try:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+  except (ValueError, OSError, AttributeError):
+    return 0
+
+
+def generation_bytes(cfg) -> int:
+  """A batch's host memory while it is recorded: its depth frames (uint16, kept for the whole
+  episode and copied once when flattened) and the renderer's per-pixel buffers per world."""
+  pixels = cfg.camera.width * cfg.camera.height
+  worlds = cfg.data.worlds_per_batch
+  return worlds * cfg.data.steps_per_episode * pixels * 2 * 2 + worlds * pixels * 4 * 16
+
+
 def _check_lengths(cfg) -> list[str]:
-  d = cfg.data
+  d, errors = cfg.data, []
   if not 1 <= d.min_episode_frames <= d.steps_per_episode:
-    return [f"data.min_episode_frames = {d.min_episode_frames!r}: must be an integer in "
-            f"[1, data.steps_per_episode] ([1, {d.steps_per_episode}])"]
-  return []
+    errors.append(f"data.min_episode_frames = {d.min_episode_frames!r}: must be an integer in "
+                  f"[1, data.steps_per_episode] ([1, {d.steps_per_episode}])")
+  need, have = generation_bytes(cfg), physical_memory_bytes()
+  if have and need > have:
+    errors.append(f"recording a batch of {d.worlds_per_batch} worlds x {d.steps_per_episode} "
+                  f"steps of {cfg.camera.width}x{cfg.camera.height} depth needs about "
+                  f"{need / 2**30:.1f} GiB, more than this machine's {have / 2**30:.1f} GiB: "
+                  "lower camera.width / camera.height or data.worlds_per_batch")
+  return errors
 
 
 DATA = Section("data", "what is stored: episodes recorded as verified shards, split by episode", (

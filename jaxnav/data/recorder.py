@@ -19,10 +19,11 @@ from jaxnav.render.camera import Camera
 from jaxnav.sim.env import Env, EnvState
 
 
-def record(env: Env, camera: Camera, model, state: EnvState) -> tuple[dict, jnp.ndarray]:
+def record(env: Env, camera: Camera, model, state: EnvState, obs=None) -> tuple[dict, jnp.ndarray]:
   """The stored fields of the current frame (before the action; the expert's score of every
-  action among them), and the expert's label."""
-  obs = camera.observe(model, state)
+  action among them), and the expert's label. obs: the camera's observation of this state
+  where it was rendered already."""
+  obs = camera.observe(model, state) if obs is None else obs
   scores = expert.scores(env, state)
   data = state.data
   frame = dict(
@@ -50,11 +51,12 @@ def _control_step(env: Env, camera: Camera, model, policy, expert_prob, carry, _
   executed-action noise (the dataset); with one, the policy flies (the expert's label with
   probability expert_prob instead) and the expert only labels (DAgger)."""
   state, memory, key = carry
-  frame, label = record(env, camera, model, state)
+  obs = camera.observe(model, state)        # rendered once: stored, and what a policy sees
+  frame, label = record(env, camera, model, state, obs)
   if policy is None:
     chosen, noise = label, env.cfg.expert.action_noise_prob
   else:
-    memory, own = policy.act(memory, env, model, state)
+    memory, own = policy.act(memory, env, model, state, obs)
     key, sub = jax.random.split(key)
     chosen, noise = jnp.where(jax.random.uniform(sub) < expert_prob, label, own), 0.0
   nxt, key, executed = fly_step(env, model, state, key, chosen, noise, plan=label)

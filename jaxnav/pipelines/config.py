@@ -9,6 +9,9 @@ CHOOSE_BY = ("val", "tune")   # flights a round may be chosen by (never "test" o
 
 def _check_patience(cfg) -> list[str]:
   d = cfg.dagger
+  if d.patience and d.fly_rounds != "all":
+    return [f"dagger.patience = {d.patience} stops the rounds by their flights; set "
+            f"dagger.fly_rounds = \"all\" (got {d.fly_rounds!r})"]
   if d.patience and d.fly_split not in CHOOSE_BY:
     return [f"dagger.patience = {d.patience}: rounds are stopped by flights one may choose "
             f"by; set dagger.fly_split to \"val\" or \"tune\" (got {d.fly_split!r}) or "
@@ -28,6 +31,12 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
     Field("expert_decay", 1.0, "... and round r with expert_prob * expert_decay ** (r - 1)",
           PROBABILITY),
     Field("epochs", 2, "epochs per round over all the frames so far (warm start)", Int(0)),
+    Field("steps_per_epoch", 0, "0: a round's epoch is a pass over all the frames so far; > 0: "
+          "at most this many steps of it (the cost of a round stays flat as frames pile up)",
+          Int(0)),
+    Field("fly_rounds", "all", '"all": every round flies fly_split; "last": only round 0 and the '
+          'last (saves the flights in between; no round can be chosen or stopped by them)',
+          Choice("all", "last")),
     Field("teacher", "same", 'whose labels the rounds learn: "same" (train.teacher\'s), "expert" '
           'or "rules"', Choice("same", *train_config.TEACHERS)),
     Field("fly_split", "val", 'whose scenes score every round in closed loop ("tune": 200 '

@@ -68,6 +68,7 @@ def round_config(cfg) -> ml_collections.ConfigDict:
   `dagger.teacher`'s labels on all its frames where that is not "same"."""
   out = ml_collections.ConfigDict(cfg.to_dict())
   out.train.epochs = cfg.dagger.epochs
+  out.train.steps_per_epoch = cfg.dagger.steps_per_epoch
   if cfg.dagger.teacher != "same":
     out.train.teacher = cfg.dagger.teacher
   return out
@@ -224,10 +225,11 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
             f"{len(data_dirs)} recording(s) + the dataset")
     loop.train(round_config(cfg), run_path, progress, extra_train=data_dirs, init_params=params)
     frames += recorded["num_frames"]
-    rows.append(_row(r, run_path, frames, fly(run_path), recorded))
+    flies = d.fly_rounds == "all" or r == d.rounds
+    rows.append(_row(r, run_path, frames, fly(run_path) if flies else None, recorded))
     prev = run_path
-    if split in CHOOSE_BY:
-      best_so_far = max(row["fly_reached_first"] for row in rows[:-1])
+    if split in CHOOSE_BY and "fly_reached_first" in rows[-1]:
+      best_so_far = max(row.get("fly_reached_first", -1.0) for row in rows[:-1])
       since_best = 0 if rows[-1]["fly_reached_first"] > best_so_far else since_best + 1
   write_rounds(base / "dagger", rows, f"DAgger rounds of {base} (flown: {split} scenes)", split)
   if len(rows) > 1:
@@ -241,7 +243,8 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
     if progress:
       print(f"a flight of the last model beside the expert: {movie}")
   if split in CHOOSE_BY:   # rounds are not monotone (results.md, "Closed loop"): pick by flying
-    best = max(rows, key=lambda row: row["fly_reached_first"])["round"]
+    best = max((row for row in rows if "fly_reached_first" in row),
+               key=lambda row: row["fly_reached_first"])["round"]
     _link(base / "dagger" / "best", round_dir(base, best) if best else base)
     if progress:
       print(f"best round by its {split} flights: {best} ({base / 'dagger' / 'best'})")

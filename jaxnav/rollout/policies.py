@@ -25,7 +25,9 @@ from jaxnav.render.camera import Camera
 
 class Policy(NamedTuple):
   """What flies a world: `init(env, model, state) -> carry`, then every control step
-  `act(carry, env, model, state) -> (carry, action () int32)`."""
+  `act(carry, env, model, state, obs=None) -> (carry, action () int32)`, where obs is the
+  camera's observation of that state when the caller rendered it already (else the policy
+  renders what it needs)."""
   init: Callable
   act: Callable
 
@@ -33,7 +35,7 @@ class Policy(NamedTuple):
 def stateless(fn) -> Policy:
   """A Policy from `fn(env, state) -> action`, which remembers nothing of its own."""
   return Policy(init=lambda env, model, state: (),
-                act=lambda carry, env, model, state: (carry, fn(env, state)))
+                act=lambda carry, env, model, state, obs=None: (carry, fn(env, state)))
 
 
 EXPERT = stateless(expert.act)   # privileged: every obstacle and bird, its safety rollouts
@@ -44,10 +46,10 @@ def rules_policy(camera: Camera) -> Policy:
   renders the frame and flies the configured action nearest to the rules' command; its carry
   is the action flown last (-1 at first)."""
 
-  def act(flown, env, model, state):
+  def act(flown, env, model, state, obs=None):
     table = np.asarray(env.actions)
     prev = jnp.where(flown >= 0, jnp.asarray(table)[jnp.maximum(flown, 0)], jnp.zeros(4))
-    obs = camera.observe(model, state)
+    obs = camera.observe(model, state) if obs is None else obs
     action = pilot.nearest_action(table, rules.command(env, obs, state.data.qpos[:3],
                                                        state.data.qpos[3:7], prev))
     return action, action
@@ -80,8 +82,8 @@ def learned_policy(model, params, seq_len: int, camera: Camera) -> Policy:
                                               spec.width, batch=1),
                   flown=jnp.int32(-1))
 
-  def act(memory, env, mj_model, state):
-    obs = camera.observe(mj_model, state)
+  def act(memory, env, mj_model, state, obs=None):
+    obs = camera.observe(mj_model, state) if obs is None else obs
     frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
     stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
                           memory.flown[None], env.odometry(state)[None])

@@ -1,6 +1,7 @@
 """The `train` config section: how DroneActionNet learns, and every section a training run reads."""
 
 from jaxnav.data import config as data_config
+from jaxnav.data.episodes import split_of_episodes
 from jaxnav.models.config import MODEL
 from jaxnav import schema
 from jaxnav.schema import POSITIVE, PROBABILITY, Bool, Choice, Field, Int, Num, Section
@@ -10,7 +11,20 @@ TEACHERS = ("expert", "rules")
 
 
 def _check_inputs(cfg) -> list[str]:
-  errors, t = [], cfg.train
+  errors, t, d = [], cfg.train, cfg.data
+  splits = {k: len(v) for k, v in split_of_episodes(d.num_episodes, d.split_fractions).items()}
+  for name in ("train", "val"):
+    if not splits[name]:
+      errors.append(f"data.num_episodes = {d.num_episodes} with data.split_fractions = "
+                    f"{tuple(d.split_fractions)} gives the {name} split no episode; a training "
+                    "run needs train and val episodes: more episodes, or other fractions")
+  if t.seq_len > d.steps_per_episode:
+    errors.append(f"train.seq_len = {t.seq_len}: longer than an episode "
+                  f"(data.steps_per_episode = {d.steps_per_episode}), so no window fits")
+  elif splits["train"] and splits["train"] * (d.steps_per_episode - t.seq_len + 1) < t.batch_size:
+    errors.append(f"train.batch_size = {t.batch_size}: the {splits['train']} train episodes hold "
+                  f"at most {splits['train'] * (d.steps_per_episode - t.seq_len + 1)} windows of "
+                  f"{t.seq_len} frames; a smaller batch or more episodes")
   if cfg.model.victim_change and t.seq_len < 2:
     errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
                   f"between the window's last two frames), got train.seq_len = {t.seq_len}")
@@ -37,6 +51,8 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
     Field("lr_schedule", "constant", '"cosine": decayed to 5% over train.epochs',
           Choice("constant", "cosine")),
     Field("epochs", 20, "passes over the training windows", Int(1)),
+    Field("steps_per_epoch", 0, "0: an epoch is one pass over the windows; > 0: at most this "
+          "many steps, on a random subset of them (each epoch another)", Int(0)),
     Field("class_balance", "weights", '"weights": inverse-frequency CE; "sampling": balanced '
           'draws; "logit_adjust": the log prior added to the logits in the loss',
           Choice("none", "weights", "sampling", "logit_adjust")),

@@ -122,17 +122,18 @@ def split_bytes(frames: dict[str, np.ndarray]) -> int:
 # ------------------------------------------------------------------------ order
 
 
-def steps_per_epoch(split: Split, batch_size: int) -> int:
-  """Optimizer steps in one epoch (the last partial batch is dropped)."""
+def steps_per_epoch(split: Split, batch_size: int, max_steps: int = 0) -> int:
+  """Optimizer steps in one epoch: a pass over the windows (the last partial batch dropped),
+  or at most max_steps of it (> 0: each epoch a random subset of the windows)."""
   steps = split.num_windows // batch_size
   if steps == 0:
     raise ValueError(f"{split.num_windows} training windows are fewer than train.batch_size={batch_size}; "
                      "lower the batch size or generate more episodes")
-  return steps
+  return min(steps, max_steps) if max_steps else steps
 
 
 def epoch_batches(split: Split, batch_size: int, epoch: int, seed: int,
-                  balance: str = "none") -> np.ndarray:
+                  balance: str = "none", max_steps: int = 0) -> np.ndarray:
   """(steps, batch_size) window-end frame indices of one epoch, a pure function of (seed, epoch).
 
   'none'/'weights': a permutation of all windows, the last partial batch dropped (one
@@ -140,7 +141,7 @@ def epoch_batches(split: Split, batch_size: int, epoch: int, seed: int,
   probability proportional to 1 / count of its label.
   """
   n = split.num_windows
-  steps = steps_per_epoch(split, batch_size)
+  steps = steps_per_epoch(split, batch_size, max_steps)
   rng = np.random.default_rng([seed, ORDER_STREAM, epoch])
   if balance == "sampling":
     lab = split.labels[split.ends]
