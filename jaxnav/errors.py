@@ -22,7 +22,15 @@ class CheckpointError(UserError, RuntimeError):
 
 
 class TrainingDiverged(UserError, FloatingPointError):
-  """The loss became NaN or inf; the message names the step. The last good checkpoint is kept."""
+  """The loss became NaN or inf; the message names the step and the last verified checkpoint."""
+
+
+class WorkdirError(UserError, RuntimeError):
+  """A --workdir (or --out) that cannot be written: a file where a folder should be."""
+
+
+class WorkdirBusy(WorkdirError):
+  """A workdir another command is writing now (it holds the workdir's lock)."""
 
 
 class FramesError(UserError, ValueError):
