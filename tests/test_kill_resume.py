@@ -177,7 +177,9 @@ def test_killed_train_resumes_to_identical_metrics_and_params(killed_run):
 
 def test_a_best_checkpoint_newer_than_latest_leaves_the_one_before_on_resume(killed_run, tmp_path):
   """Killed between saving best/N and latest/N: the resume from latest/N-1 drops best/N, and
-  the best it knows (N-1's) must still be there, also for a run resumed with fewer epochs."""
+  the best it knows (N-1's) must still be there, also for a run resumed with fewer epochs.
+  Two latest checkpoints are kept (a damaged one falls back to the one before), so the best
+  the older of them knows is kept as well."""
   state = killed_run["res"]["state"]
   ck = checkpoint.Checkpointer(tmp_path)
   ck.save_best(state.params, dict(epoch=1, step=7))
@@ -187,7 +189,9 @@ def test_a_best_checkpoint_newer_than_latest_leaves_the_one_before_on_resume(kil
   assert ck.best.all_steps() == [7]
   ck.save_best(state.params, dict(epoch=2, step=14))
   ck.save_latest(state, dict(epoch=2, step=14))
-  assert ck.best.all_steps() == [14] and ck.latest.all_steps() == [14]
+  assert ck.best.all_steps() == [7, 14] and ck.latest.all_steps() == [7, 14]
+  ck.save_latest(state, dict(epoch=3, step=21))           # epoch 3 is no better
+  assert ck.best.all_steps() == [14] and ck.latest.all_steps() == [14, 21]
   ck.close()
 
 
@@ -216,20 +220,30 @@ def one_line_error(fn, capsys) -> str:
 
 
 @pytest.mark.parametrize("how", ["cut", "garbage", "emptied"])
-def test_a_damaged_latest_checkpoint_fails_naming_it(killed_run, tmp_path, how, capsys):
+def test_damaged_checkpoints_fail_naming_them(killed_run, tmp_path, how, capsys):
+  """A damaged best names the latest as the previous good checkpoint; with every latest one
+  damaged too, a resume fails naming them (one with a good one to fall back to resumes from
+  it: tests/test_faults.py)."""
   wd = tmp_path / "wd"
   shutil.copytree(killed_run["wd"], wd, symlinks=True)
-  step_dir = checkpoint.ckpt_dir(wd) / "latest" / str(killed_run["res"]["step"])
+  latest = checkpoint.ckpt_dir(wd) / "latest"
+  step_dirs = [latest / str(s) for s in checkpoint.good_steps(wd, "latest")]
   best_dir = checkpoint.ckpt_dir(wd) / "best" / str(checkpoint.load_meta(wd, "best")["step"])
-  damage_folder(step_dir, how)
-  err = one_line_error(lambda: loop.train(config(TRAIN), wd, progress=False), capsys)
-  assert f"'{step_dir}'" in err and "delete that directory and rerun" in err, err
-  with pytest.raises(checkpoint.CheckpointError, match=re.escape(str(step_dir))):
-    checkpoint.load_model(wd, "latest")
+  assert len(step_dirs) == checkpoint.KEEP_LATEST
   damage_folder(best_dir, how)
   with pytest.raises(checkpoint.CheckpointError,
-                     match=re.escape(f"'{best_dir}' cannot be read") + ".*'latest' checkpoint"):
+                     match=re.escape(f"checkpoint '{best_dir}' ") + "(is damaged|cannot be read).*"
+                     + re.escape(f"'{step_dirs[0]}' (the 'latest' one, verified): pass --which=latest")):
     checkpoint.load_meta(wd, "best")
+  capsys.readouterr()                  # a note that the emptied one is used unverified
+  for d in step_dirs:
+    damage_folder(d, how)
+  err = one_line_error(lambda: loop.train(config(TRAIN), wd, progress=False), capsys)
+  assert all(f"'{d}'" in err for d in step_dirs), err
+  assert f"delete the folder '{latest}' and rerun the same" in err, err
+  with pytest.raises(checkpoint.CheckpointError,
+                     match=re.escape(str(step_dirs[0])) + ".*no intact checkpoint is left"):
+    checkpoint.load_model(wd, "latest")
 
 
 def test_damaged_run_files_beside_the_checkpoints_fail_naming_them(killed_run, tmp_path, capsys):

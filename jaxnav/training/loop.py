@@ -303,9 +303,10 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None,
           run.state, loss, acc = train_epoch(run.step_fn, run.state, run.train_split, batches,
                                              run.step, bar, run.mesh)
         except TrainingDiverged as e:
-          raise TrainingDiverged(f"{e} (epoch {epoch}); stopping. The last good checkpoint "
-                                 f"(step {run.saved_step}) is kept in "
-                                 f"{checkpoint.ckpt_dir(run.workdir)}") from None
+          good = run.ckpt.last_good()     # named only once its files match their sha256
+          kept = (f"The last good checkpoint, '{good}' (verified), is kept" if good else
+                  f"No checkpoint of this run in {checkpoint.ckpt_dir(run.workdir)} is verified")
+          raise TrainingDiverged(f"{e} (epoch {epoch}); stopping. {kept}") from None
       run.step += batches.shape[0]
       record = {"epoch": epoch, "step": run.step, "train/loss": loss, "train/accuracy": acc,
                 "train/steps_per_s": batches.shape[0] / max(time.time() - t0, 1e-9),
