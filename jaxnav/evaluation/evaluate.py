@@ -7,12 +7,13 @@ import pathlib
 import numpy as np
 
 from jaxnav.data import dataset
-from jaxnav.files import write_json
+from jaxnav.files import locks_workdir, writable_folder, write_json
 from jaxnav.data.shards import write_npz
 from jaxnav.evaluation import plots
 from jaxnav.training import checkpoint, fed_back, history, labels, metrics, splits, step, windows
 
 
+@locks_workdir("workdir", create=False)     # no other command writes DIR meanwhile
 def evaluate(workdir, split: str = "test", which: str = "best", num_examples: int = 4,
              progress: bool = True) -> dict:
   """Evaluates checkpoint `which` of workdir on `split` of DIR/dataset, against the labels of
@@ -31,6 +32,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   """
   workdir = pathlib.Path(workdir)
   model, params, cfg, names = checkpoint.load_model(workdir, which)
+  writable_folder(workdir / "eval")             # before any compute, not after it
   data_dir = workdir / "dataset"
   man = dataset.manifest(data_dir)
   if list(man["action_names"]) != list(names):

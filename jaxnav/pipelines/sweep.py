@@ -27,7 +27,7 @@ from jaxnav.errors import ConfigError
 from jaxnav.data import dataset
 from jaxnav.data.generate import data_config_json, generate
 from jaxnav.errors import TrainingDiverged
-from jaxnav.files import atomic_write, write_json
+from jaxnav.files import atomic_write, workdir_lock, write_json
 from jaxnav.reporting import markdown_table
 from jaxnav.rollout import closed_loop
 from jaxnav.pipelines.config import SECTIONS, validate
@@ -147,36 +147,36 @@ def run_sweep(base_cfg, runs: list[dict], workdir, title: str = "sweep",
                 runs=[{"name": run_name(i, o), "overrides": o} for i, o in enumerate(runs)])
   record = json.loads(json.dumps(record, default=str))
   _check_resume(workdir, record, base_cfg)
-  workdir.mkdir(parents=True, exist_ok=True)
-  write_json(workdir / "sweep.json", record, sort_keys=False)
-  rows, references = [], {}   # dataset key -> the rules' and the expert's flights (runs sharing data)
-  for i, (overrides, cfg) in enumerate(zip(runs, cfgs)):
-    name = run_name(i, overrides)
+  with workdir_lock(workdir):        # one command writes the sweep's folder at a time
+    write_json(workdir / "sweep.json", record, sort_keys=False)
+    rows, references = [], {}   # dataset key -> the rules' and the expert's flights (runs sharing data)
+    for i, (overrides, cfg) in enumerate(zip(runs, cfgs)):
+      name = run_name(i, overrides)
+      if progress:
+        print(f"=== sweep run {i + 1}/{len(runs)}: {name}")
+      data_dir = workdir / "datasets" / dataset_key(cfg)
+      if not (data_dir / dataset.MANIFEST).is_file():
+        generate(cfg, data_dir, progress=progress)
+      run_dir = workdir / "runs" / name
+      dataset.link_dataset(run_dir, data_dir)
+      row = {"run": name, "overrides": " ".join(f"{k}={v}" for k, v in overrides.items())}
+      try:
+        loop.train(cfg, run_dir, progress=progress)
+        row["status"] = "done"
+      except TrainingDiverged as e:
+        row["status"] = f"diverged: {e}".split(";")[0]
+      row.update(summarize(history.read_metrics(run_dir / history.METRICS_FILE)))
+      if fly_split and row["status"] == "done":
+        key = dataset_key(cfg)
+        flown = closed_loop.fly(run_dir, fly_split, progress=progress,
+                                reference_flights=references.get(key))
+        references[key] = {k: flown["flights"][k] for k in ("rules", "expert")}
+        by = {x["pilot"]: x for x in flown["rows"]}
+        row.update({"fly/reached_first": by["model"]["reached_first"], "fly/success": by["model"]["success"],
+                    "fly/rules_reached_first": by["rules"]["reached_first"],
+                    "fly/expert_reached_first": by["expert"]["reached_first"]})
+      rows.append(row)
+      write_tables(rows, workdir, title)
     if progress:
-      print(f"=== sweep run {i + 1}/{len(runs)}: {name}")
-    data_dir = workdir / "datasets" / dataset_key(cfg)
-    if not (data_dir / dataset.MANIFEST).is_file():
-      generate(cfg, data_dir, progress=progress)
-    run_dir = workdir / "runs" / name
-    dataset.link_dataset(run_dir, data_dir)
-    row = {"run": name, "overrides": " ".join(f"{k}={v}" for k, v in overrides.items())}
-    try:
-      loop.train(cfg, run_dir, progress=progress)
-      row["status"] = "done"
-    except TrainingDiverged as e:
-      row["status"] = f"diverged: {e}".split(";")[0]
-    row.update(summarize(history.read_metrics(run_dir / history.METRICS_FILE)))
-    if fly_split and row["status"] == "done":
-      key = dataset_key(cfg)
-      flown = closed_loop.fly(run_dir, fly_split, progress=progress,
-                              reference_flights=references.get(key))
-      references[key] = {k: flown["flights"][k] for k in ("rules", "expert")}
-      by = {x["pilot"]: x for x in flown["rows"]}
-      row.update({"fly/reached_first": by["model"]["reached_first"], "fly/success": by["model"]["success"],
-                  "fly/rules_reached_first": by["rules"]["reached_first"],
-                  "fly/expert_reached_first": by["expert"]["reached_first"]})
-    rows.append(row)
-    write_tables(rows, workdir, title)
-  if progress:
-    print((workdir / "results.md").read_text())
+      print((workdir / "results.md").read_text())
   return rows

@@ -11,6 +11,7 @@ import pathlib
 import numpy as np
 
 from jaxnav.data.episodes import episode_ids
+from jaxnav.files import locks_workdir, writable_folder
 from jaxnav.render.camera import Camera
 from jaxnav.reporting import device_name, print_table, write_results
 from jaxnav.rollout import flights, policies
@@ -19,6 +20,7 @@ from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint
 
 
+@locks_workdir("workdir", create=False)     # no other command writes DIR meanwhile
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None,
         video: bool = False) -> dict:
@@ -36,6 +38,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   expert did not, else the first.
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
+  writable_folder(pathlib.Path(workdir) / "fly")   # before any flight, not after them
   ids = episode_ids(cfg, split, episodes)
   worlds = min(cfg.data.worlds_per_batch, ids.size)
   env = Env(cfg)

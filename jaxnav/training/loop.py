@@ -11,6 +11,7 @@ every `train.checkpoint_every_epochs`). A caller can pass its own hooks after th
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -112,6 +113,7 @@ class Run:
   progress: bool = True
   step: int = 0                 # optimizer steps taken
   saved_step: int = 0           # the step of the latest checkpoint
+  release: Callable = lambda: None   # gives the workdir's lock back (`train` calls it at the end)
 
   @property
   def start_epoch(self) -> int:
@@ -126,7 +128,15 @@ def setup(cfg, workdir, progress: bool = True, extra_train=(), init_params=None)
   mesh = parallel.data_mesh(cfg.train.data_parallel)
   parallel.check_batch_sizes(cfg.train, parallel.num_devices(mesh))
   workdir = pathlib.Path(workdir)
-  workdir.mkdir(parents=True, exist_ok=True)
+  with contextlib.ExitStack() as held:
+    # one command writes a workdir at a time: the lock is held until the run's `release`
+    held.enter_context(files.workdir_lock(workdir))
+    run = _prepare(cfg, workdir, mesh, progress, extra_train, init_params)
+    run.release = held.pop_all().close
+  return run
+
+
+def _prepare(cfg, workdir: pathlib.Path, mesh, progress: bool, extra_train, init_params) -> Run:
   data_dir = splits_.prepare_dataset(cfg, workdir, progress)
   man = dataset.manifest(data_dir)
   names = list(man["action_names"])
@@ -291,8 +301,8 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None,
   """
   run = setup(cfg, workdir, progress, extra_train, init_params)
   t = run.cfg.train
-  every_epoch = default_hooks(run) + list(hooks)
   try:
+    every_epoch = default_hooks(run) + list(hooks)
     for epoch in range(run.start_epoch + 1, t.epochs + 1):
       batches = windows.epoch_batches(run.train_split, t.batch_size, epoch, t.seed,
                                       t.class_balance)
@@ -315,6 +325,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None,
         hook(run, record)
   finally:
     run.ckpt.close()
+    run.release()
   return dict(epoch=max(run.start_epoch, t.epochs), step=run.step,
               final=run.history[-1] if run.history else None, best=run.meta.get("best"),
               state=run.state)
