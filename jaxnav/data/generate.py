@@ -4,8 +4,13 @@ Layout of DIR/dataset/:
   config.json            the config that made it (a rerun with another config is refused)
   batch-00000.json       per batch: its shard files and sha256 (written after the shards)
   {split}-00000.npz      frames of one batch's episodes of one split
-  manifest.json          written last: config, seed, splits, counts per action, shards + sha256
+  manifest.json          config, seed, splits, counts per action, shards + sha256
   overview.png           a top-down map of one scene with the expert's path, and its depth frames
+
+A rerun on a finished dataset checks every shard against the manifest and rebuilds the
+batches of those damaged or missing (a batch's shards are a pure function of the config and
+its episode ids, so they come back byte for byte), and draws overview.png when it is missing.
+The command holds the lock of the workdir the dataset is in (`files.workdir_lock`).
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxnav import schema
+from jaxnav import files, schema
 from jaxnav.data import config as data_config
 from jaxnav.data import dataset, episodes, overview, recorder
 from jaxnav.data.dataset import MANIFEST, SPLITS
@@ -41,8 +46,17 @@ def data_config_json(cfg) -> str:
   return schema.dump(cfg, data_config.NAMES)
 
 
-def prepare_dir(out: pathlib.Path, cfg) -> bool:
-  """Creates out or checks it holds the same config. Returns True when resuming."""
+def finished_work(out: pathlib.Path) -> list[str]:
+  """What out holds beside its config.json and hidden temporaries: shards, batch records, the
+  manifest, pictures. A folder with none is no dataset yet, whatever config made it."""
+  return sorted(p.name for p in out.iterdir()
+                if p.name != "config.json" and not p.name.startswith("."))
+
+
+def prepare_dir(out: pathlib.Path, cfg, progress: bool = True) -> bool:
+  """Creates out or checks it holds the same config (a folder of another config that holds
+  nothing else, left by a run that failed before its first batch, takes this one's). Returns
+  True when resuming."""
   cfg_json = data_config_json(cfg)
   if out.is_symlink() and not out.exists():
     raise DataError(f"'{out}' is a link to '{out.readlink()}', which does not exist (moved, "
@@ -56,25 +70,51 @@ def prepare_dir(out: pathlib.Path, cfg) -> bool:
     saved = read_json(cfg_file, f"it says which config made '{out}', so nothing there can be "
                       f"trusted: delete the folder '{out}' and rerun to generate it again")
     if schema.migrate(saved, f"'{cfg_file}'") != schema.migrate(json.loads(cfg_json)):
-      raise DataError(f"'{out}' holds a dataset made with a different config; refusing to overwrite it. "
-                      "Use a new --workdir, or delete that folder yourself.")
+      if finished_work(out):
+        raise DataError(f"'{out}' holds a dataset made with a different config; refusing to "
+                        "overwrite it. Use a new --workdir, or delete that folder yourself.")
+      atomic_write(cfg_file, cfg_json.encode())
+      if progress:
+        print(f"'{out}' held no shard of the config in its config.json: replaced by this config")
+      return False
     return True
   out.mkdir(parents=True, exist_ok=True)
   atomic_write(out / "config.json", cfg_json.encode())
   return False
 
 
+def damaged_shards(out: pathlib.Path, man: dict) -> list[str]:
+  """What is wrong with the shards a manifest lists, one line per shard missing or whose
+  sha256 differs from the manifest's."""
+  bad = []
+  for s in man["shards"]:
+    path = out / s["file"]
+    if not path.is_file():
+      bad.append(f"shard '{path}' is missing")
+    elif sha256(path) != s["sha256"]:
+      bad.append(f"shard '{path}' is damaged (its sha256 differs from the manifest)")
+  return bad
+
+
 def finished_manifest(out: pathlib.Path, progress: bool = True) -> dict | None:
-  """The manifest of a finished recording in out; None when there is none yet or when it is
-  damaged: it only sums up the verified shards, so the caller rebuilds it from them."""
+  """The manifest of a finished recording in out, every shard checked against it; None when
+  there is none yet, when it is damaged (it only sums up the verified shards, so the caller
+  rebuilds it from them) or when a shard is damaged or missing (the caller records its
+  batch again, keeping the intact ones)."""
   if not (out / MANIFEST).is_file():
     return None
   try:
-    return dataset.manifest(out)
+    man = dataset.manifest(out)
   except DataError:
     if progress:
       print(f"'{out / MANIFEST}' is damaged: writing it again from the verified shards")
     return None
+  bad = damaged_shards(out, man)
+  if bad:
+    if progress:
+      print("\n".join(f"{b}: recording its batch again" for b in bad))
+    return None
+  return man
 
 
 def _batch_done(out: pathlib.Path, b: int):
@@ -117,7 +157,7 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
   """
   dcfg = env.cfg.data
   width = min(dcfg.worlds_per_batch, ids.size)
-  shards, dropped = [], 0
+  shards = []
   bar = tqdm(total=ids.size * dcfg.steps_per_episode, unit="frame", disable=not progress,
              desc=desc, smoothing=0.1)
   t0 = time.time()
@@ -138,9 +178,8 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
       bar.update(real * chunk)
       bar.set_postfix(worlds=width, fps=f"{bar.n / max(time.time() - t0, 1e-9):.0f}")
     frames = {k: np.concatenate([p[k] for p in parts], axis=1)[:real] for k in parts[0]}
-    flat, keep = _episode_frames(frames, batch, dcfg.min_episode_frames)
+    flat, _ = _episode_frames(frames, batch, dcfg.min_episode_frames)
     flat = _with_intrinsics(flat, spec_of(env.cfg.camera))
-    dropped += int((~keep).sum())
     names = np.array([split_of[int(e)] for e in flat["episode"]], dtype=object)
     info = []
     for split in SPLITS:
@@ -154,15 +193,25 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
     write_json(out / f"batch-{b:05d}.json", info)
     shards.extend(info)
   bar.close()
+  # episodes too short are in no shard; counted over every batch (kept ones too), as a
+  # single uninterrupted run counts them
+  dropped = ids.size - len({e for s in shards for e in s["episodes"]})
   return shards, dropped
 
 
 def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress: bool = True) -> dict:
-  """Generates (or resumes) the dataset of cfg in out_dir; returns the manifest."""
+  """Generates (or resumes, or repairs) the dataset of cfg in out_dir; returns the manifest.
+  Holds the lock of out_dir's parent (the workdir) meanwhile."""
   schema.validate(cfg, data_config.SECTIONS)
   out = pathlib.Path(out_dir)
-  man = finished_manifest(out, progress) if prepare_dir(out, cfg) else None
+  with files.workdir_lock(out.parent):
+    return _generate(cfg, out, export_scenes, progress)
+
+
+def _generate(cfg, out: pathlib.Path, export_scenes: int, progress: bool) -> dict:
+  man = finished_manifest(out, progress) if prepare_dir(out, cfg, progress) else None
   if man is not None:                                       # same config, already complete
+    write_overview(cfg, out)      # a kill between the manifest and the picture
     if export_scenes:
       export_scene_files(cfg, out, export_scenes)
     return man
@@ -184,10 +233,7 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
 
   man = manifest_of(cfg, env, out, shards, splits, dropped)
   write_json(out / MANIFEST, man)
-  try:
-    overview.plot_overview(cfg, out, out / "overview.png", env=env)
-  except DataError:
-    pass
+  write_overview(cfg, out, env)
   if export_scenes:
     export_scene_files(cfg, out, export_scenes, env)
   if progress:
@@ -195,6 +241,17 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
           f"in {seconds:.1f} s; expert reached a victim without collision in "
           f"{100 * man['expert']['success_rate']:.1f}% of episodes")
   return man
+
+
+def write_overview(cfg, out: pathlib.Path, env: Env | None = None) -> None:
+  """out/overview.png from the finished dataset, unless it is there already."""
+  path = out / "overview.png"
+  if path.is_file():
+    return
+  try:
+    overview.plot_overview(cfg, out, path, env=env)
+  except DataError:
+    pass
 
 
 def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,

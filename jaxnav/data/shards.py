@@ -46,13 +46,19 @@ def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:
   return hashlib.sha256(payload).hexdigest()
 
 
+# What mends a shard: the command that wrote it checks every shard of a finished dataset (or
+# DAgger recording) against the manifest and records the batches of damaged or missing ones again.
+FIX = ("rerun the command that wrote it with the same config and --workdir (`python -m "
+       "jaxnav.generate`, or `jaxnav.dagger` for a DAgger round): it checks every shard "
+       "against the manifest and records the damaged or missing ones again, byte for byte")
+
+
 def _check_shard(path: pathlib.Path, expected_sha256: str | None) -> None:
   """DataError naming the shard when it is missing or (given its sha256) damaged."""
   if not path.is_file():
-    raise DataError(f"shard '{path}' is missing; regenerate the dataset (python -m jaxnav.generate)")
+    raise DataError(f"shard '{path}' is missing; {FIX}")
   if expected_sha256 is not None and sha256(path) != expected_sha256:
-    raise DataError(f"shard '{path}' is damaged (sha256 differs from the manifest); "
-                    "delete it and rerun `python -m jaxnav.generate` on the same workdir to rebuild it")
+    raise DataError(f"shard '{path}' is damaged (sha256 differs from the manifest); {FIX}")
 
 
 def read_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict[str, np.ndarray]:
@@ -63,7 +69,7 @@ def read_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dic
     with np.load(path, allow_pickle=False) as z:
       return {k: z[k] for k in z.files}
   except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-    raise DataError(f"shard '{path}' cannot be read ({e}); delete it and regenerate") from e
+    raise DataError(f"shard '{path}' cannot be read ({e}); {FIX}") from e
 
 
 def map_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict[str, np.ndarray]:
@@ -81,7 +87,7 @@ def map_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict
       for info in zf.infolist():
         if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
           raise DataError(f"shard '{path}' member '{info.filename}' is compressed or not an "
-                          "array; jaxnav writes uncompressed .npy members (regenerate it)")
+                          f"array; jaxnav writes uncompressed .npy members: {FIX}")
         f.seek(info.header_offset)
         local = f.read(30)
         if local[:4] != b"PK\x03\x04":
@@ -98,7 +104,7 @@ def map_npz(path: str | os.PathLike, expected_sha256: str | None = None) -> dict
         out[info.filename[:-4]] = np.memmap(path, dtype=dtype, mode="r", offset=f.tell(),
                                             shape=shape, order="F" if fortran else "C")
   except (zipfile.BadZipFile, ValueError, OSError, EOFError, struct.error) as e:
-    raise DataError(f"shard '{path}' cannot be read ({e}); delete it and regenerate") from e
+    raise DataError(f"shard '{path}' cannot be read ({e}); {FIX}") from e
   return out
 
 
