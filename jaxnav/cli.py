@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import difflib
 import errno
+import os
 import sys
 from typing import Callable
 
@@ -79,17 +80,47 @@ def unknown_override(argv: list[str], error: BaseException) -> str:
           + text.encode().decode("unicode_escape").replace("\n", " "))
 
 
+_A_CONFIG = "pass a config file, such as --config=configs/default.py"
+
+
+def check_config_file(argv: list[str]) -> None:
+  """ConfigError naming the --config file when it is missing or a folder (config_flags would
+  say so in four lines, or only when the config is first read)."""
+  if "config" not in FLAGS:
+    return
+  for i, arg in enumerate(argv[1:], 1):
+    if arg.startswith("--config="):
+      value = arg.split("=", 1)[1]
+    elif arg == "--config" and i + 1 < len(argv):
+      value = argv[i + 1]
+    else:
+      continue
+    path = value.split(":", 1)[0]      # config_flags passes what follows ':' to get_config
+    if os.path.isdir(path):
+      raise ConfigError(f"--config={value}: '{path}' is a folder; {_A_CONFIG}")
+    if not os.path.isfile(path):
+      raise ConfigError(f"--config={value}: no such file '{path}'; {_A_CONFIG}")
+
+
 def parse_flags(argv: list[str]) -> list[str]:
   """absl's flag parsing; a bad flag, a config file that does not load or an override of an
   unknown field is one line on stderr and exit status 1, not a traceback."""
   try:
+    check_config_file(argv)
     return FLAGS(argv)
   except flags.Error as e:
     message = str(e)
     print(f"error: {message}\nPass --helpshort or --helpfull to see help on flags.",
           file=sys.stderr)
+  except SyntaxError as e:             # in the --config file
+    print(f"error: --config file '{e.filename}', line {e.lineno}: {e.msg}; fix it, or "
+          f"{_A_CONFIG}", file=sys.stderr)
   except (KeyError, AttributeError) as e:
-    print(f"error: {unknown_override(argv, e)}", file=sys.stderr)
+    if isinstance(e, AttributeError) and "get_config" in str(e):
+      print(f"error: the --config file defines no get_config() function; {_A_CONFIG}",
+            file=sys.stderr)
+    else:
+      print(f"error: {unknown_override(argv, e)}", file=sys.stderr)
   except (ConfigError, OSError) as e:
     print(f"error: {describe(e)}", file=sys.stderr)
   sys.exit(1)
