@@ -218,7 +218,7 @@ def _holder(fd: int) -> str:
 
 
 def _command_line() -> str:
-  """This process's command as typed (`python -m jaxnav.train ...` rather than the module's path)."""
+  """This process's command as typed (`python -m jaxnav.train ...`, not the module's path)."""
   spec = getattr(sys.modules.get("__main__"), "__spec__", None)
   name = getattr(spec, "name", None)
   first = f"python -m {name}" if name and name != "__main__" else sys.argv[0]

@@ -233,7 +233,8 @@ def test_damaged_checkpoints_fail_naming_them(killed_run, tmp_path, how, capsys)
   damage_folder(best_dir, how)
   with pytest.raises(checkpoint.CheckpointError,
                      match=re.escape(f"checkpoint '{best_dir}' ") + "(is damaged|cannot be read).*"
-                     + re.escape(f"'{step_dirs[0]}' (the 'latest' one, verified): pass --which=latest")):
+                     + re.escape(f"'{step_dirs[0]}' (the 'latest' one, verified): pass "
+                                 "--which=latest")):
     checkpoint.load_meta(wd, "best")
   capsys.readouterr()                  # a note that the emptied one is used unverified
   for d in step_dirs:
