@@ -36,9 +36,10 @@ def define_config(default: str | None = None, required: bool = True):
   return flag
 
 
-def config_value(flag) -> ml_collections.ConfigDict:
-  """The parsed config, validated whole (every field, before any compute)."""
-  return jconfig.validate(flag.value)
+def config_value(flag, reads=None) -> ml_collections.ConfigDict:
+  """The parsed config, validated whole before any compute (every field; the cross-field
+  checks of the sections the command `reads`, default all)."""
+  return jconfig.validate(flag.value, reads)
 
 
 def config_file() -> str:

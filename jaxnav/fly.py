@@ -26,6 +26,9 @@ _SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test", "tune", "un
 _WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "Checkpoint: best val F1 or latest.")
 _EPISODES = flags.DEFINE_integer("episodes", None, "Fly only the split's first N episodes "
                                  "('unseen': N new scenes).", lower_bound=1)
+_SENSOR = flags.DEFINE_enum("sensor", "none", ["none", "stereo", "tof"], "What the model and the "
+                            "rules see: the ideal depth, or every frame as that sensor would "
+                            "report it (the run's `sensor` section, render/noise.py).")
 _VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<split>.mp4: one episode flown "
                               "by the model beside the expert (one it failed, if any).")
 
@@ -34,7 +37,7 @@ def main(argv):
   cli.no_arguments(argv)
   from jaxnav.rollout import closed_loop  # pylint: disable=import-outside-toplevel
   closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value,
-                  video=_VIDEO.value)
+                  video=_VIDEO.value, sensor=_SENSOR.value)
 
 
 if __name__ == "__main__":

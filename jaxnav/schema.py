@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 1
+CONFIG_VERSION = 2
 VERSION_KEY = "config_version"
 
 
@@ -45,7 +45,18 @@ def _migrate_0(saved: dict) -> dict:
   return saved
 
 
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0}
+def _migrate_1(saved: dict) -> dict:
+  """1 -> 2: depth can pass through a sensor model (off before: the ideal depth)."""
+  if isinstance(saved.get("data"), dict):
+    saved["data"].setdefault("sensor_noise", False)
+  if isinstance(saved.get("train"), dict):
+    saved["train"].setdefault("sensor_noise", False)
+    saved.setdefault("sensor", dict(model="stereo", std_at_1m_m=0.01, quantum_at_1m_m=0.002,
+                                    edge_jump_m=0.5, edge_dropout=0.5, far_dropout=0.5))
+  return saved
+
+
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1}
 
 
 # ------------------------------------------------------------------------ checks

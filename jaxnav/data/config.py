@@ -3,9 +3,9 @@
 import os
 
 from jaxnav.expert.config import EXPERT
-from jaxnav.render.config import CAMERA
+from jaxnav.render.config import CAMERA, SENSOR
 from jaxnav.scene.config import SCENE
-from jaxnav.schema import Field, Fractions, Int, Section
+from jaxnav.schema import Bool, Field, Fractions, Int, Section
 from jaxnav.sim.config import SIM
 
 ROOT = Section("", "the seed every episode's scene, birds and action noise come from", (
@@ -50,8 +50,16 @@ DATA = Section("data", "what is stored: episodes recorded as verified shards, sp
     Field("split_fractions", (0.7, 0.2, 0.1), "of the episodes, in id order",
           Fractions(("train", "val", "test"))),
     Field("min_episode_frames", 10, "shorter episodes (an early crash) are dropped", Int(1)),
+    Field("sensor_noise", False, "store depth as the `sensor` section's camera would report it "
+          "(the ideal depth otherwise)", Bool()),
 ), checks=(_check_lengths,))
 
 # What a dataset depends on: its config.json holds these, and a rerun must match them.
-SECTIONS = (ROOT, SCENE, SIM, CAMERA, EXPERT, DATA)
+SECTIONS = (ROOT, SCENE, SIM, CAMERA, SENSOR, EXPERT, DATA)
 NAMES = ("seed", "scene", "sim", "camera", "expert", "data")
+
+
+def names(cfg) -> tuple[str, ...]:
+  """The config entries a dataset of cfg depends on (the sensor's only if it records noisy
+  depth, so training with the sensor as augmentation reuses an ideal dataset)."""
+  return NAMES + (("sensor",) if cfg.data.sensor_noise else ())

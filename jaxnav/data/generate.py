@@ -36,6 +36,13 @@ from jaxnav.render.camera import Camera, spec_of
 from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
+
+def camera_of(env: Env) -> Camera:
+  """The camera a recording stores frames of: the ideal one, or the `sensor` section's with
+  data.sensor_noise."""
+  return Camera(env, env.cfg.sensor if env.cfg.data.sensor_noise else None)
+
+
 def chunk_length(steps: int, limit: int = 16) -> int:
   """The largest divisor of steps up to limit: one compiled chunk, a progress update per chunk."""
   return max(d for d in range(1, min(steps, limit) + 1) if steps % d == 0)
@@ -43,7 +50,7 @@ def chunk_length(steps: int, limit: int = 16) -> int:
 
 def data_config_json(cfg) -> str:
   """The saved JSON of what a dataset depends on (`data.config.SECTIONS`)."""
-  return schema.dump(cfg, data_config.NAMES)
+  return schema.dump(cfg, data_config.names(cfg))
 
 
 def finished_work(out: pathlib.Path) -> list[str]:
@@ -227,7 +234,7 @@ def _generate(cfg, out: pathlib.Path, export_scenes: int, progress: bool) -> dic
 
   t0 = time.time()
   shards, dropped = record_batches(env, out, np.arange(dcfg.num_episodes), split_of,
-                                   jax.jit(init), recorder.make_chunk_fn(env, Camera(env), chunk), chunk,
+                                   jax.jit(init), recorder.make_chunk_fn(env, camera_of(env), chunk), chunk,
                                    progress)
   seconds = time.time() - t0
 

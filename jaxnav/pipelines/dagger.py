@@ -120,7 +120,7 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
     write_json(cfg_file, want)
 
   env = Env(cfg)
-  camera = Camera(env)
+  camera = gen.camera_of(env)
   pilot = policies.learned_policy(model, params, run_cfg.train.seq_len, camera)
   chunk = gen.chunk_length(cfg.data.steps_per_episode)
 

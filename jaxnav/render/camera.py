@@ -4,12 +4,16 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.numerics import full_precision
-from jaxnav.render import raycast
+from jaxnav.render import noise, raycast
 from jaxnav.scene.geometry import GeomGroups
+
+
+NOISE_STREAM = 0x5E   # the sensor's noise: a stream of its own beside the state's bird noise
 
 
 class Observation(NamedTuple):
@@ -28,11 +32,15 @@ def spec_of(camera_cfg) -> raycast.CameraSpec:
 
 class Camera:
   """The `depth` camera of an `Env`'s drone: its spec and the geoms it renders (the ground,
-  the obstacles, the birds and the victim). Built once on the host; `observe` is pure."""
+  the obstacles, the birds and the victim). Built once on the host; `observe` is pure.
 
-  def __init__(self, env):
+  sensor: a `sensor` config section whose model corrupts every frame (render/noise.py; its
+  noise is a function of the state, so flights stay reproducible); None: the ideal depth."""
+
+  def __init__(self, env, sensor=None):
     self.env = env
     self.spec = spec_of(env.cfg.camera)
+    self.sensor = sensor if sensor is not None and sensor.model != "none" else None
     ids = np.concatenate([[env.ground_geom], env.obstacle_geoms, env.bird_geoms, [env.victim_geom]])
     self.groups = GeomGroups.from_model(env.mj_model, ids)
 
@@ -44,4 +52,7 @@ class Camera:
     cam_pos = data.cam_xpos[self.env.camera_id]
     cam_mat = data.cam_xmat[self.env.camera_id].reshape(3, 3)
     depth = raycast.render_depth(prims, cam_pos, cam_mat, self.spec)
+    if self.sensor is not None:
+      key = jax.random.fold_in(jax.random.fold_in(state.key, state.step), NOISE_STREAM)
+      depth = noise.corrupt(key, depth, self.sensor, self.spec.max_range_m)
     return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat)

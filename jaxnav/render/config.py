@@ -1,7 +1,8 @@
-"""The `camera` config section: what the drone sees, a forward depth camera on its nose."""
+"""The `camera` and `sensor` config sections: what the drone sees, a forward depth camera on its
+nose, and the depth sensor a noisy frame imitates."""
 
 from jaxnav.render.raycast import DEFAULT_CANDIDATES, TYPES
-from jaxnav.schema import POSITIVE, Field, Int, Ints, Num, Section
+from jaxnav.schema import POSITIVE, PROBABILITY, Choice, Field, Int, Ints, Num, Section
 
 CAMERA = Section("camera", "what the drone sees: a forward z-depth camera on its nose", (
     Field("width", 64, "pixels", Int(1)),
@@ -11,3 +12,20 @@ CAMERA = Section("camera", "what the drone sees: a forward z-depth camera on its
     Field("candidates", DEFAULT_CANDIDATES, "culled geoms kept per frame and type (max in view "
           "over 3,208 default frames: 16, 25, 22, 14)", Ints(TYPES)),
 ))
+
+SENSOR = Section("sensor", "the depth sensor a noisy frame imitates (render/noise.py); used where "
+                 "data.sensor_noise, train.sensor_noise or `fly --sensor` ask for it", (
+    Field("model", "stereo", '"stereo": error ~ z**2; "tof": error ~ z; "none": ideal',
+          Choice("none", "stereo", "tof")),
+    Field("std_at_1m_m", 0.01, "depth error std at 1 m (stereo: 4 cm at 2 m, a RealSense D435's)",
+          Num(0)),
+    Field("quantum_at_1m_m", 0.002, "depth step at 1 m, growing as the error does (0: none)",
+          Num(0)),
+    Field("edge_jump_m", 0.5, "a pixel whose 3x3 neighbourhood spans more depth than this is an "
+          "edge", POSITIVE),
+    Field("edge_dropout", 0.5, "... and loses its return with this probability (flying pixels)",
+          PROBABILITY),
+    Field("far_dropout", 0.5, "returns beyond half the range are lost with a probability rising "
+          "to this at camera.max_range_m", PROBABILITY),
+))
+

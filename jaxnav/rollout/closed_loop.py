@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pathlib
 
+import ml_collections
 import numpy as np
 
 from jaxnav.data.episodes import episode_ids
@@ -20,10 +21,17 @@ from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint
 
 
+def sensor_config(cfg, sensor: str | None):
+  """The run's `sensor` section with its model set to `sensor` (None: no sensor model)."""
+  if sensor in (None, "none"):
+    return None
+  return ml_collections.ConfigDict(dict(cfg.sensor.to_dict(), model=sensor))
+
+
 @locks_workdir("workdir", create=False)     # no other command writes DIR meanwhile
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None,
-        video: bool = False) -> dict:
+        video: bool = False, sensor: str | None = None) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone) and the expert over the split's episodes
   (`episode_ids`).
@@ -35,14 +43,16 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   `flights`: {'model', 'rules', 'expert'} dicts of per-step arrays (episodes, steps)
   (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<split>.mp4, one episode flown
   by the model beside the expert (`jaxnav.rollout.video`): the first the model failed and the
-  expert did not, else the first.
+  expert did not, else the first. sensor: "stereo" or "tof": the model and the rules see
+  every frame as that depth sensor would report it (the run's `sensor` section; the expert is
+  privileged and unaffected); None or "none": the ideal depth.
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
   writable_folder(pathlib.Path(workdir) / "fly")   # before any flight, not after them
   ids = episode_ids(cfg, split, episodes)
   worlds = min(cfg.data.worlds_per_batch, ids.size)
   env = Env(cfg)
-  camera = Camera(env)
+  camera = Camera(env, sensor_config(cfg, sensor))
   pilot = policies.learned_policy(model, params, cfg.train.seq_len, camera)
   clock = {}
   ours = flights.fly(env, ids, [0.0], worlds, progress, policy=pilot, desc="model flights",
@@ -68,6 +78,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                f"closed loop, {split} split of {workdir} ({which})", under=refs["expert"],
                caption=" flown by the model (dotted grey: the expert's)")
   report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
+                sensor=sensor or "none",
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
                 failures={k: flights.failures(f, ids) for k, f in (("model", ours), *refs.items())})

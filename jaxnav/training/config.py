@@ -63,6 +63,8 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
           "training windows, so the model also reads the frames", PROBABILITY),
     Field("mirror_prob", 0.0, "windows flipped left-right (frames, victim dy, actions mirrored): "
           "the mirror world, where the expert mirrors too", PROBABILITY),
+    Field("sensor_noise", False, "training windows' depth as the `sensor` section's camera "
+          "would report it, new noise every step (augmentation)", Bool()),
     Field("teacher", "expert", 'whose labels every split is learned and scored on: "expert" '
           '(stored) or "rules" (the rule-based pilot on each stored frame)', Choice(*TEACHERS)),
     Field("score_temperature", 0.0, "0: learn the expert's label; > 0: the softmax of its "

@@ -155,7 +155,8 @@ def _prepare(cfg, workdir: pathlib.Path, mesh, progress: bool, extra_train, init
 
   model = models.build_model(cfg.model)
   tx = tstate.make_optimizer(t.learning_rate, t.lr_schedule,
-                             t.epochs * windows.steps_per_epoch(train_split, t.batch_size))
+                             t.epochs * windows.steps_per_epoch(train_split, t.batch_size,
+                                                                t.steps_per_epoch))
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
   if init_params is not None:
@@ -182,7 +183,8 @@ def _prepare(cfg, workdir: pathlib.Path, mesh, progress: bool, extra_train, init
           + (f"; data-parallel over {mesh.size} devices" if mesh is not None else ""))
     _print_histogram(info)
 
-  hp = step_.StepConfig.of(t, train_labels, names, action_table(cfg.sim))
+  hp = step_.StepConfig.of(t, train_labels, names, action_table(cfg.sim), cfg.sensor,
+                           cfg.camera.max_range_m)
   step_fn = step_.make_train_step(model, tx, hp, indexed=train_split.on_device, mesh=mesh)
   predict = step_.make_predict(model, t.seq_len, indexed=val_split.on_device, mesh=mesh)
   return Run(cfg=cfg, workdir=workdir, names=names, train_split=train_split, val_split=val_split,
@@ -305,7 +307,7 @@ def train(cfg, workdir, progress: bool = True, extra_train=(), init_params=None,
     every_epoch = default_hooks(run) + list(hooks)
     for epoch in range(run.start_epoch + 1, t.epochs + 1):
       batches = windows.epoch_batches(run.train_split, t.batch_size, epoch, t.seed,
-                                      t.class_balance)
+                                      t.class_balance, t.steps_per_epoch)
       t0 = time.time()
       with tqdm(total=batches.shape[0], desc=f"epoch {epoch}/{t.epochs}", disable=not progress,
                 leave=False, unit="step") as bar:

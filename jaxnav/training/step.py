@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxnav.render import noise
 from jaxnav.training import augment, labels, losses, metrics, parallel, windows
 from jaxnav.training.state import KEY_IMPL, TrainState
 
@@ -33,6 +34,8 @@ class StepConfig:
     (the first frame of a manoeuvre, where the image has barely changed; 1 = plain).
   score_temperature: > 0: learn the softmax of the expert's scores at this temperature
     (stored beside each label) instead of the label alone.
+  sensor: a `sensor` config section: every window's depth passes through its model
+    (render/noise.py, new noise every step); None: the stored depth.
   """
   seq_len: int
   class_weights: np.ndarray | None = None
@@ -42,9 +45,12 @@ class StepConfig:
   mirror_prob: float = 0.0
   change_weight: float = 1.0
   score_temperature: float = 0.0
+  sensor: object = None
+  max_range_m: float = 12.0
 
   @classmethod
-  def of(cls, train_cfg, train_labels: np.ndarray, names: list[str], table: np.ndarray):
+  def of(cls, train_cfg, train_labels: np.ndarray, names: list[str], table: np.ndarray,
+         sensor=None, max_range_m: float = 12.0):
     """The step of `train_cfg` on a split whose window labels are train_labels; names and
     table: the action names and commands in label order."""
     t, k = train_cfg, len(names)
@@ -56,7 +62,8 @@ class StepConfig:
         prev_action_dropout=float(t.prev_action_dropout),
         mirror=augment.mirror_permutation(table, names) if t.mirror_prob > 0 else None,
         mirror_prob=float(t.mirror_prob), change_weight=float(t.change_weight),
-        score_temperature=float(t.score_temperature))
+        score_temperature=float(t.score_temperature),
+        sensor=sensor if t.sensor_noise else None, max_range_m=float(max_range_m))
 
 
 def model_inputs(model, batch):
@@ -68,7 +75,8 @@ def model_inputs(model, batch):
 
 def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
-               logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0):
+               logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0,
+               sensor=None, max_range_m: float = 12.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
   odometry (B,6), label (B,)} (the keyword arguments: `StepConfig`).
 
@@ -76,6 +84,9 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
   """
   rng, dropout_key, hide_key = jax.random.split(
       jax.random.wrap_key_data(state.rng, impl=KEY_IMPL), 3)
+  if sensor is not None:
+    batch = dict(batch, depth_mm=noise.corrupt_mm(jax.random.fold_in(hide_key, 2),
+                                                  batch["depth_mm"], sensor, max_range_m))
   depth, victim, prev_action, odometry = model_inputs(model, batch)
   label = batch["label"]
   changes = None
@@ -126,7 +137,8 @@ def make_train_step(model, tx, hp: StepConfig, indexed: bool = True, mesh=None):
                            mirror=None if hp.mirror is None else np.asarray(hp.mirror, np.int32),
                            mirror_prob=hp.mirror_prob, change_weight=hp.change_weight,
                            logit_prior=as_jnp(hp.logit_prior),
-                           score_temperature=hp.score_temperature)
+                           score_temperature=hp.score_temperature, sensor=hp.sensor,
+                           max_range_m=hp.max_range_m)
   seq_len = hp.seq_len
   if mesh is None:
     if indexed:
