@@ -13,6 +13,7 @@ from __future__ import annotations
 import difflib
 import errno
 import os
+import pathlib
 import sys
 from typing import Callable
 
@@ -26,8 +27,15 @@ from jaxnav.errors import ConfigError, UserError
 FLAGS = flags.FLAGS
 
 
+CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"   # in a source checkout
+
+
 def define_config(default: str | None = None, required: bool = True):
-  """The `--config=configs/<name>.py` flag (with `--config.x.y=v` overrides, typos refused)."""
+  """The `--config=configs/<name>.py` flag (with `--config.x.y=v` overrides, typos refused).
+  A default `configs/<name>.py` is the checkout's own file, wherever the command runs from."""
+  if default is not None and not pathlib.Path(default).is_absolute():
+    shipped = CONFIGS / pathlib.Path(default).relative_to("configs")
+    default = str(shipped) if shipped.is_file() else default
   flag = config_flags.DEFINE_config_file(
       "config", default, "Config file (configs/<name>.py); override fields with "
       "--config.<section>.<field>=<value>.", lock_config=True)
@@ -101,6 +109,12 @@ def check_config_file(argv: list[str]) -> None:
       raise ConfigError(f"--config={value}: '{path}' is a folder; {_A_CONFIG}")
     if not os.path.isfile(path):
       raise ConfigError(f"--config={value}: no such file '{path}'; {_A_CONFIG}")
+    return
+  default = FLAGS["config"].default_as_str
+  path = default.strip("'\"") if default else None
+  if path and not os.path.isfile(path):
+    raise ConfigError(f"--config defaults to '{path}', which is not here; run from the "
+                      f"repository root or {_A_CONFIG}")
 
 
 def parse_flags(argv: list[str]) -> list[str]:

@@ -38,14 +38,16 @@ def write_results(out: str, name: str, rows: list[dict], extra: dict | None = No
 
 
 def print_table(rows: list[dict]) -> None:
+  """rows as an aligned text table; the columns are every row's keys in order (missing: blank)."""
   if not rows:
     return
-  keys = list(rows[0])
-  widths = [max(len(k), *(len(f"{r[k]}") for r in rows)) for k in keys]
+  keys = list(dict.fromkeys(k for r in rows for k in r))
+  cell = lambda r, k: "" if r.get(k) is None else f"{r[k]}"
+  widths = [max(len(k), *(len(cell(r, k)) for r in rows)) for k in keys]
   print(" | ".join(k.ljust(w) for k, w in zip(keys, widths)))
   print("-+-".join("-" * w for w in widths))
   for r in rows:
-    print(" | ".join(f"{r[k]}".ljust(w) for k, w in zip(keys, widths)))
+    print(" | ".join(cell(r, k).ljust(w) for k, w in zip(keys, widths)))
 
 
 def markdown_table(rows: list[dict], columns: list[str]) -> list[str]:

@@ -48,6 +48,7 @@ from jaxnav.data import dataset, episodes, recorder
 from jaxnav.data import generate as gen
 from jaxnav.errors import DataError
 from jaxnav.evaluation import plots
+from jaxnav import files
 from jaxnav.files import atomic_write, read_json, write_json
 from jaxnav.render.camera import Camera
 from jaxnav.reporting import markdown_table, write_results
@@ -177,6 +178,11 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
   """
   validate(cfg)
   base = pathlib.Path(workdir)
+  with files.workdir_lock(base):     # no other command writes DIR meanwhile (train re-enters it)
+    return _rounds(cfg, base, progress)
+
+
+def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
   d = cfg.dagger
   loop.train(cfg, base, progress)
   split = d.fly_split

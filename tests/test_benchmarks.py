@@ -1,0 +1,74 @@
+"""Every benchmark command runs at a small size on the CPU and writes its results (no timing is
+asserted: the figures are recorded in experiments/, measured where they are reported)."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+TINY = f"""import sys
+sys.path.insert(0, {str(REPO / 'tests')!r})
+from conftest import tiny_config
+
+
+def get_config():
+  return tiny_config()
+"""
+
+
+def bench(tmp_path, *args) -> dict:
+  cfg = tmp_path / "tiny.py"
+  cfg.write_text(TINY)
+  env = dict(os.environ, PYTHONPATH=str(REPO), JAXNAV_TEST_CACHE=jax.config.jax_compilation_cache_dir)
+  args = [a.replace("TINY", str(cfg)) for a in args]
+  r = subprocess.run([sys.executable, "-m", "jaxnav.benchmark", *args, f"--out={tmp_path}"],
+                     cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+  assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+  return r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,args,out", [
+    ("render", ["--config=TINY", "--batch=2,4", "--scenes=2", "--reference_frames=4", "--threads=1"], "render.json"),
+    ("generate", ["--config=TINY", "--worlds=2", "--steps=2", "--nopaper_dataset"], "generate.json"),
+    ("latency", ["--config=TINY", "--frames=3", "--warmup=1", "--batches=1,2", "--min_seconds=0"], "latency.json"),
+    ("train", ["--config=TINY", "--batch=8", "--frames=40", "--steps=2"], "train.json"),
+    ("expert", ["--config=TINY", "--episodes=2", "--worlds=2", "--noise=0"], "expert.json"),
+])
+def test_a_benchmark_runs_small_and_writes_its_results(tmp_path, name, args, out):
+  bench(tmp_path, name, *args)
+  result = json.loads((tmp_path / out).read_text())
+  assert result["rows"] and result["device"].startswith("cpu")
+
+
+def test_an_unknown_benchmark_or_a_bad_list_is_one_line(tmp_path):
+  r = subprocess.run([sys.executable, "-m", "jaxnav.benchmark", "renderer"], cwd=tmp_path,
+                     env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True)
+  assert r.returncode != 0 and "usage: python -m jaxnav.benchmark" in r.stderr + r.stdout
+  r = subprocess.run([sys.executable, "-m", "jaxnav.benchmark", "render", "--batch=16,many"],
+                     cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True,
+                     text=True, timeout=300)
+  assert r.returncode == 1 and "--batch=16,many: expected integers" in r.stderr
+  assert "Traceback" not in r.stderr
+
+
+def test_fly_rates_over_seeds_are_mean_and_standard_error():
+  from jaxnav.benchmarks import fly
+  assert fly.mean_se([0.7, 0.8]) == pytest.approx((0.75, 0.05))
+  assert fly.mean_se([0.6]) == (0.6, 0.0)
+  def report(rate, pilot_rates):
+    rows = [dict(pilot=p, episodes=4, success=r, reached_first=r, scenery_collision=0.25,
+                 bird_collision=0.0, timeout=0.0, first_victim_s=9.0)
+            for p, r in [("model", rate)] + pilot_rates]
+    return dict(rows=rows, model_steps_per_s=100.0)
+  rows = fly.aggregate([report(0.5, [("rules", 0.75), ("expert", 1.0)]),
+                        report(0.75, [("rules", 0.75), ("expert", 1.0)])])
+  model, rules, expert = rows
+  assert model["reached_first"] == 0.625 and model["reached_first_se"] == 0.125
+  assert model["runs"] == 2 and model["reached_first_each"] == [0.5, 0.75]
+  assert rules["reached_first"] == 0.75 and expert["reached_first"] == 1.0
