@@ -21,12 +21,11 @@ import numpy as np
 from absl import flags
 
 from jaxnav.data import episodes as episodes_
-from jaxnav.data.generate import data_config_json
 from jaxnav.errors import ConfigError
 from jaxnav.figures import plt, save_figure
 from jaxnav.files import atomic_write
 from jaxnav.reporting import device_name, markdown_table, print_table, write_results
-from jaxnav.rollout import closed_loop
+from jaxnav.rollout import closed_loop, flights
 from jaxnav.training import checkpoint
 
 _WORKDIRS = flags.DEFINE_list("workdir", None, "Trained runs, one per training seed.",
@@ -89,13 +88,14 @@ def plot(path: pathlib.Path, rows: list[dict], title: str) -> pathlib.Path:
 def run():
   workdirs = [pathlib.Path(w) for w in _WORKDIRS.value]
   split = _SPLIT.value
-  data = set()
+  worlds = set()
   for wd in workdirs:             # the same scenes for every run, before any flight
     cfg, _ = checkpoint.read_run_files(wd)
-    data.add(data_config_json(cfg))
-  if len(data) > 1:
-    raise ConfigError(f"the runs {', '.join(map(str, workdirs))} were trained on different data "
-                      "configs (scenes, camera, expert or seed): their flights are not comparable")
+    worlds.add(json.dumps({k: v for k, v in flights.cache_key(cfg, [], None).items()
+                           if k != "ids"}, sort_keys=True, default=list))
+  if len(worlds) > 1:
+    raise ConfigError(f"the runs {', '.join(map(str, workdirs))} fly different worlds (scene, "
+                      "drone, camera, expert, episode length or seed): not comparable")
   reports, theirs = [], None
   for wd in workdirs:
     report = closed_loop.fly(wd, split, _WHICH.value, _EPISODES.value, reference_flights=theirs)

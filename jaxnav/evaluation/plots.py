@@ -101,8 +101,10 @@ def plot_rounds(path, rows: list[dict], title: str, split: str = "val") -> pathl
   (the expert's and the rule-based pilot's as lines) and the val macro-F1 of each round's best checkpoint."""
   r = [row["round"] for row in rows]
   fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
-  if rows[0].get("fly_reached_first") is not None:
-    a.bar(r, [row["fly_reached_first"] for row in rows], color="tab:blue", label="model")
+  flown = [row for row in rows if row.get("fly_reached_first") is not None]
+  if flown:                                # rounds flown (with dagger.fly_rounds="last", not all)
+    a.bar([row["round"] for row in flown], [row["fly_reached_first"] for row in flown],
+          color="tab:blue", label="model")
     a.axhline(rows[0]["expert_reached_first"], color="k", ls="--", label="expert")
     if rows[0].get("rules_reached_first") is not None:
       a.axhline(rows[0]["rules_reached_first"], color="tab:red", ls=":",

@@ -59,11 +59,15 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                      clock=clock)[0]
   seconds = clock["seconds"]
   refs = dict(reference_flights or {})
+  cache = flights.FlightCache(pathlib.Path(workdir) / "dataset" / "flights",
+                              flights.cache_key(cfg, ids, camera))
   if "rules" not in refs:
-    refs["rules"] = flights.fly(env, ids, [0.0], worlds, progress, policy=policies.rules_policy(camera),
-                                desc="rule-based flights")[0]
+    refs["rules"] = cache.get("rules", lambda: flights.fly(
+        env, ids, [0.0], worlds, progress, policy=policies.rules_policy(camera),
+        desc="rule-based flights")[0])
   if "expert" not in refs:
-    refs["expert"] = flights.fly(env, ids, [0.0], worlds, progress, desc="expert flights")[0]
+    refs["expert"] = cache.get("expert", lambda: flights.fly(
+        env, ids, [0.0], worlds, progress, desc="expert flights")[0])
   dt = cfg.sim.control_dt_s
   rows = [flights.summary(ours, dt, pilot="model")] + [
       flights.summary(refs[k], dt, pilot=k) for k in ("rules", "expert")]

@@ -8,6 +8,8 @@ hit the drone later, on its way to the next victim).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import pathlib
 import time
 
@@ -16,7 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxnav.data import episodes, recorder
+from jaxnav.data import episodes, recorder, shards
+from jaxnav.errors import DataError
+from jaxnav.files import atomic_write
 from jaxnav.figures import plt, save_figure
 from jaxnav.rollout.policies import EXPERT, Policy
 from jaxnav.sim.env import Env
@@ -158,3 +162,39 @@ def plot(path: pathlib.Path, rows: list[dict], labels: list[str], flights: dict,
   b.set_ylabel("y (m)")
   fig.tight_layout()
   save_figure(fig, path, dpi=110, tight=False)
+
+
+def cache_key(cfg, ids, camera) -> dict:
+  """What the rules' and the expert's flights of episodes `ids` depend on: the seed, the
+  scene, the drone, the camera (and its sensor), the expert and the episode length."""
+  return dict(seed=cfg.seed, ids=np.asarray(ids).tolist(),
+              steps=cfg.data.steps_per_episode,
+              sensor=None if camera is None or camera.sensor is None else camera.sensor.to_dict(),
+              **{s: cfg[s].to_dict() for s in ("scene", "sim", "camera", "expert")})
+
+
+class FlightCache:
+  """The rule-based pilot's and the expert's flights of a set of episodes, kept beside the
+  dataset they fly (`DIR/dataset/flights/`): they depend only on the data config, the episode
+  ids and the sensor (`key`), never on a trained model, so every run of that dataset reuses
+  them. Each file is a verified shard; a damaged or missing one is flown again."""
+
+  def __init__(self, folder: pathlib.Path, key: dict):
+    self.folder = folder
+    self.name = hashlib.sha256(json.dumps(key, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+  def get(self, pilot: str, fly_them) -> dict:
+    path = self.folder / f"{pilot}-{self.name}.npz"
+    digest = self.folder / f"{pilot}-{self.name}.sha256"
+    try:
+      if path.is_file() and digest.is_file():
+        return shards.read_npz(path, digest.read_text().strip())
+    except DataError:
+      pass                                                # flown again below
+    out = fly_them()
+    try:
+      self.folder.mkdir(parents=True, exist_ok=True)
+      atomic_write(digest, shards.write_npz(path, out).encode())
+    except OSError:
+      pass                                                # a read-only dataset: not kept
+    return out
