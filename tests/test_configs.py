@@ -142,8 +142,12 @@ def test_saved_configs_carry_their_version_and_migrate():
     ({"train.seq_len": 50}, "train.seq_len = 50: longer than an episode"),
     ({"train.batch_size": 4000}, "train.batch_size = 4000: the 3 train episodes hold at most"),
 ])
-def test_impossible_runs_are_refused_before_any_compute(fields, message, tmp_path):
+def test_impossible_runs_are_refused_before_any_compute(fields, message, tmp_path, monkeypatch):
+  from jaxnav.data import config as data_config
   from jaxnav.training import loop
+  # The memory check compares against this machine's memory: pin it to 1 GiB, so the
+  # 3000x3000 camera is refused on any machine (and never recorded on a large one).
+  monkeypatch.setattr(data_config, "physical_memory_bytes", lambda: 2**30)
   cfg = jconfig.override(tiny_config(), fields)
   with pytest.raises(jconfig.ConfigError, match=message.replace("(", "\\(").replace(")", "\\)")):
     loop.train(cfg, tmp_path / "wd", progress=False)
