@@ -30,7 +30,7 @@ def main():
       raise cli.app.UsageError(f"unexpected arguments: {argv[2:]}")
     module.run()
 
-  cli.run(run)
+  cli.run(run, processes=sys.argv[1] == "train")   # `train --processes=...` runs as a job
 
 
 if __name__ == "__main__":

@@ -6,6 +6,13 @@ Flag errors, config errors (an unknown field, with the nearest name; an impossib
 damaged or missing files (`jaxnav.errors.UserError`) and OS errors (a missing path, a file
 where a folder should be, a read-only or full disk) print one line naming the thing and exit
 with status 1. Anything else is a bug and keeps its traceback.
+
+Several processes (`jaxnav.distributed`): `train`, `generate`, `dagger` and `fly` run as one
+job of N processes when the flags below or the environment (JAX_COORDINATOR_ADDRESS,
+JAX_NUM_PROCESSES, JAX_PROCESS_ID; an srun step) say so, every process running the same
+command; the others refuse such a job. The job is joined before anything touches JAX. Only
+process 0 prints to stdout; every process's errors go to stderr, naming the process, and a
+process that fails stops the others.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import errno
 import os
 import pathlib
 import sys
+import traceback
 from typing import Callable
 
 import ml_collections
@@ -22,9 +30,27 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 from jaxnav import config as jconfig
+from jaxnav import distributed
 from jaxnav.errors import ConfigError, UserError
 
 FLAGS = flags.FLAGS
+
+# A job of several processes (jax.distributed); every command has these, four use them.
+_NUM_PROCESSES = flags.DEFINE_integer(
+    "num_processes", None, "Processes of this job (default: JAX_NUM_PROCESSES, the tasks of "
+    "the srun step it runs in, else 1).", lower_bound=1)
+_PROCESS_ID = flags.DEFINE_integer(
+    "process_id", None, "This process's index in the job, 0 ... N-1 (default: "
+    "JAX_PROCESS_ID, or the srun task's).", lower_bound=0)
+_COORDINATOR = flags.DEFINE_string(
+    "coordinator_address", None, "host:port where process 0 serves the job's coordinator "
+    "(default: JAX_COORDINATOR_ADDRESS, or the srun step's first node).")
+_HEARTBEAT_S = flags.DEFINE_integer(
+    "heartbeat_timeout_s", distributed.HEARTBEAT_TIMEOUT_S, "A process of the job that sends "
+    "no heartbeat for this long (killed) stops the others.", lower_bound=1)
+_SYNC_S = flags.DEFINE_integer(
+    "sync_timeout_s", distributed.SYNC_TIMEOUT_S, "The longest a process of the job waits to "
+    "join it, or for the others at a sync, before it stops naming them.", lower_bound=1)
 
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"   # in a source checkout
@@ -157,24 +183,66 @@ def describe(error: BaseException) -> str:
 
 
 def run_cli(fn: Callable[[], object]) -> int:
-  """Runs fn(); a user error or an OS error is printed as 'error: ...', status 1."""
+  """Runs fn(); a user error or an OS error is printed as 'error: ...', status 1. In a job of
+  several processes the line names this process, and the others are told to stop
+  (`distributed.fail`: this process ends at once)."""
   try:
     fn()
   except (UserError, OSError) as e:
-    print(f"error: {describe(e)}", file=sys.stderr)
+    line = describe(e) if distributed.count() == 1 else f"{distributed.who()}: {describe(e)}"
+    print(f"error: {line}", file=sys.stderr)
+    if distributed.count() > 1:
+      distributed.fail(line)
     return 1
   return 0
 
 
-def run(main: Callable[[list[str]], object]) -> None:
+def join_job(command: str, several: bool) -> None:
+  """Joins the job of several processes this one is started in, if any (`distributed`), from
+  the flags or the environment; ConfigError when `command` runs in one process only. Only
+  process 0 of a job prints to stdout from here on."""
+  n = distributed.planned_processes(_NUM_PROCESSES.value)
+  if n > 1 and not several:
+    raise ConfigError(f"`{command}` runs in one process; this one was started as one of a job "
+                      f"of {n} (jaxnav.launch, srun, JAX_NUM_PROCESSES or --num_processes): "
+                      "only train, generate, dagger, fly and `benchmark train` run as a job")
+  if distributed.initialize(_COORDINATOR.value, _NUM_PROCESSES.value, _PROCESS_ID.value,
+                            _HEARTBEAT_S.value, _SYNC_S.value) and not distributed.is_writer():
+    sys.stdout = open(os.devnull, "w")   # pylint: disable=consider-using-with
+
+
+def run(main: Callable[[list[str]], object], processes: bool = False) -> None:
   """The entry point: parses the flags, runs main(argv) through `run_cli`, exits with its status.
-  Positional arguments that main does not take are refused."""
+  Positional arguments that main does not take are refused. processes: the command may run
+  as a job of several processes (`join_job`); it then ends when every process is done."""
 
   def wrapped(argv):
     logging.set_verbosity(logging.WARNING)   # Orbax logs every file it writes at INFO
-    sys.exit(run_cli(lambda: main(argv)))
+    status = run_cli(lambda: join_job(_command_name(), processes))
+    if status:
+      sys.exit(status)
+    try:
+      status = run_cli(lambda: main(argv)) or run_cli(distributed.finish)
+    except BaseException as e:   # a bug (its traceback), a usage error: the others are told
+      if distributed.count() > 1 and not isinstance(e, SystemExit):
+        if distributed.from_another_process(e):
+          distributed.await_others()     # another process stopped: named, and this one ends
+        line = f"{distributed.who()}: {type(e).__name__}: {e}".splitlines()[0]
+        if isinstance(e, app.UsageError):
+          print(f"error: {line}", file=sys.stderr)
+        else:
+          traceback.print_exc()
+        distributed.fail(line)
+      raise
+    sys.exit(status)
 
   app.run(wrapped, flags_parser=parse_flags)
+
+
+def _command_name() -> str:
+  spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+  name = getattr(spec, "name", None)
+  return f"python -m {name}" if name and name != "__main__" else os.path.basename(sys.argv[0])
 
 
 def no_arguments(argv: list[str]) -> None:

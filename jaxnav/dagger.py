@@ -14,7 +14,7 @@ work as in `jaxnav.train`.
 
 from absl import flags
 
-from jaxnav import cli
+from jaxnav import cli, distributed
 
 _CONFIG = cli.define_config()
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run directory (the trained run is round 0).",
@@ -24,8 +24,8 @@ _WORKDIR = flags.DEFINE_string("workdir", None, "Run directory (the trained run 
 def main(argv):
   cli.no_arguments(argv)
   from jaxnav.pipelines import dagger  # pylint: disable=import-outside-toplevel
-  dagger.run(cli.config_value(_CONFIG), _WORKDIR.value)
+  dagger.run(cli.config_value(_CONFIG), _WORKDIR.value, progress=distributed.is_writer())
 
 
 if __name__ == "__main__":
-  cli.run(main)
+  cli.run(main, processes=True)

@@ -39,3 +39,8 @@ class FramesError(UserError, ValueError):
 
 class ExportError(UserError, RuntimeError):
   """A missing or unreadable export folder."""
+
+
+class DistributedError(UserError, RuntimeError):
+  """A job of several processes that cannot start or go on: a process that does not come to a
+  sync within its timeout, failed, or was killed (`jaxnav.distributed` names it)."""

@@ -4,6 +4,10 @@ Every file jaxnav writes goes to a unique temporary name beside it (`.NAME.<pid>
 and is renamed into place only when complete, so a kill leaves the old file or the new one,
 never half of either, and two writers of one file never share a temporary. A command that
 writes a workdir holds its lock (`workdir_lock`: WORKDIR/.lock), so two never write one at once.
+
+In a job of several processes (`jaxnav.distributed`) process 0 writes these files and holds
+the lock for the job; the others skip every write but those of their own files (`own=True`:
+the shards of the batches they recorded).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import sys
 import threading
 import time
 
+from jaxnav import distributed
 from jaxnav.errors import DataError, WorkdirBusy, WorkdirError
 
 LOCK_FILE = ".lock"
@@ -52,9 +57,12 @@ def temporary_name(path: pathlib.Path) -> pathlib.Path:
   return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
 
 
-def atomic_write(path: str | os.PathLike, payload: bytes) -> None:
+def atomic_write(path: str | os.PathLike, payload: bytes, own: bool = False) -> None:
   """Writes payload to path through a temporary of its own and a rename: a kill leaves the
-  old file or the new, and concurrent writers of one path never share a temporary."""
+  old file or the new, and concurrent writers of one path never share a temporary. In a job
+  of several processes only process 0 writes, unless the file is this process's `own`."""
+  if not (own or distributed.is_writer()):
+    return
   path = pathlib.Path(path)
   tmp = temporary_name(path)
   try:
@@ -100,10 +108,12 @@ def folder_written_whole(out: str | os.PathLike, replace: bool = False):
   os.replace(tmp, out)
 
 
-def write_json(path: str | os.PathLike, obj, sort_keys: bool = True) -> None:
+def write_json(path: str | os.PathLike, obj, sort_keys: bool = True, own: bool = False) -> None:
   """Writes obj as indented JSON, atomically (a reader never sees half a report). Keys are
-  sorted unless `sort_keys` is False (reports a person reads keep their own order)."""
-  atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=sort_keys) + "\n").encode())
+  sorted unless `sort_keys` is False (reports a person reads keep their own order). `own`:
+  as in `atomic_write`."""
+  atomic_write(pathlib.Path(path), (json.dumps(obj, indent=1, sort_keys=sort_keys) + "\n").encode(),
+               own)
 
 
 def read_json_text(path: str | os.PathLike, fix: str = "delete it and regenerate",
@@ -167,19 +177,32 @@ def workdir_lock(workdir: str | os.PathLike, create: bool = True, flag: str = "-
   `writable_folder`); with create=False a missing one is left alone (the caller says what it
   lacks). WorkdirBusy naming the holder when another process has it. A lock left by a
   command that was killed (the kernel drops its flock) is taken over, saying so.
+
+  In a job of several processes, process 0 takes it for the job (the others would refuse
+  each other); every process raises its WorkdirBusy or WorkdirError.
   """
   folder = pathlib.Path(workdir)
   if not create and not folder.is_dir():
     yield folder
     return
-  writable_folder(folder, flag)
-  path = folder.resolve() / LOCK_FILE
-  key = (os.getpid(), str(path))
-  with _held_guard:
-    if key in _held:
-      _held[key][1] += 1
-    else:
-      _held[key] = [_take_lock(path, folder, flag), 1]
+  held = []
+
+  def take():
+    writable_folder(folder, flag)
+    path = folder.resolve() / LOCK_FILE
+    key = (os.getpid(), str(path))
+    with _held_guard:
+      if key in _held:
+        _held[key][1] += 1
+      else:
+        _held[key] = [_take_lock(path, folder, flag), 1]
+    held.append((path, key))
+
+  distributed.first(f"the lock of '{folder}'", take)   # on process 0 only, in a job
+  if not held:
+    yield folder
+    return
+  path, key = held[0]
   try:
     yield folder
   finally:

@@ -16,7 +16,7 @@ episode flown by the model beside the expert, with the depth frames it saw).
 
 from absl import flags
 
-from jaxnav import cli
+from jaxnav import cli, distributed
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "A directory written by jaxnav.train.",
                                required=True)
@@ -37,8 +37,8 @@ def main(argv):
   cli.no_arguments(argv)
   from jaxnav.rollout import closed_loop  # pylint: disable=import-outside-toplevel
   closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value,
-                  video=_VIDEO.value, sensor=_SENSOR.value)
+                  video=_VIDEO.value, sensor=_SENSOR.value, progress=distributed.is_writer())
 
 
 if __name__ == "__main__":
-  cli.run(main)
+  cli.run(main, processes=True)

@@ -11,7 +11,7 @@ import pathlib
 
 from absl import flags
 
-from jaxnav import cli
+from jaxnav import cli, distributed
 
 _CONFIG = cli.define_config()
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run directory; the dataset goes to WORKDIR/dataset.",
@@ -25,11 +25,12 @@ def main(argv):
   from jaxnav.data import config as data_config  # pylint: disable=import-outside-toplevel
   from jaxnav.data.generate import generate  # pylint: disable=import-outside-toplevel
   out = pathlib.Path(_WORKDIR.value) / "dataset"
-  generate(cli.config_value(_CONFIG, data_config.SECTIONS), out, export_scenes=_EXPORT.value)
+  generate(cli.config_value(_CONFIG, data_config.SECTIONS), out, export_scenes=_EXPORT.value,
+           progress=distributed.is_writer())
   print(f"overview picture: {out / 'overview.png'}")
 
 
 if __name__ == "__main__":
   import sys  # pylint: disable=g-import-not-at-top
   sys.argv = [a.replace("--export-scenes", "--export_scenes") for a in sys.argv]
-  cli.run(main)
+  cli.run(main, processes=True)

@@ -17,7 +17,7 @@ from jaxnav.data.generate import generate
 from jaxnav.errors import DataError
 from jaxnav.files import sha256
 from jaxnav.data.shards import map_npz, read_npz, write_npz
-from jaxnav.render.camera import Camera
+from jaxnav.render.camera import Camera, check_overflow, overflow_summary
 from jaxnav.scene import layout as L
 from jaxnav.sim import config as sim_config
 from jaxnav.sim import mjcf
@@ -147,6 +147,29 @@ def test_dataset_fields_and_ranges(tiny_dataset):
   assert sum(man["label_counts"].values()) == man["num_frames"]
   assert man["num_objects"] == 27
   assert (tiny_dataset / "overview.png").stat().st_size > 10_000
+  # every frame drew every geom in view: none was past camera.candidates
+  assert train["render_overflow"].shape == (n, 4) and not train["render_overflow"].any()
+  assert man["render_overflow"]["share"] == 0.0
+
+
+def test_overflow_summary_names_the_candidates_that_keep_every_geom():
+  counts = np.zeros((1000, 4), np.int32)
+  assert check_overflow(overflow_summary(counts, (4, 8, 8, 8)), "x") is None
+  counts[:5] = (0, 3, 0, 0)                                  # 0.5% of frames: a warning
+  summary = overflow_summary(counts, (4, 8, 8, 8))
+  assert summary["max_dropped"] == [0, 3, 0, 0] and summary["suggested"][1] >= 11
+  assert "camera.candidates" in check_overflow(summary, "x")
+  counts[:50] = (2, 0, 0, 0)                                 # 5%: refused
+  with pytest.raises(DataError, match="camera.candidates"):
+    check_overflow(overflow_summary(counts, (4, 8, 8, 8)), "x")
+
+
+def test_a_camera_that_drops_geometry_fails_at_its_first_batch(tmp_path):
+  cfg = tiny_config()
+  cfg.camera.candidates = (1, 1, 1, 1)
+  with pytest.raises(DataError, match=r"batch 0 .*--config\.camera\.candidates="):
+    generate(cfg, tmp_path / "dataset", progress=False)
+  assert not list((tmp_path / "dataset").glob("*.npz"))     # nothing written for it
 
 
 def test_splits_are_disjoint_by_episode(tiny_dataset):

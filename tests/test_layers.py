@@ -9,6 +9,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "jaxnav"
 # layer (siblings) may not import each other.
 LAYERS = [
     {"errors"},
+    {"distributed"},
     {"files", "numerics", "transforms"},
     {"schema", "figures", "reporting"},
     {"scene"},

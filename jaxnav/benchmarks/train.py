@@ -18,11 +18,21 @@ the same frames written as a shard, memory-mapped, each batch gathered on the ho
 on the device, `--prefetch` batches ahead of the step (0: the step waits for each gather).
 
   python -m jaxnav.benchmark train --config=configs/paper.py --batch=256 --data=device,host
+
+`--processes=1,2` times the step in jobs of that many processes on this machine (each n > 1
+started by `jaxnav.launch`, one CPU device per process, the all-reduce through gloo;
+`jaxnav.distributed`): --batch is the global batch, split over all their devices, and each
+row gives the job's steps/s.
+
+  python -m jaxnav.benchmark train --config=configs/default.py --batch=32 --processes=1,2
 """
 
 from __future__ import annotations
 
+import json
 import pathlib
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -31,7 +41,7 @@ import ml_collections
 import numpy as np
 from absl import flags
 
-from jaxnav import cli, models
+from jaxnav import cli, distributed, models
 from jaxnav import config as jconfig
 from jaxnav.data import dataset, shards
 from jaxnav.errors import ConfigError
@@ -52,6 +62,8 @@ _DATA = flags.DEFINE_multi_enum("data", ["device"], ["device", "host"], "Where t
                                 "(gathered on the host); repeat the flag for both.")
 _PREFETCH = flags.DEFINE_list("prefetch", ["0", "4"], "With --data=host: batches gathered ahead "
                               "of the step (train.prefetch_batches).")
+_PROCESSES = flags.DEFINE_list("processes", None, "Process counts to time, each as a job of "
+                               "that many processes on this machine (one CPU device each).")
 _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
@@ -84,7 +96,7 @@ def mapped_split(host: dict[str, np.ndarray], seq_len: int, folder) -> windows.S
                 step=np.arange(n, dtype=np.int32), quat=np.tile(np.float32([1, 0, 0, 0]), (n, 1)),
                 vel=host["odometry"][:, :3], ang_vel=host["odometry"][:, 3:])
   path = pathlib.Path(folder) / "synthetic.npz"
-  shards.write_npz(path, frames)
+  shards.write_npz(path, frames, own=True)     # every process of a job its own
   return windows.Split(dataset.map_shard(path), seq_len, on_device=False)
 
 
@@ -131,6 +143,8 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None
 
 
 def run():
+  if _PROCESSES.value:
+    return run_processes(cli.ints(_PROCESSES.value, "processes"))
   base = cli.config_value(_CONFIG)
   available = jax.device_count()
   counts = cli.ints(_DEVICES.value, "devices") if _DEVICES.value else device_counts(available)
@@ -177,3 +191,75 @@ def run():
   print_table(rows)
   print("results:", write_results(_OUT.value, "train", rows, dict(config=cli.config_file(),
                                                                    frames=frames)))
+
+
+# ------------------------------------------------------------------ jobs of several processes
+
+
+def _job_rows(cfg, batches: list[int]) -> list[dict]:
+  """The step timed on every device of this job (one process: its first device only)."""
+  devices = jax.devices() if distributed.count() > 1 else jax.devices()[:1]
+  mesh = parallel.data_mesh(devices=devices)
+  bad = [b for b in batches if b % len(devices)]
+  if bad:
+    raise ConfigError(f"--batch={','.join(map(str, bad))}: a global batch must split evenly "
+                      f"over the {len(devices)} devices of {distributed.count()} processes")
+  data = parallel.replicate(synthetic_frames(cfg, _FRAMES.value), mesh)
+  rows = []
+  for batch in batches:
+    row = time_step(cfg, data, batch, _STEPS.value, mesh)
+    rows.append({"processes": distributed.count(), "devices": len(devices),
+                 **{k: row[k] for k in ("backbone", "dtype", "seq_len", "batch", "step_ms")},
+                 "steps_per_s": round(1e3 / row["step_ms"], 2),
+                 "sequences_per_s": row["sequences_per_s"], "compile_s": row["compile_s"]})
+  return rows
+
+
+def _passed_on() -> list[str]:
+  """This command's flags but --processes and --out, for the jobs it starts."""
+  out, skip = [], False
+  for arg in sys.argv[2:]:
+    if skip:
+      skip = False
+    elif arg in ("--processes", "--out"):
+      skip = True
+    elif not arg.startswith(("--processes=", "--out=")):
+      out.append(arg)
+  return out
+
+
+def _launched(n: int) -> list[dict]:
+  """The rows of a job of n processes on this machine (`jaxnav.launch`)."""
+  with tempfile.TemporaryDirectory(prefix="jaxnav-bench-") as out:
+    cmd = [sys.executable, "-m", "jaxnav.launch", f"--processes={n}", "--", "benchmark", "train",
+           *_passed_on(), f"--processes={n}", f"--out={out}"]
+    r = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if r.returncode:
+      raise RuntimeError(f"the job of {n} processes failed (status {r.returncode}):\n"
+                         + r.stderr[-3000:])
+    return json.loads((pathlib.Path(out) / "train.json").read_text())["rows"]
+
+
+def run_processes(counts: list[int]) -> None:
+  """--processes: in one process, each count timed (n > 1 as a job it starts); in a job, the
+  job itself (its count the only one asked for)."""
+  cfg = cli.config_value(_CONFIG)
+  batches = cli.ints(_BATCH.value, "batch")
+  if min(counts) < 1:
+    raise ConfigError(f"--processes={_PROCESSES.value}: counts must be >= 1")
+  if distributed.count() > 1:
+    if counts != [distributed.count()]:
+      raise ConfigError(f"--processes={_PROCESSES.value} in a job of {distributed.count()} "
+                        "processes: start `python -m jaxnav.benchmark train --processes=...` in "
+                        "one process, it starts the jobs")
+    rows = _job_rows(cfg, batches)
+  else:
+    rows = [r for n in counts for r in (_job_rows(cfg, batches) if n == 1 else _launched(n))]
+  for r in rows:
+    one = next((o for o in rows if o["processes"] == 1 and o["batch"] == r["batch"]), None)
+    r["speedup"] = round(r["steps_per_s"] / one["steps_per_s"], 2) if one else None
+  print(f"device: {device_name()}; {cli.config_file()}, {_FRAMES.value} frames, "
+        f"{_STEPS.value} timed steps per row; steps/s of the job, global batch --batch")
+  print_table(rows)
+  print("results:", write_results(_OUT.value, "train", rows, dict(config=cli.config_file(),
+                                                                   frames=_FRAMES.value)))

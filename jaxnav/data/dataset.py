@@ -8,6 +8,7 @@ import pathlib
 
 import numpy as np
 
+from jaxnav import distributed
 from jaxnav.errors import DataError
 from jaxnav.files import read_json
 from jaxnav.data.shards import map_npz, read_npz
@@ -61,7 +62,12 @@ class MappedFrames:
 
 
 def link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
-  """run_dir/dataset as a relative link to a dataset that run shares (a sweep's, DAgger's)."""
+  """run_dir/dataset as a relative link to a dataset that run shares (a sweep's, DAgger's);
+  made by process 0 in a job of several processes, before any of them goes on."""
+  distributed.first(f"the link '{run_dir / 'dataset'}'", lambda: _link_dataset(run_dir, data_dir))
+
+
+def _link_dataset(run_dir: pathlib.Path, data_dir: pathlib.Path) -> None:
   link = run_dir / "dataset"
   run_dir.mkdir(parents=True, exist_ok=True)
   target = os.path.relpath(data_dir, run_dir)

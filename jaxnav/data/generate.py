@@ -11,12 +11,18 @@ A rerun on a finished dataset checks every shard against the manifest and rebuil
 batches of those damaged or missing (a batch's shards are a pure function of the config and
 its episode ids, so they come back byte for byte), and draws overview.png when it is missing.
 The command holds the lock of the workdir the dataset is in (`files.workdir_lock`).
+
+In a job of several processes (`jaxnav.distributed`) the batches are dealt round-robin:
+process p records batches p, p + N, ... and writes their shards and batch records; once
+every process is done, process 0 writes the manifest (every shard's sha256, from the batch
+records) and the pictures. The dataset is byte for byte the one of a single process.
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
+import sys
 import time
 
 import jax
@@ -24,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxnav import files, schema
+from jaxnav import distributed, files, schema
 from jaxnav.data import config as data_config
 from jaxnav.data import dataset, episodes, overview, recorder
 from jaxnav.data.dataset import MANIFEST, SPLITS
@@ -32,7 +38,7 @@ from jaxnav.errors import DataError
 from jaxnav.files import atomic_write, read_json, sha256, write_json
 from jaxnav.data.shards import write_npz
 from jaxnav.render import raycast
-from jaxnav.render.camera import Camera, spec_of
+from jaxnav.render.camera import Camera, check_overflow, overflow_summary, spec_of
 from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
@@ -124,6 +130,13 @@ def finished_manifest(out: pathlib.Path, progress: bool = True) -> dict | None:
   return man
 
 
+def _batch_record(out: pathlib.Path, b: int) -> list:
+  """The batch record another process of this job wrote for batch b (verified by it)."""
+  return read_json(out / f"batch-{b:05d}.json",
+                   f"process {b % distributed.count()} recorded it in this job, so it should be "
+                   "there: rerun the same command, which records it again")
+
+
 def _batch_done(out: pathlib.Path, b: int):
   side = out / f"batch-{b:05d}.json"
   if not side.is_file():
@@ -161,19 +174,24 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
   split_of: episode id -> split name. init(ids (W,)) -> (models, states, memories, keys);
   run_chunk(models, states, memories, keys) -> the same and frames of `chunk` steps
   (`recorder.make_chunk_fn`). Returns (shard records, episodes dropped as too short).
+
+  In a job of several processes each records its own batches (`distributed.owned`), and
+  every process returns the records of all of them once all are written.
   """
   dcfg = env.cfg.data
   width = min(dcfg.worlds_per_batch, ids.size)
-  shards = []
-  bar = tqdm(total=ids.size * dcfg.steps_per_episode, unit="frame", disable=not progress,
-             desc=desc, smoothing=0.1)
+  num_batches = -(-ids.size // width)
+  mine = distributed.owned(num_batches)
+  records = {}
+  bar = tqdm(total=sum(ids[b * width:(b + 1) * width].size for b in mine) * dcfg.steps_per_episode,
+             unit="frame", disable=not progress, desc=desc, smoothing=0.1)
   t0 = time.time()
-  for b in range(-(-ids.size // width)):
+  for b in mine:
     batch = ids[b * width:(b + 1) * width]
     real = batch.size
     done = _batch_done(out, b)
     if done is not None:
-      shards.extend(done)
+      records[b] = done
       bar.update(real * dcfg.steps_per_episode)
       continue
     padded = np.concatenate([batch, np.full(width - real, batch[-1])])
@@ -186,6 +204,9 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
       bar.set_postfix(worlds=width, fps=f"{bar.n / max(time.time() - t0, 1e-9):.0f}")
     frames = {k: np.concatenate([p[k] for p in parts], axis=1)[:real] for k in parts[0]}
     flat, _ = _episode_frames(frames, batch, dcfg.min_episode_frames)
+    # a camera that dropped in-view geometry in too many frames fails at its first batch
+    check_overflow(overflow_summary(flat["render_overflow"], env.cfg.camera.candidates),
+                   f"batch {b} of '{out}'")
     flat = _with_intrinsics(flat, spec_of(env.cfg.camera))
     names = np.array([split_of[int(e)] for e in flat["episode"]], dtype=object)
     info = []
@@ -194,12 +215,16 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
       if not sel.any():
         continue
       name = f"{split}-{b:05d}.npz"
-      digest = write_npz(out / name, {k: v[sel] for k, v in flat.items()})
+      digest = write_npz(out / name, {k: v[sel] for k, v in flat.items()}, own=True)
       info.append(dict(file=name, split=split, sha256=digest, frames=int(sel.sum()),
                        episodes=sorted(int(e) for e in np.unique(flat["episode"][sel]))))
-    write_json(out / f"batch-{b:05d}.json", info)
-    shards.extend(info)
+    write_json(out / f"batch-{b:05d}.json", info, own=True)
+    records[b] = info
   bar.close()
+  if distributed.count() > 1:
+    distributed.barrier(f"the batches of '{out}'")
+    records.update({b: _batch_record(out, b) for b in range(num_batches) if b not in records})
+  shards = [s for b in range(num_batches) for s in records[b]]
   # episodes too short are in no shard; counted over every batch (kept ones too), as a
   # single uninterrupted run counts them
   dropped = ids.size - len({e for s in shards for e in s["episodes"]})
@@ -216,12 +241,16 @@ def generate(cfg, out_dir: str | pathlib.Path, export_scenes: int = 0, progress:
 
 
 def _generate(cfg, out: pathlib.Path, export_scenes: int, progress: bool) -> dict:
-  man = finished_manifest(out, progress) if prepare_dir(out, cfg, progress) else None
-  if man is not None:                                       # same config, already complete
-    write_overview(cfg, out)      # a kill between the manifest and the picture
-    if export_scenes:
-      export_scene_files(cfg, out, export_scenes)
+  def finished():                 # on process 0 in a job; the others learn the answer
+    man = finished_manifest(out, progress) if prepare_dir(out, cfg, progress) else None
+    if man is not None:                                     # same config, already complete
+      write_overview(cfg, out)    # a kill between the manifest and the picture
+      if export_scenes:
+        export_scene_files(cfg, out, export_scenes)
     return man
+
+  if distributed.first(f"the dataset '{out}'", lambda: finished() is not None):
+    return dataset.manifest(out)
   env = Env(cfg)
   dcfg = cfg.data
   splits = episodes.split_of_episodes(dcfg.num_episodes, dcfg.split_fractions)
@@ -238,16 +267,19 @@ def _generate(cfg, out: pathlib.Path, export_scenes: int, progress: bool) -> dic
                                    progress)
   seconds = time.time() - t0
 
-  man = manifest_of(cfg, env, out, shards, splits, dropped)
-  write_json(out / MANIFEST, man)
-  write_overview(cfg, out, env)
-  if export_scenes:
-    export_scene_files(cfg, out, export_scenes, env)
-  if progress:
-    print(f"wrote {man['num_frames']} frames of {man['num_episodes']} episodes to {out} "
-          f"in {seconds:.1f} s; expert reached a victim without collision in "
-          f"{100 * man['expert']['success_rate']:.1f}% of episodes")
-  return man
+  def summed_up():                # on process 0 in a job, once every batch is written
+    man = manifest_of(cfg, env, out, shards, splits, dropped)
+    write_json(out / MANIFEST, man)
+    write_overview(cfg, out, env)
+    if export_scenes:
+      export_scene_files(cfg, out, export_scenes, env)
+    if progress:
+      print(f"wrote {man['num_frames']} frames of {man['num_episodes']} episodes to {out} "
+            f"in {seconds:.1f} s; expert reached a victim without collision in "
+            f"{100 * man['expert']['success_rate']:.1f}% of episodes")
+    return man
+
+  return distributed.first(f"the manifest of '{out}'", summed_up, share=False) or dataset.manifest(out)
 
 
 def write_overview(cfg, out: pathlib.Path, env: Env | None = None) -> None:
@@ -268,17 +300,24 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
   names = env.action_names
   counts = np.zeros(len(names), np.int64)
   executed = np.zeros(len(names), np.int64)
+  overflows = []
   episodes = {}
   for s in shards:
     arr = np.load(out / s["file"], allow_pickle=False)
     counts += np.bincount(arr["label"], minlength=len(names))
     executed += np.bincount(arr["executed"], minlength=len(names))
+    overflows.append(arr["render_overflow"])
     for e in np.unique(arr["episode"]):
       sel = arr["episode"] == e
       episodes[int(e)] = dict(collided=bool(arr["collision"][sel].any()),
                               reached=int(arr["reached"][sel].sum()), frames=int(sel.sum()))
   success = [v["reached"] > 0 and not v["collided"] for v in episodes.values()]
   spec = spec_of(env.cfg.camera)
+  overflow = overflow_summary(np.concatenate([np.zeros((0, 4), np.int32)] + overflows),
+                              env.cfg.camera.candidates)
+  warning = check_overflow(overflow, f"'{out}'")
+  if warning:
+    print(f"warning: {warning}", file=sys.stderr)
   fx, fy, cx, cy = raycast.intrinsics(spec)
   return dict(
       format="jaxnav-dataset-1", config=json.loads(data_config_json(cfg)), seed=int(cfg.seed),
@@ -291,7 +330,7 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
       camera=dict(width=spec.width, height=spec.height, fovy_deg=spec.fovy_deg,
                   max_range_m=spec.max_range_m, fx=fx, fy=fy, cx=cx, cy=cy,
                   depth_units="uint16 millimetres, 0 = no return"),
-      num_objects=env.layout.num_objects,
+      num_objects=env.layout.num_objects, render_overflow=overflow,
       **{pilot: dict(success_rate=float(np.mean(success)) if success else 0.0,
                      collision_rate=float(np.mean([v["collided"] for v in episodes.values()]))
                      if episodes else 0.0,

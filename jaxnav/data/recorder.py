@@ -31,7 +31,7 @@ def record(env: Env, camera: Camera, model, state: EnvState, obs=None) -> tuple[
       pos=data.qpos[:3], quat=data.qpos[3:7], vel=data.qvel[:3], ang_vel=data.qvel[3:6],
       cam_pos=obs.cam_pos, cam_mat=obs.cam_mat.reshape(9), birds=state.birds.pos,
       victim_index=state.victim_index, alive=state.alive, step=state.step,
-      scores=scores.astype(jnp.float32))
+      scores=scores.astype(jnp.float32), render_overflow=obs.overflow)
   return frame, expert.label(scores)
 
 

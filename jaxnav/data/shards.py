@@ -27,8 +27,10 @@ _NPY_HEADERS = {(1, 0): np.lib.format.read_array_header_1_0,
                 (2, 0): np.lib.format.read_array_header_2_0}
 
 
-def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:
-  """Writes arrays (sorted by name) to path atomically; returns the file's sha256."""
+def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], own: bool = False) -> str:
+  """Writes arrays (sorted by name) to path atomically; returns the file's sha256. In a job
+  of several processes only process 0 writes, unless the shard is this process's `own`
+  (`files.atomic_write`)."""
   path = pathlib.Path(path)
   buf = io.BytesIO()
   with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
@@ -42,7 +44,7 @@ def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> str:
       info.external_attr = 0o644 << 16
       zf.writestr(info, member.getvalue())
   payload = buf.getvalue()
-  atomic_write(path, payload)
+  atomic_write(path, payload, own)
   return hashlib.sha256(payload).hexdigest()
 
 

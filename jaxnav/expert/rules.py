@@ -114,7 +114,7 @@ def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
   @jax.jit
   def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev):
     def one(d, v, cp, cm, p, q, pr):
-      obs = Observation(raycast.mm_to_depth(d), v, cp, cm.reshape(3, 3))
+      obs = Observation(raycast.mm_to_depth(d), v, cp, cm.reshape(3, 3), jnp.zeros(4, jnp.int32))
       return pilot.nearest_action(table, command(env, obs, p, q, pr))
     return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev)
 

@@ -44,6 +44,7 @@ import jax
 import ml_collections
 import numpy as np
 
+from jaxnav import distributed
 from jaxnav.data import dataset, episodes, recorder
 from jaxnav.data import generate as gen
 from jaxnav.errors import DataError
@@ -105,20 +106,23 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
   model, params, run_cfg, _ = checkpoint.load_model(policy_dir)
   step = int(checkpoint.load_meta(policy_dir)["step"])
   want = _recording_config(cfg, r, policy_dir, step)
-  out.mkdir(parents=True, exist_ok=True)
-  cfg_file = out / "config.json"
-  if cfg_file.is_file():
-    redo = f"delete the folder '{out}' (and the rounds after it) to record round {r} again"
-    if read_json(cfg_file, f"it says what round {r} was recorded with: {redo}") != want:
-      raise DataError(f"'{out}' holds round {r} recorded with another config or model; refusing "
-                      f"to mix them. To redo them, {redo}.")
-    man = gen.finished_manifest(out, progress)   # None when damaged: rebuilt below
-    if man is not None:
-      return man
-  elif any(out.iterdir()):
-    raise DataError(f"'{out}' is not empty and is not a DAgger recording; refusing to write there")
-  else:
+
+  def finished():   # on process 0 in a job of several processes; the others follow
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_file = out / "config.json"
+    if cfg_file.is_file():
+      redo = f"delete the folder '{out}' (and the rounds after it) to record round {r} again"
+      if read_json(cfg_file, f"it says what round {r} was recorded with: {redo}") != want:
+        raise DataError(f"'{out}' holds round {r} recorded with another config or model; "
+                        f"refusing to mix them. To redo them, {redo}.")
+      return gen.finished_manifest(out, progress) is not None   # damaged: rebuilt below
+    if any(out.iterdir()):
+      raise DataError(f"'{out}' is not empty and is not a DAgger recording; refusing to write there")
     write_json(cfg_file, want)
+    return False
+
+  if distributed.first(f"round {r}'s recording in '{out}'", finished):
+    return dataset.manifest(out)
 
   env = Env(cfg)
   camera = gen.camera_of(env)
@@ -140,6 +144,7 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
   man.update(format=FORMAT, round=r, policy=want["policy"],
              expert_agrees=_agreement(out, shards))
   write_json(out / dataset.MANIFEST, man)
+  distributed.barrier(f"the manifest of '{out}'")     # written (by process 0) before it is read
   return man
 
 
@@ -259,6 +264,8 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
 
 def _link(link: pathlib.Path, run: pathlib.Path) -> None:
   """A relative link to a round's run (what `evaluate`, `fly`, `export` take next)."""
+  if not distributed.is_writer():    # process 0 makes it
+    return
   if link.is_symlink():
     link.unlink()
   if not link.exists():          # a folder of the user's own is left alone

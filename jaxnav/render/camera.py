@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav.errors import DataError
 from jaxnav.numerics import full_precision
 from jaxnav.render import noise, raycast
 from jaxnav.scene.geometry import GeomGroups
@@ -21,6 +22,8 @@ class Observation(NamedTuple):
   victim: jnp.ndarray         # (4,) heading-frame vector to the victim (m) and its distance
   cam_pos: jnp.ndarray        # (3,)
   cam_mat: jnp.ndarray        # (3, 3) camera-to-world
+  overflow: jnp.ndarray       # (4,) int32 in-view geoms the frame dropped, per type
+                              # (sphere, ellipsoid, capsule, box): camera.candidates too small
 
 
 def spec_of(camera_cfg) -> raycast.CameraSpec:
@@ -51,8 +54,38 @@ class Camera:
     prims = self.groups.gather(data.geom_xpos, data.geom_xmat, model.geom_size)
     cam_pos = data.cam_xpos[self.env.camera_id]
     cam_mat = data.cam_xmat[self.env.camera_id].reshape(3, 3)
-    depth = raycast.render_depth(prims, cam_pos, cam_mat, self.spec)
+    depth, overflow = raycast.render_depth(prims, cam_pos, cam_mat, self.spec,
+                                           return_overflow=True)
     if self.sensor is not None:
       key = jax.random.fold_in(jax.random.fold_in(state.key, state.step), NOISE_STREAM)
       depth = noise.corrupt(key, depth, self.sensor, self.spec.max_range_m)
-    return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat)
+    return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat, overflow)
+
+
+MAX_OVERFLOW_SHARE = 0.01   # frames that may drop in-view geometry before a recording fails
+
+
+def overflow_summary(counts: np.ndarray, candidates) -> dict:
+  """What frames' overflow counts (N, 4) say: the share of frames that dropped in-view geometry,
+  the most dropped per type, and the `camera.candidates` that would have kept them all."""
+  counts = np.asarray(counts).reshape(-1, 4)
+  worst = counts.max(0) if counts.size else np.zeros(4, np.int64)
+  cand = np.asarray(candidates, np.int64)
+  return dict(share=float(np.mean(counts.sum(1) > 0)) if counts.size else 0.0,
+              max_dropped=worst.tolist(), candidates=cand.tolist(),
+              suggested=[int(c + w + (w > 0) * max(2, w // 4)) for c, w in zip(cand, worst)])
+
+
+def check_overflow(summary: dict, what: str) -> str | None:
+  """None when no frame of `what` dropped in-view geometry; else the warning to print, naming
+  camera.candidates. Raises DataError when more than MAX_OVERFLOW_SHARE of its frames did."""
+  if not summary["share"]:
+    return None
+  message = (f"{100 * summary['share']:.2f}% of the frames of {what} dropped in-view geometry "
+             f"(at most {summary['max_dropped']} geoms per type: sphere, ellipsoid, capsule, box) "
+             f"because camera.candidates = {tuple(summary['candidates'])} is too small for this "
+             f"camera and scene; pass --config.camera.candidates="
+             f"\"{tuple(summary['suggested'])}\"")
+  if summary["share"] > MAX_OVERFLOW_SHARE:
+    raise DataError(message)
+  return message

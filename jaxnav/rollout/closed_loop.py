@@ -1,7 +1,9 @@
 """Closed-loop flights of a trained run: its model, the rule-based pilot and the expert over the
 episodes of a split.
 
-The CLI is `python -m jaxnav.fly`; sweeps call `fly` after each run.
+The CLI is `python -m jaxnav.fly`; sweeps call `fly` after each run. In a job of several
+processes each flies its share of the batches (`flights.fly`), every process gets the whole
+report, and process 0 writes it, the picture and the video.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import pathlib
 import ml_collections
 import numpy as np
 
+from jaxnav import distributed
 from jaxnav.data.episodes import episode_ids
 from jaxnav.files import locks_workdir, writable_folder
 from jaxnav.render.camera import Camera
@@ -96,7 +99,10 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
 
 def write_video(env, camera, ids, ours: dict, expert: dict, path: pathlib.Path) -> pathlib.Path:
   """The video of one episode of these flights: the first the model failed (no victim
-  reached first) and the expert did not, else the first (`jaxnav.rollout.video`)."""
+  reached first) and the expert did not, else the first (`jaxnav.rollout.video`). Rendered
+  and written by process 0 in a job of several processes."""
+  if not distributed.is_writer():
+    return path
   mine, theirs = flights.outcomes(ours), flights.outcomes(expert)
   pick = np.flatnonzero(~mine["reached_first"] & theirs["reached_first"])
   e = int(pick[0]) if pick.size else 0

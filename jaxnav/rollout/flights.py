@@ -4,6 +4,10 @@ An episode succeeds when the drone reaches a victim and never collides in its
 `data.steps_per_episode` steps. Failures are split into bird collisions, scenery collisions
 and timeouts; `reached_first` counts a victim reached before any collision (a bird may still
 hit the drone later, on its way to the next victim).
+
+In a job of several processes (`jaxnav.distributed`) `fly` deals its batches of worlds
+round-robin and gathers every flight on every process, in episode order: each world flies
+in the same batch as in one process, so the flights are the same.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from jaxnav import distributed
 from jaxnav.data import episodes, recorder, shards
 from jaxnav.errors import DataError
 from jaxnav.files import atomic_write
@@ -89,13 +94,16 @@ def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
 
   clock: a dict to fill with the flown steps and seconds, all batches and those after the
   first (which compiles): `steps_per_s` is the steady rate, compile excluded where there are
-  two batches or more."""
+  two batches or more (in a job of several processes: every process's steps over the
+  slowest one's seconds)."""
   ids = np.arange(ids) if np.ndim(ids) == 0 else np.asarray(ids)
   init = jax.jit(lambda ids: episodes.init_batch(env, env.cfg.seed, ids))
   flights = make_flight_fn(env, env.cfg.data.steps_per_episode, policy)
+  starts = range(0, len(ids), worlds)
+  mine = [starts[k] for k in distributed.owned(len(starts))]
   parts = [[] for _ in noises]
   times = []
-  for start in tqdm(range(0, len(ids), worlds), disable=not progress, desc=desc, unit="batch"):
+  for start in tqdm(mine, disable=not progress, desc=desc, unit="batch"):
     t0 = time.perf_counter()
     batch = jnp.asarray(ids[start:start + worlds], jnp.int32)
     models, states, keys = init(batch)
@@ -105,11 +113,42 @@ def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
       part.append({k: np.asarray(v) for k, v in out.items()} | where)
     times.append((int(batch.size) * len(noises) * env.cfg.data.steps_per_episode,
                   time.perf_counter() - t0))
+  if not mine:     # more processes than batches: none here, but the fields to gather
+    parts = [[_no_flights(init, flights)] for _ in noises]
+  levels = [{k: np.concatenate([p[k] for p in part]) for k in part[0]} for part in parts]
+  steady = times[1:] or times
+  tally = np.array([[sum(n for n, _ in times), sum(s for _, s in times),
+                     sum(n for n, _ in steady), sum(s for _, s in steady)]], np.float64)
+  if distributed.count() > 1:
+    # rows come back by process (its batches in order); put them back in episode order
+    order = np.concatenate([np.arange(starts[k], min(starts[k] + worlds, len(ids)))
+                            for p in range(distributed.count())
+                            for k in range(p, len(starts), distributed.count())])
+    levels = [_in_order(distributed.gather(level, desc), order) for level in levels]
+    tally = distributed.gather(dict(tally=tally), f"{desc}: clocks")["tally"]
   if clock is not None:
-    steady = times[1:] or times
-    clock.update(steps=sum(n for n, _ in times), seconds=sum(s for _, s in times),
-                 steps_per_s=sum(n for n, _ in steady) / max(sum(s for _, s in steady), 1e-9))
-  return [{k: np.concatenate([p[k] for p in part]) for k in part[0]} for part in parts]
+    clock.update(steps=int(tally[:, 0].sum()), seconds=float(tally[:, 1].max()),
+                 steps_per_s=float(tally[:, 2].sum() / max(tally[:, 3].max(), 1e-9)))
+  return levels
+
+
+def _in_order(rows: dict[str, np.ndarray], order: np.ndarray) -> dict[str, np.ndarray]:
+  """rows[i] is episode order[i]: the rows in episode order."""
+  out = {}
+  for k, v in rows.items():
+    out[k] = np.empty_like(v)
+    out[k][order] = v
+  return out
+
+
+def _no_flights(init, flights) -> dict[str, np.ndarray]:
+  """Zero flights with the fields, dtypes and trailing shapes `fly` gathers."""
+  def one(ids):
+    models, states, keys = init(ids)
+    return dict(flights(models, states, keys, 0.0), start=states.data.qpos[:, :3],
+                victim=states.victims[:, 0])
+  shapes = jax.eval_shape(one, jax.ShapeDtypeStruct((1,), jnp.int32))
+  return {k: np.zeros((0,) + v.shape[1:], v.dtype) for k, v in shapes.items()}
 
 
 def summary(flights: dict, control_dt_s: float, **head) -> dict:

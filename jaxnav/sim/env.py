@@ -57,7 +57,8 @@ class Env:
     self.cfg = cfg
     self.layout = L.SceneLayout.from_config(cfg.scene)
     self.mj_model = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(self.layout, cfg))
-    self.model = mjx.put_model(self.mj_model)
+    # this process's first device (MJX's default is jax.devices()[0]: process 0's in a job)
+    self.model = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
     m = self.mj_model
     name = lambda kind, n: mujoco.mj_name2id(m, kind, n)
     first = name(mujoco.mjtObj.mjOBJ_GEOM, f"{self.layout.counts[0][0]}_0")

@@ -8,6 +8,13 @@ Layout of DIR/checkpoints/:
   best/<step>/         params + meta of the epoch with the highest val/macro_f1
   */<step>/files.sha256.json   the sha256 of every file of the step, written once Orbax has
                        finished it: a checkpoint is verified against it before it is used
+
+In a job of several processes (`jaxnav.distributed`) every process saves and restores each
+checkpoint together, as Orbax does it for several processes: each writes the shards of its
+own devices' arrays (replicated ones once), process 0 writes the rest (metadata, the meta
+JSON) and renames the finished step into place; a restore gives each process its devices'
+part of the arrays shaped like the target it passes. Process 0 writes files.sha256.json and
+the run files and says what it resumes from.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-from jaxnav import files, schema
+from jaxnav import distributed, files, schema
 from jaxnav import models
 from jaxnav.errors import CheckpointError
 from jaxnav.files import atomic_write, read_json_text
@@ -155,9 +162,11 @@ def _open(workdir, which: str):
     return None, None
   d = _step_dir(mngr, step)
   what = damage(d)
-  if what == UNVERIFIED and d not in _noted:
-    _noted.add(d)
-    print(f"note: checkpoint '{d}' is used unverified: {what}", file=sys.stderr)
+  if what == UNVERIFIED:
+    if d not in _noted:              # said once per process, used every time
+      _noted.add(d)
+      if distributed.is_writer():
+        print(f"note: checkpoint '{d}' is used unverified: {what}", file=sys.stderr)
   elif what is not None:
     mngr.close()
     raise CheckpointError(f"checkpoint '{d}' is damaged: {what}; "
@@ -178,7 +187,13 @@ def _config_fix(d: pathlib.Path) -> str:
 
 def write_run_files(workdir, cfg, action_names: list[str]) -> None:
   """The config and action names beside the checkpoints; refuses a workdir of another run (one
-  with no checkpoint yet, such as a run that failed before its first epoch, is not one)."""
+  with no checkpoint yet, such as a run that failed before its first epoch, is not one).
+  Checked and written by process 0 in a job of several processes; every process refuses."""
+  distributed.first(f"the run files of '{workdir}'",
+                    lambda: _write_run_files(workdir, cfg, action_names))
+
+
+def _write_run_files(workdir, cfg, action_names: list[str]) -> None:
   d = ckpt_dir(workdir)
   d.mkdir(parents=True, exist_ok=True)
   path = d / CONFIG_FILE
@@ -236,7 +251,9 @@ class Checkpointer:
                             f"({_first_line(e)}); if the disk is full, free some space and "
                             "rerun the same command: it resumes from the last whole "
                             "checkpoint") from e
-    write_digests(_step_dir(mngr, step))
+    if distributed.is_writer():
+      write_digests(_step_dir(mngr, step))
+    distributed.barrier(f"the digests of '{_step_dir(mngr, step)}'")
 
   def save_latest(self, state: tstate.TrainState, meta: dict) -> None:
     step = int(meta["step"])
@@ -260,8 +277,8 @@ class Checkpointer:
         params=ocp.args.StandardSave(params), meta=ocp.args.JsonSave(meta)))
 
   def restore_latest(self, fresh: tstate.TrainState):
-    """(state, meta) of the newest intact latest checkpoint shaped like `fresh`, or None when
-    there is none.
+    """(state, meta) of the newest intact latest checkpoint shaped (and sharded) like
+    `fresh`, or None when there is none.
 
     Each is verified first (`damage`); one without files.sha256.json is only used when no
     verified one is left (a run of a jaxnav from before). Newer damaged ones are named on
@@ -291,13 +308,16 @@ class Checkpointer:
                             + _RESTART.format(latest_dir))
     here = f"'{_step_dir(self.latest, step)}' (epoch {out['meta']['epoch']})"
     newer = [s for s in steps if s > step]
+    say = distributed.is_writer()
     if newer:
+      distributed.barrier(f"the checkpoints of '{latest_dir}' checked")   # before any is deleted
+    if newer and say:
       print(f"{'; '.join(problems[s] for s in newer)}; resuming from the newest intact checkpoint, "
             f"{here}: {'that one is' if len(newer) == 1 else 'those are'} removed and the epochs "
             "after it are trained again", file=sys.stderr)
-      for s in newer:
-        self.latest.delete(s)
-    if what[step] == UNVERIFIED:
+    for s in newer:
+      self.latest.delete(s)
+    if what[step] == UNVERIFIED and say:
       print(f"note: resuming from {here}, unverified: {UNVERIFIED}", file=sys.stderr)
     t = out["train"]
     return (tstate.TrainState(params=out["params"], opt_state=t["opt_state"], step=t["step"],
@@ -342,7 +362,11 @@ def load_model(workdir, which: str = "best"):
   mngr, step = _open(workdir, which)
   if step is None:
     raise CheckpointError(f"'{workdir}' has no '{which}' checkpoint yet (no finished epoch)")
-  abstract = tstate.abstract_params(model, cfg.train.seq_len, cfg.camera.height, cfg.camera.width)
+  # whole on this process's first device, however many devices and processes saved it
+  here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+  abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here),
+                          tstate.abstract_params(model, cfg.train.seq_len, cfg.camera.height,
+                                                 cfg.camera.width))
   try:
     out = _restore(mngr, step, ocp.args.Composite(params=ocp.args.StandardRestore(abstract)),
                    lambda: _previous_good(workdir, which, step))

@@ -7,6 +7,11 @@ record to its hooks, in order: `ValScores` (windowed val accuracy, macro-F1, los
 a model that takes that input), `LogMetrics` (a line of metrics.jsonl and of the console),
 `KeepBest` (the best checkpoint by val macro-F1) and `SaveLatest` (the resumable checkpoint
 every `train.checkpoint_every_epochs`). A caller can pass its own hooks after these.
+
+In a job of several processes (`jaxnav.distributed`) every process runs all of it on the
+mesh over every process's devices, each feeding only its own devices; process 0 holds the
+workdir's lock and writes metrics.jsonl, train_info.json and the run files; the checkpoints
+are saved and restored by all of them together (`checkpoint`).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Any, Callable
 import numpy as np
 from tqdm import tqdm
 
-from jaxnav import files, models
+from jaxnav import distributed, files, models
 from jaxnav.data import dataset
 from jaxnav.errors import ConfigError, TrainingDiverged
 from jaxnav.models import streaming
@@ -165,11 +170,11 @@ def _prepare(cfg, workdir: pathlib.Path, mesh, progress: bool, extra_train, init
               extra_train=[str(d) for d in extra_train], devices=parallel.num_devices(mesh))
   files.write_json(workdir / INFO_FILE, info, sort_keys=False)
   ckpt = checkpoint.Checkpointer(workdir)
+  state = parallel.replicate(state, mesh)     # restored as it is laid out on the mesh
   restored = ckpt.restore_latest(state)
   meta = dict(epoch=0, step=0, best_epoch=0, best=None)
   if restored is not None:
     state, meta = restored
-  state = parallel.replicate(state, mesh)
   ckpt.drop_best_after(int(meta["step"]))
   start = int(meta["epoch"])
   metrics_path = workdir / METRICS_FILE
@@ -236,8 +241,9 @@ class LogMetrics:
   def __call__(self, run: Run, record: dict) -> None:
     record["time/epoch_s"] = time.time() - record.pop("_started")
     run.history.append(record)
-    with (run.workdir / METRICS_FILE).open("a") as f:
-      f.write(json.dumps(record) + "\n")
+    if distributed.is_writer():
+      with (run.workdir / METRICS_FILE).open("a") as f:
+        f.write(json.dumps(record) + "\n")
     if run.progress:
       own = record["val/own_macro_f1"]
       tqdm.write(f"epoch {record['epoch']:3d}  step {record['step']:6d}  "

@@ -7,14 +7,14 @@ gradients, so the step computes the same global-batch mean as on one device (up 
 order of float sums). With one device (or train.data_parallel=False) there is no mesh and
 the single-device code runs unchanged.
 
-Several hosts, by design but never run: every process calls `jax.distributed.initialize()`
-before anything else touches JAX, then runs the same `python -m jaxnav.train ...`.
-`jax.devices()` is then every process's devices, the mesh spans them all, and the helpers
-below build each global array from a host value that every process holds identically (the
-dataset, the state from train.seed, the batch indices from (train.seed, epoch)): each
-process fills only its own devices' shards, and the replicated outputs (loss, logits) can
-be read on each. Not handled: every process writes the workdir's JSON files, and Orbax's
-multi-process checkpointing (a directory all processes share) has not been tried.
+Several processes (`jaxnav.distributed`: `python -m jaxnav.launch`, an srun step, or the
+JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID variables): every process runs
+the same command, `jax.devices()` is then every process's devices and the mesh spans them
+all. The helpers below build each global array from a host value that every process holds
+identically (the dataset, the state from train.seed, the batch indices from (train.seed,
+epoch)); each process fills only its own devices' shards (`put`), and gathers on the host
+only its own devices' rows of a batch (`shard_rows`). The replicated outputs (loss, logits)
+can be read on each. Tested with two CPU processes, whose all-reduces go through gloo.
 """
 
 from __future__ import annotations
@@ -72,6 +72,25 @@ def shard_batch(tree, mesh: Mesh | None):
   if mesh is None:
     return jax.tree.map(jnp.asarray, tree)
   return jax.tree.map(lambda x: put(x, batch_sharded(mesh)), tree)
+
+
+def shard_rows(gather_rows, idx: np.ndarray, mesh: Mesh | None):
+  """The batch of window ends idx, split along its rows over the mesh like `shard_batch`,
+  where each process gathers only the rows of its own devices: gather_rows(idx[a:b]) -> a
+  tree of host arrays of b - a rows (mesh None: the whole batch on the one device)."""
+  if mesh is None:
+    return jax.tree.map(jnp.asarray, gather_rows(idx))
+  sharding = batch_sharded(mesh)
+  rows = [index[0].indices(len(idx))[:2]
+          for index in sharding.addressable_devices_indices_map((len(idx),)).values()]
+  lo, hi = min(a for a, _ in rows), max(b for _, b in rows)
+  local = gather_rows(idx[lo:hi])
+  return jax.tree.map(
+      lambda x: jax.make_array_from_callback(
+          (len(idx),) + x.shape[1:], sharding,
+          lambda index: x[(slice(index[0].indices(len(idx))[0] - lo,
+                                 index[0].indices(len(idx))[1] - lo),) + index[1:]]),
+      local)
 
 
 def check_batch_sizes(train_cfg, devices: int) -> None:

@@ -62,10 +62,11 @@ class Split:
   def batch_args(self, idx: np.ndarray, mesh=None) -> tuple:
     """What a step made with `indexed=self.on_device` takes after its first argument for
     window ends idx: (data, idx) where the split lives on the device (the step gathers),
-    else (batch,) gathered here; idx or batch split over the mesh (`parallel.shard_batch`)."""
+    else (batch,) gathered here, this process's devices' rows only; idx or batch split over
+    the mesh (`parallel.shard_batch`, `parallel.shard_rows`)."""
     if self.on_device:
       return self.data, parallel.shard_batch(idx, mesh)
-    return (parallel.shard_batch(self.host_batch(idx), mesh),)
+    return (parallel.shard_rows(self.host_batch, idx, mesh),)
 
   def iter_batch_args(self, batches: np.ndarray, mesh=None,
                       prefetch: int | None = None) -> Iterator[tuple]:
