@@ -7,7 +7,7 @@ Each process runs `python -m jaxnav.COMMAND ARGS` unchanged, with JAX_COORDINATO
 free port on 127.0.0.1), JAX_NUM_PROCESSES and JAX_PROCESS_ID set: `jax.distributed` joins
 them into one job (`jaxnav.distributed`; on the CPU one device per process, the collectives
 through gloo). For tests and laptops; on a cluster srun starts the processes instead
-(README, "More than one process").
+(README, "More than one machine").
 
 Process 0 prints; every process's errors reach stderr. When a process fails or is killed,
 the launcher names it and waits up to --grace_s for the others to stop on their own (they

@@ -97,6 +97,20 @@ def test_the_rules_fly_deterministically_and_decide(view, tiny_cfg):
   b = flights.fly(env, ids, [0.0], 2, False, policy=policies.rules_policy(camera))[0]
   np.testing.assert_array_equal(a["action"], b["action"])
   assert len(np.unique(a["action"])) > 1
+  assert a["overflow"].shape == a["action"].shape + (4,) and not a["overflow"].any()
+
+
+def test_flights_whose_camera_drops_geometry_fail_naming_the_candidates(tiny_cfg):
+  """A flight renders what its pilot sees and counts the in-view geoms the camera's candidate
+  lists dropped: too many frames that dropped any fail the flights, naming the fix."""
+  from jaxnav import config as jconfig
+  from jaxnav.errors import DataError
+  from jaxnav.rollout import flights
+  env = Env(jconfig.override(tiny_cfg, {"camera.candidates": (1, 1, 1, 1)}))
+  with pytest.raises(DataError, match=r"rules flights of episodes 0-0 dropped in-view geometry.*"
+                                      r"--config.camera.candidates="):
+    flights.fly(env, np.arange(1), [0.0], 1, False, policy=policies.rules_policy(Camera(env)),
+                desc="rules flights")
 
 
 def test_the_rules_on_stored_frames_are_what_they_flew(view, tiny_cfg):

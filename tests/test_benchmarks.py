@@ -39,11 +39,16 @@ def bench(tmp_path, *args) -> dict:
     ("latency", ["--config=TINY", "--frames=3", "--warmup=1", "--batches=1,2", "--min_seconds=0"], "latency.json"),
     ("train", ["--config=TINY", "--batch=8", "--frames=40", "--steps=2"], "train.json"),
     ("expert", ["--config=TINY", "--episodes=2", "--worlds=2", "--noise=0"], "expert.json"),
+    ("train", ["--config=TINY", "--batch=8", "--frames=40", "--steps=2", "--processes=1,2"], "train.json"),
 ])
 def test_a_benchmark_runs_small_and_writes_its_results(tmp_path, name, args, out):
   bench(tmp_path, name, *args)
   result = json.loads((tmp_path / out).read_text())
   assert result["rows"] and result["device"].startswith("cpu")
+  if name == "latency":
+    assert all(r["median_ms"] > 0 for r in result["rows"] if "median_ms" in r)
+  if "--processes=1,2" in args:          # one row per job size, timed on all its devices
+    assert [(r["processes"], r["devices"]) for r in result["rows"]] == [(1, 1), (2, 2)]
 
 
 def test_an_unknown_benchmark_or_a_bad_list_is_one_line(tmp_path):

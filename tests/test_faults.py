@@ -324,6 +324,37 @@ def test_the_workdir_lock_is_reentrant_within_a_process(tiny_dataset, tmp_path):
   assert not (wd / files.LOCK_FILE).exists()
 
 
+# ------------------------------------------------------------------ 7: two writers of one file
+
+def test_racing_writers_of_one_file_never_share_a_temporary(tmp_path):
+  """400 writes of one file from 8 threads and 2 processes at once: every write succeeds, the
+  file ends whole (one writer's payload, never a mix) and no temporary is left."""
+  import concurrent.futures
+  target = tmp_path / "report.json"
+  payloads = [(f"{i:03d}" * 2000).encode() for i in range(400)]
+  other = subprocess.Popen(   # a second process racing on the same file
+      [sys.executable, "-c", "import sys; from jaxnav import files\n"
+       "for i in range(200): files.atomic_write(sys.argv[1], (f'p{i:02d}' * 1500).encode())",
+       str(target)], env=dict(os.environ, PYTHONPATH=str(REPO)))
+  with concurrent.futures.ThreadPoolExecutor(8) as pool:
+    list(pool.map(lambda b: files.atomic_write(target, b), payloads))
+  assert other.wait(timeout=TIMEOUT_S) == 0
+  text = target.read_bytes()
+  assert text in payloads or text in {(f"p{i:02d}" * 1500).encode() for i in range(200)}
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+
+
+# ------------------------------------------------------------------ 8: a typo in any command
+
+def test_a_typo_in_generate_is_one_line_naming_the_field_and_mjx_says_nothing(tmp_path):
+  r = command("jaxnav.generate", f"--config={config_file(tmp_path)}", f"--workdir={tmp_path / 'wd'}",
+              "--config.data.num_episode=6", cwd=tmp_path)
+  err = error_line(r)
+  assert "'data.num_episode'" in err and "did you mean 'data.num_episodes'" in err, err
+  assert "Failed to import" not in r.stderr + r.stdout      # MJX's optional Warp backend
+  assert not (tmp_path / "wd").exists()
+
+
 # ------------------------------------------------------------------ 9: bad paths, full disks
 
 
@@ -389,10 +420,10 @@ def test_a_full_disk_is_one_line_and_the_rerun_resumes(trained, tiny_dataset, tm
   real_write = files.atomic_write
   full_at = checkpoint.ckpt_dir(wd) / "latest" / "14" / checkpoint.DIGESTS
 
-  def full(path, payload):
+  def full(path, payload, own=False):
     if pathlib.Path(path) == full_at:     # the disk fills while the second checkpoint is written
       raise OSError(errno.ENOSPC, "No space left on device", str(path))
-    return real_write(path, payload)
+    return real_write(path, payload, own)
 
   monkeypatch.setattr(files, "atomic_write", full)
   err = one_line_error(lambda: loop.train(config(TRAIN), wd, progress=False), capsys)
@@ -431,7 +462,9 @@ def test_a_workdir_with_no_finished_work_takes_the_corrected_config(tiny_dataset
   log = tmp_path / "generate.log"
   said = finish(start("jaxnav.generate", wd, {}, log), log)
   assert f"'{out}' held no shard of the config in its config.json: replaced by this config" in said
-  want = {k: v for k, v in snapshot(tiny_dataset).items() if not k.startswith("scenes")}
+  # the shared dataset also holds exported scenes and the flights other tests flew beside it
+  want = {k: v for k, v in snapshot(tiny_dataset).items()
+          if not k.startswith(("scenes", "flights"))}
   assert snapshot(out) == want
   # a training run that failed before its first checkpoint leaves only its run files
   names = dataset.manifest(out)["action_names"]

@@ -416,13 +416,6 @@ def test_export_runs_without_jaxnav(change_model, tmp_path):
     jexport.export_workdir(tmp_path / "no_run", tmp_path / "exp2")
 
 
-def test_latency_per_frame_smoke(tiny_model):
-  from jaxnav.benchmarks import latency
-  model, params = tiny_model
-  ms, compile_s = latency.per_frame_ms(model, params, "stream", T, H, W, frames=5, warmup=1)
-  assert ms.shape == (5,) and np.all(ms > 0) and compile_s > 0
-
-
 # ---------------------------------------------------------------- closed loop
 
 @pytest.fixture(scope="module")

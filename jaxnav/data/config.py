@@ -22,11 +22,14 @@ def physical_memory_bytes() -> int:
 
 
 def generation_bytes(cfg) -> int:
-  """A batch's host memory while it is recorded: its depth frames (uint16, kept for the whole
-  episode and copied once when flattened) and the renderer's per-pixel buffers per world."""
+  """A batch's memory while it is recorded, beyond what JAX and the scene take: 16 bytes per
+  pixel of each world's every step (the float32 frames of a chunk, their host copy, the uint16
+  frames kept for the episode, flattened and written) and 64 per pixel of each world (the
+  renderer's buffers). Measured: peak RSS grows by 15.4 bytes per world-step-pixel from
+  64x64 to 1024x1024 frames (3 worlds x 24 steps; experiments/results.md, "Data engine")."""
   pixels = cfg.camera.width * cfg.camera.height
   worlds = cfg.data.worlds_per_batch
-  return worlds * cfg.data.steps_per_episode * pixels * 2 * 2 + worlds * pixels * 4 * 16
+  return worlds * cfg.data.steps_per_episode * pixels * 16 + worlds * pixels * 64
 
 
 def _check_lengths(cfg) -> list[str]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import pathlib
+import sys
 import time
 
 import jax
@@ -27,6 +28,7 @@ from jaxnav.data import episodes, recorder, shards
 from jaxnav.errors import DataError
 from jaxnav.files import atomic_write
 from jaxnav.figures import plt, save_figure
+from jaxnav.render.camera import check_overflow, overflow_summary
 from jaxnav.rollout.policies import EXPERT, Policy
 from jaxnav.sim.env import Env
 
@@ -38,18 +40,21 @@ def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
   `policy` flies every world (the expert by default; `jaxnav.rollout.policies` has the
   rules and a trained model), with `noise_prob` of its actions replaced by random others (an
   argument, so every noise level runs the same compiled program). Nothing is rendered
-  unless the policy does, so scoring an expert is cheap.
+  unless the policy sees with a camera, so scoring an expert is cheap; a policy's frames
+  count the in-view geoms they dropped (`overflow`, (W, num_steps, 4); zeros for the expert).
   """
 
   def one_world(model, state, key, noise_prob):
     def body(carry, _):
       state, memory, key = carry
-      memory, chosen = policy.act(memory, env, model, state)
+      obs = None if policy.camera is None else policy.camera.observe(model, state)
+      memory, chosen = policy.act(memory, env, model, state, obs)
       nxt, key, action = recorder.fly_step(env, model, state, key, chosen, noise_prob)
       bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
+      overflow = jnp.zeros(4, jnp.int32) if obs is None else obs.overflow
       return (nxt, memory, key), dict(action=action, collision=nxt.collided,
                                       bird_collision=bird_hit, reached=nxt.reached,
-                                      pos=nxt.data.qpos[:3])
+                                      pos=nxt.data.qpos[:3], overflow=overflow)
 
     start = (state, policy.init(env, model, state), key)
     return jax.lax.scan(body, start, None, length=num_steps)[1]
@@ -129,6 +134,11 @@ def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
   if clock is not None:
     clock.update(steps=int(tally[:, 0].sum()), seconds=float(tally[:, 1].max()),
                  steps_per_s=float(tally[:, 2].sum() / max(tally[:, 3].max(), 1e-9)))
+  # a camera that dropped in-view geometry in too many frames fails the flights; a few warn
+  warning = check_overflow(overflow_summary(levels[0]["overflow"], env.cfg.camera.candidates),
+                           f"the {desc} of episodes {ids[0]}-{ids[-1]}" if len(ids) else desc)
+  if warning and distributed.is_writer():
+    print(f"warning: {warning}", file=sys.stderr)
   return levels
 
 
@@ -203,10 +213,13 @@ def plot(path: pathlib.Path, rows: list[dict], labels: list[str], flights: dict,
   save_figure(fig, path, dpi=110, tight=False)
 
 
+FLIGHT_FIELDS = 2   # what a cached flight holds: 2 = with the frames' `overflow` counts
+
+
 def cache_key(cfg, ids, camera) -> dict:
   """What the rules' and the expert's flights of episodes `ids` depend on: the seed, the
   scene, the drone, the camera (and its sensor), the expert and the episode length."""
-  return dict(seed=cfg.seed, ids=np.asarray(ids).tolist(),
+  return dict(seed=cfg.seed, ids=np.asarray(ids).tolist(), fields=FLIGHT_FIELDS,
               steps=cfg.data.steps_per_episode,
               sensor=None if camera is None or camera.sensor is None else camera.sensor.to_dict(),
               **{s: cfg[s].to_dict() for s in ("scene", "sim", "camera", "expert")})

@@ -27,9 +27,10 @@ class Policy(NamedTuple):
   """What flies a world: `init(env, model, state) -> carry`, then every control step
   `act(carry, env, model, state, obs=None) -> (carry, action () int32)`, where obs is the
   camera's observation of that state when the caller rendered it already (else the policy
-  renders what it needs)."""
+  renders what it needs). camera: what the policy sees with (None: it renders nothing)."""
   init: Callable
   act: Callable
+  camera: Camera | None = None
 
 
 def stateless(fn) -> Policy:
@@ -54,7 +55,7 @@ def rules_policy(camera: Camera) -> Policy:
                                                        state.data.qpos[3:7], prev))
     return action, action
 
-  return Policy(init=lambda env, model, state: jnp.int32(-1), act=act)
+  return Policy(init=lambda env, model, state: jnp.int32(-1), act=act, camera=camera)
 
 
 @flax.struct.dataclass
@@ -90,4 +91,4 @@ def learned_policy(model, params, seq_len: int, camera: Camera) -> Policy:
     action = jnp.argmax(logits[0]).astype(jnp.int32)
     return Memory(stream=stream, flown=action), action
 
-  return Policy(init=init, act=act)
+  return Policy(init=init, act=act, camera=camera)
