@@ -59,6 +59,7 @@ def test_sweep_overrides_are_checked():
     sweep.run_sweep(cfg, [{"train.label_noise_mode": "flip"}], "/nonexistent/never-created")
 
 
+@pytest.mark.slow
 def test_sweep_of_two_tiny_runs_writes_the_table(tiny_dataset, tmp_path):
   cfg = tiny_config()
   cfg.train.epochs = 1

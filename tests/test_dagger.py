@@ -20,6 +20,8 @@ from jaxnav.rollout import flights, policies
 from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint, loop
 
+pytestmark = pytest.mark.slow   # whole runs and subprocesses: `pytest -m "not slow"` skips them
+
 
 def _config():
   cfg = tiny_config()

@@ -29,6 +29,8 @@ from jaxnav.pipelines import sweep
 from jaxnav.rollout import closed_loop
 from jaxnav.training import checkpoint, history, loop, splits
 
+pytestmark = pytest.mark.slow   # whole runs and subprocesses: `pytest -m "not slow"` skips them
+
 
 # ------------------------------------------------------------------ helpers
 

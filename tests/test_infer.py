@@ -437,6 +437,7 @@ def odometry_workdir(tmp_path_factory):
   return wd, cfg, model, params
 
 
+@pytest.mark.slow
 def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
   """Closed loop: every action flown is the argmax of the model on the frames, victim vectors
   and odometry that flight produced, given its own previous action; the expert flies the

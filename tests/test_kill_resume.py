@@ -23,6 +23,8 @@ from jaxnav import cli
 from jaxnav.pipelines import sweep
 from jaxnav.training import checkpoint, history, loop
 
+pytestmark = pytest.mark.slow   # whole runs and subprocesses: `pytest -m "not slow"` skips them
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 TIMEOUT_S = 300           # any wait on a command fails the test after this, never hangs
 # A config file for the commands: the tests' tiny config, changed by --config.x=y overrides.

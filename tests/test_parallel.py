@@ -16,6 +16,8 @@ from jaxnav import config as jconfig
 from jaxnav.training import parallel
 from jaxnav.training.config import validate as validate_all
 
+pytestmark = pytest.mark.slow   # whole runs and subprocesses: `pytest -m "not slow"` skips them
+
 TESTS = pathlib.Path(__file__).resolve().parent
 
 # Runs in a subprocess: the device count is fixed when JAX starts (XLA_FLAGS below).

@@ -339,6 +339,7 @@ def strip_timing(m):
   return {k: v for k, v in m.items() if not k.startswith("time/") and "per_s" not in k}
 
 
+@pytest.mark.slow
 def test_resume_equals_uninterrupted(runs):
   assert runs["res_b1"]["step"] * 2 == runs["res_a"]["step"] == runs["res_b"]["step"]
   assert_trees_equal(runs["res_a"]["state"], runs["res_b"]["state"])
