@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import sys
 import time
 
 import jax
@@ -38,7 +37,7 @@ from jaxnav.errors import DataError
 from jaxnav.files import atomic_write, read_json, sha256, write_json
 from jaxnav.data.shards import write_npz
 from jaxnav.render import raycast
-from jaxnav.render.camera import Camera, check_overflow, overflow_summary, spec_of
+from jaxnav.render.camera import Camera, check_overflow, overflow_summary, report_overflow, spec_of
 from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
@@ -313,11 +312,8 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
                               reached=int(arr["reached"][sel].sum()), frames=int(sel.sum()))
   success = [v["reached"] > 0 and not v["collided"] for v in episodes.values()]
   spec = spec_of(env.cfg.camera)
-  overflow = overflow_summary(np.concatenate([np.zeros((0, 4), np.int32)] + overflows),
-                              env.cfg.camera.candidates)
-  warning = check_overflow(overflow, f"'{out}'")
-  if warning:
-    print(f"warning: {warning}", file=sys.stderr)
+  overflow = report_overflow(np.concatenate([np.zeros((0, 4), np.int32)] + overflows),
+                             env.cfg.camera.candidates, f"'{out}'")
   fx, fy, cx, cy = raycast.intrinsics(spec)
   return dict(
       format="jaxnav-dataset-1", config=json.loads(data_config_json(cfg)), seed=int(cfg.seed),

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import sys
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav import distributed
 from jaxnav.errors import DataError
 from jaxnav.numerics import full_precision
 from jaxnav.render import noise, raycast
@@ -89,3 +91,14 @@ def check_overflow(summary: dict, what: str) -> str | None:
   if summary["share"] > MAX_OVERFLOW_SHARE:
     raise DataError(message)
   return message
+
+
+def report_overflow(counts: np.ndarray, candidates, what: str) -> dict:
+  """The summary of frames' overflow counts (`overflow_summary`): DataError when too many of
+  the frames of `what` dropped in-view geometry (`check_overflow`), a warning on stderr when
+  a few did (by process 0 of a job)."""
+  summary = overflow_summary(counts, candidates)
+  warning = check_overflow(summary, what)
+  if warning and distributed.is_writer():
+    print(f"warning: {warning}", file=sys.stderr)
+  return summary

@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import pathlib
-import sys
 import time
 
 import jax
@@ -28,7 +27,7 @@ from jaxnav.data import episodes, recorder, shards
 from jaxnav.errors import DataError
 from jaxnav.files import atomic_write
 from jaxnav.figures import plt, save_figure
-from jaxnav.render.camera import check_overflow, overflow_summary
+from jaxnav.render.camera import report_overflow
 from jaxnav.rollout.policies import EXPERT, Policy
 from jaxnav.sim.env import Env
 
@@ -135,10 +134,8 @@ def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
     clock.update(steps=int(tally[:, 0].sum()), seconds=float(tally[:, 1].max()),
                  steps_per_s=float(tally[:, 2].sum() / max(tally[:, 3].max(), 1e-9)))
   # a camera that dropped in-view geometry in too many frames fails the flights; a few warn
-  warning = check_overflow(overflow_summary(levels[0]["overflow"], env.cfg.camera.candidates),
-                           f"the {desc} of episodes {ids[0]}-{ids[-1]}" if len(ids) else desc)
-  if warning and distributed.is_writer():
-    print(f"warning: {warning}", file=sys.stderr)
+  report_overflow(levels[0]["overflow"], env.cfg.camera.candidates,
+                  f"the {desc} of episodes {ids[0]}-{ids[-1]}" if len(ids) else desc)
   return levels
 
 
