@@ -86,12 +86,33 @@ def overrides() -> list[str]:
   return [a for a in sys.argv[1:] if a.startswith("--config.")]
 
 
-def ints(values, flag: str) -> list[int]:
-  """A comma-separated list flag's values as integers; ConfigError naming the flag if not."""
-  try:
-    return [int(v) for v in values]
-  except ValueError:
-    raise ConfigError(f"--{flag}={','.join(values)}: expected integers separated by commas") from None
+class _NumbersParser(flags.ListParser):
+  """A comma-separated list of ints (or floats); anything else is a flag error when the flags
+  are parsed, before any compute."""
+
+  def __init__(self, kind: type):
+    super().__init__()
+    self.kind = kind
+
+  def parse(self, argument):
+    values = super().parse(argument)
+    try:
+      return [self.kind(v) for v in values]
+    except (TypeError, ValueError):
+      raise ValueError(f"expected {'integers' if self.kind is int else 'numbers'} separated by "
+                       "commas") from None
+
+
+def define_ints(name: str, default: list[int] | None, help_text: str):
+  """A `--name=1,2,3` flag whose value is a list of ints (`--name=16,many` is refused by name)."""
+  return flags.DEFINE(_NumbersParser(int), name, default, help_text,
+                      serializer=flags.CsvListSerializer(","))
+
+
+def define_floats(name: str, default: list[float] | None, help_text: str):
+  """A `--name=0,0.1` flag whose value is a list of floats."""
+  return flags.DEFINE(_NumbersParser(float), name, default, help_text,
+                      serializer=flags.CsvListSerializer(","))
 
 
 def unknown_override(argv: list[str], error: BaseException) -> str:

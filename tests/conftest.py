@@ -19,6 +19,23 @@ jax.config.update("jax_compilation_cache_dir",
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+WORKER_BYTES = 5 << 30    # the most one test process holds (4.3 GB measured, its subprocesses' included)
+# The files that take longest start first, so that no worker is left with one at the end.
+LONGEST_FIRST = ("test_distributed.py", "test_dagger.py", "test_noise.py", "test_configs.py",
+                 "test_faults.py", "test_benchmarks.py", "test_infer.py", "test_kill_resume.py")
+
+
+def pytest_xdist_auto_num_workers(config):
+  """`-n auto`: a worker per core, as many as the memory holds."""
+  memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+  return max(1, min(len(os.sched_getaffinity(0)), memory // WORKER_BYTES))
+
+
+def pytest_collection_modifyitems(config, items):
+  rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+  items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: order kept within
+
+
 def tiny_config():
   """A scene of 27 objects, 32x32 depth, 6 episodes of 24 steps: compiles fast on 2 cores."""
   c = jconfig.defaults()
@@ -66,6 +83,13 @@ def tiny_dataset(tmp_path_factory) -> pathlib.Path:
   out = tmp_path_factory.mktemp("tiny") / "dataset"
   generate(tiny_config(), out, export_scenes=1, progress=False)
   return out
+
+
+def init_world(env, episode: int = 0):
+  """`episodes.init_world` of the env's config, jitted (eager MJX dispatches op by op: ~4x
+  slower on 2 cores)."""
+  from jaxnav.data import episodes
+  return jax.jit(lambda e: episodes.init_world(env, env.cfg.seed, e))(jnp.int32(episode))
 
 
 def spheres(pos, radius):

@@ -6,11 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav.data import episodes, recorder
+from conftest import init_world
+from jaxnav.data import recorder
 from jaxnav.expert import pilot, rules
 from jaxnav.render import raycast
 from jaxnav.render.camera import Camera, spec_of
-from jaxnav.rollout import policies
+from jaxnav.rollout import flights, policies
 from jaxnav.sim import config as sim_config
 from jaxnav import transforms as tf
 from jaxnav.sim.env import Env
@@ -21,7 +22,7 @@ def view(tiny_cfg):
   """The tiny config's env, a drone at rest after reset, and what its camera sees."""
   env = Env(tiny_cfg)
   camera = Camera(env)
-  _, model, state, _ = episodes.init_world(env, tiny_cfg.seed, jnp.int32(0))
+  _, model, state, _ = init_world(env)
   obs = jax.jit(camera.observe)(model, state)
   names = sim_config.action_names(tiny_cfg.sim)
   want = jax.jit(lambda obs, prev: pilot.nearest_action(
@@ -87,14 +88,18 @@ def test_blocked_ahead_backs_off_detours_or_turns(view):
   assert chosen(view, far_wall, -5.0) == "right"
 
 
-def test_the_rules_fly_deterministically_and_decide(view, tiny_cfg):
-  """The rules fly `jaxnav.fly`'s flight function on their own frames: several different
-  actions, the same ones every time."""
-  from jaxnav.rollout import flights
+@pytest.fixture(scope="module")
+def rules_flights(view):
+  """The rules' flights of episodes 0 and 1 (`jaxnav.fly`'s flight function, their own frames)."""
   env, camera = view[0], view[5]
-  ids = np.arange(2)
-  a = flights.fly(env, ids, [0.0], 2, False, policy=policies.rules_policy(camera))[0]
-  b = flights.fly(env, ids, [0.0], 2, False, policy=policies.rules_policy(camera))[0]
+  return flights.fly(env, np.arange(2), [0.0], 2, False, policy=policies.rules_policy(camera))[0]
+
+
+def test_the_rules_fly_deterministically_and_decide(view, rules_flights):
+  """Several different actions, the same ones every time."""
+  env, camera = view[0], view[5]
+  a = rules_flights
+  b = flights.fly(env, np.arange(2), [0.0], 2, False, policy=policies.rules_policy(camera))[0]
   np.testing.assert_array_equal(a["action"], b["action"])
   assert len(np.unique(a["action"])) > 1
   assert a["overflow"].shape == a["action"].shape + (4,) and not a["overflow"].any()
@@ -105,7 +110,6 @@ def test_flights_whose_camera_drops_geometry_fail_naming_the_candidates(tiny_cfg
   lists dropped: too many frames that dropped any fail the flights, naming the fix."""
   from jaxnav import config as jconfig
   from jaxnav.errors import DataError
-  from jaxnav.rollout import flights
   env = Env(jconfig.override(tiny_cfg, {"camera.candidates": (1, 1, 1, 1)}))
   with pytest.raises(DataError, match=r"rules flights of episodes 0-0 dropped in-view geometry.*"
                                       r"--config.camera.candidates="):
@@ -113,14 +117,12 @@ def test_flights_whose_camera_drops_geometry_fail_naming_the_candidates(tiny_cfg
                 desc="rules flights")
 
 
-def test_the_rules_on_stored_frames_are_what_they_flew(view, tiny_cfg):
+def test_the_rules_on_stored_frames_are_what_they_flew(view, tiny_cfg, rules_flights):
   """`label_frames` (the windowed score in `jaxnav.evaluate`) on the frames of a rules flight
   replayed from its seed gives back the actions flown, from the mm-rounded stored depth."""
-  from jaxnav.rollout import flights
   env, camera = view[0], view[5]
-  flown = flights.fly(env, np.arange(1), [0.0], 1, False,
-                      policy=policies.rules_policy(camera))[0]["action"][0]
-  frames = {k: np.asarray(v) for k, v in
-            recorder.replay(env, camera, tiny_cfg.seed, 0, jnp.asarray(flown)).items()}
+  flown = rules_flights["action"][0]
+  replay = jax.jit(lambda a: recorder.replay(env, camera, tiny_cfg.seed, 0, a))
+  frames = {k: np.asarray(v) for k, v in replay(jnp.asarray(flown)).items()}
   prev = np.concatenate([[-1], flown[:-1]]).astype(np.int32)
   np.testing.assert_array_equal(rules.label_frames(env, frames, prev, batch=16), flown)

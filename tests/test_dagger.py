@@ -3,6 +3,7 @@ trains on them, and every step resumes."""
 
 import json
 import re
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +13,7 @@ from conftest import tiny_config
 
 from jaxnav.data import dataset, episodes, recorder
 from jaxnav.errors import ConfigError, DataError
-from jaxnav.files import sha256
+from jaxnav.files import LOCK_FILE, sha256
 from jaxnav.pipelines import dagger
 from jaxnav.pipelines.config import validate as validate_all
 from jaxnav.render.camera import Camera
@@ -194,10 +195,15 @@ def test_splits_and_episode_counts_a_user_gets_wrong_are_named():
     validate_all(cfg)
 
 
-def test_fresh_rounds_stop_when_the_val_flights_stop_improving(tmp_path):
+def test_fresh_rounds_stop_when_the_val_flights_stop_improving(dagger_run, tmp_path):
   cfg = _config()
   cfg.dagger.update(dict(scenes="fresh", episodes=3, rounds=3, patience=1, fly_split="val"))
+  # Round 0 is the fixture's (the dagger section changes nothing round 0 trains or flies), so
+  # its copy is resumed, and only the fresh rounds are recorded, trained and flown here.
+  shutil.copytree(dagger_run[0], tmp_path, dirs_exist_ok=True, symlinks=True,
+                  ignore=shutil.ignore_patterns("dagger", LOCK_FILE))
   rows = dagger.run(cfg, tmp_path, progress=False)
+  assert rows[0] == dagger_run[1][0]
   ran = [r["round"] for r in rows]
   assert ran[0] == 0 and len(ran) >= 2
   best = [max(r["fly_reached_first"] for r in rows[:i]) for i in range(1, len(rows))]

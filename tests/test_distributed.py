@@ -172,17 +172,24 @@ def test_one_process_killed_stops_the_other_naming_it_and_the_rerun_resumes(trai
 
 def test_two_processes_fly_the_single_process_flights(train_job):
   """`fly` splits its batches of worlds over the processes and every process gathers the
-  report; this one process flies the same episodes of the same model to the same report."""
+  report: the job flies the episodes this one process flew to the same report. The rules' and
+  the expert's flights of the one process are in the dataset's flight cache, so the job reads
+  them as any later run would and flies the model (batches are dealt and gathered the same
+  way for every pilot)."""
   wd, root = train_job["wd"], train_job["root"]
+  shutil.rmtree(wd / "dataset" / "flights", ignore_errors=True)
+  report = wd / "fly" / "unseen.json"
+  closed_loop.fly(wd, "unseen", episodes=FLY_EPISODES, progress=False)
+  ref = json.loads(report.read_text())
+  cached = sorted((wd / "dataset" / "flights").iterdir())
+  stamps = [p.stat().st_mtime_ns for p in cached]
   log = root / "fly.log"
   out = finish(start(root, ["fly", f"--workdir={wd}", "--split=unseen",
                             f"--episodes={FLY_EPISODES}", "--video=false"], log, config=False), log)
   assert "model" in out and "rules" in out and "expert" in out      # the table, by process 0
-  report = wd / "fly" / "unseen.json"
   job = json.loads(report.read_text())
-  shutil.rmtree(wd / "dataset" / "flights", ignore_errors=True)   # the rules and the expert too
-  closed_loop.fly(wd, "unseen", episodes=FLY_EPISODES, progress=False)
-  ref = json.loads(report.read_text())
+  assert sorted((wd / "dataset" / "flights").iterdir()) == cached    # read, not flown again
+  assert [p.stat().st_mtime_ns for p in cached] == stamps
   assert len(job["episode_ids"]) == FLY_EPISODES and job["rows"] == ref["rows"]
   for k in ("device", "date"):            # 'cpu x2': the job's devices; this process has one
     job.pop(k), ref.pop(k)

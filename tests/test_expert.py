@@ -5,9 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import hovering, spheres, tiny_config
+from conftest import hovering, init_world, spheres, tiny_config
 from jaxnav import expert
-from jaxnav.data import episodes
 from jaxnav.sim import config as sim_config
 from jaxnav.sim.env import Env
 
@@ -28,7 +27,7 @@ def _pilot(cfg):
   cfg.expert.policy = "pilot"
   cfg.expert.nearest = (16, 6, 6, 6)     # the hand-built walls below are up to 12 spheres
   env = Env(cfg)
-  _, model, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
+  _, model, state, _ = init_world(env)
   names = sim_config.action_names(cfg.sim)
 
   @jax.jit
@@ -121,7 +120,7 @@ def test_expert_memory_is_the_action_flown_or_its_own_choice():
   # model is given), "plan" remembers 5
   cfg = tiny_config()
   env = Env(cfg)
-  _, _, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
+  _, _, state, _ = init_world(env)
   stepped = state.replace(prev_action=jnp.int32(3))           # what Env.step records
   assert int(expert.remember(env, stepped, jnp.int32(5)).prev_action) == 3
   cfg.expert.memory = "plan"

@@ -7,7 +7,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from conftest import tiny_config
+from conftest import init_world, tiny_config
 from jaxnav import config as jconfig
 from jaxnav import schema
 from jaxnav.render import noise
@@ -67,13 +67,14 @@ def test_a_noisy_training_run_and_noisy_flights_are_asked_for_by_config(tiny_dat
   assert noisy["sensor"] == "stereo" and clean["sensor"] == "none"
   assert noisy["flights"]["expert"]["action"].tolist() == clean["flights"]["expert"]["action"].tolist()
   # what the pilots saw: the run's sensor on the camera, a function of the state (reproducible)
-  from jaxnav.data import episodes
   from jaxnav.render.camera import Camera
   from jaxnav.sim.env import Env
   env = Env(cfg)
-  _, model, state, _ = episodes.init_world(env, cfg.seed, jnp.int32(0))
-  ideal = Camera(env).observe(model, state).depth_m
-  seen = Camera(env, closed_loop.sensor_config(saved, "stereo")).observe(model, state).depth_m
-  again = Camera(env, closed_loop.sensor_config(saved, "stereo")).observe(model, state).depth_m
+  _, model, state, _ = init_world(env)
+  def seen_by(sensor):                  # a new camera each time, jitted (eager renders crawl)
+    return jax.jit(Camera(env, sensor).observe)(model, state).depth_m
+  ideal = seen_by(None)
+  seen = seen_by(closed_loop.sensor_config(saved, "stereo"))
+  again = seen_by(closed_loop.sensor_config(saved, "stereo"))
   assert not np.array_equal(np.asarray(ideal), np.asarray(seen))
   np.testing.assert_array_equal(np.asarray(seen), np.asarray(again))

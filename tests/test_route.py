@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import hovering, spheres, tiny_config
+from conftest import hovering, init_world, spheres, tiny_config
 from jaxnav import expert
 from jaxnav.data import episodes
 from jaxnav.expert import route
@@ -76,7 +76,7 @@ def world():
   cfg.expert.route_cell_m = 0.5
   cfg.expert.nearest = (48, 6, 6, 6)     # the hedges below are up to 42 spheres
   env = Env(cfg)
-  _, model, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
+  _, model, state, _ = init_world(env)
   data = hovering(env, model, state.data, (0.0, 0.0, 3.0))
   far_birds = state.birds.replace(pos=jnp.full_like(state.birds.pos, 900.0))
   # the victim 11 m ahead, its goal point (2 m above it) at the drone's height

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from conftest import tiny_config
+from conftest import init_world, tiny_config
 from jaxnav.scene.geometry import Primitives
 from jaxnav.scene import layout as L
 from jaxnav.sim import mjcf
@@ -95,13 +95,12 @@ def test_nearest_keeps_the_closest():
 
 
 def test_camera_perception_hides_what_the_camera_cannot_see():
-  from jaxnav.data import episodes
   from jaxnav.expert import planner
   from jaxnav.sim.env import Env
   cfg = tiny_config()
   cfg.expert.perception = "camera"
   env = Env(cfg)
-  _, _, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(jnp.int32(0))
+  _, _, state, _ = init_world(env)
   pos = state.data.qpos[:3]
   fwd = state.data.cam_xmat[env.camera_id].reshape(3, 3)[:, 2] * -1.0   # optical axis
   side = jnp.cross(fwd, jnp.array([0.0, 0.0, 1.0]))

@@ -30,7 +30,7 @@ from jaxnav.sim.env import Env
 _CONFIG = cli.define_config("configs/default.py")
 _EPISODES = flags.DEFINE_integer("episodes", None, "Episodes 0..N-1 (default: data.num_episodes).",
                                  lower_bound=1)
-_NOISE = flags.DEFINE_list("noise", None, "Executed-action noise levels (default: 0 and the "
+_NOISE = cli.define_floats("noise", None, "Executed-action noise levels (default: 0 and the "
                            "config's expert.action_noise_prob).")
 _WORLDS = flags.DEFINE_integer("worlds", None, "Worlds per call (default: data.worlds_per_batch).",
                                lower_bound=1)
@@ -42,7 +42,7 @@ def run():
   config_file = cli.config_file()
   episodes = _EPISODES.value or cfg.data.num_episodes
   worlds = _WORLDS.value or cfg.data.worlds_per_batch
-  noises = ([float(x) for x in _NOISE.value] if _NOISE.value is not None
+  noises = (_NOISE.value if _NOISE.value is not None
             else sorted({0.0, cfg.expert.action_noise_prob}))
   per_noise = fly(Env(cfg), episodes, noises, worlds)
   rows = [summary(flights, cfg.sim.control_dt_s, noise=noise)

@@ -19,7 +19,7 @@ from jaxnav.reporting import device_name, print_table, timed, write_results
 from jaxnav.sim.env import Env
 
 _CONFIG = cli.define_config("configs/default.py")
-_WORLDS = flags.DEFINE_list("worlds", ["45", "180"], "Worlds stepped per call.")
+_WORLDS = cli.define_ints("worlds", [45, 180], "Worlds stepped per call.")
 _STEPS = flags.DEFINE_integer("steps", 10, "Control steps per timed call.", lower_bound=1)
 _PAPER = flags.DEFINE_boolean("paper_dataset", True, "Also time `generate` of the paper-sized "
                               "dataset (30 episodes of the config) end to end.")
@@ -33,7 +33,7 @@ def run():
   rows = []
   chunk = recorder.make_chunk_fn(env, Camera(env), steps)
   init = jax.jit(lambda e: episodes.init_batch(env, cfg.seed, e))
-  for worlds in cli.ints(_WORLDS.value, "worlds"):
+  for worlds in _WORLDS.value:
     init(jnp.arange(worlds))                                 # compile
     t = time.perf_counter()                                  # scenes, reset, the expert's map
     models, states, keys = jax.block_until_ready(init(jnp.arange(worlds)))

@@ -33,8 +33,8 @@ _CONFIG = cli.define_config("configs/default.py")
 _WORKDIR = flags.DEFINE_string("workdir", None, "A trained run (else --config, random init).")
 _FRAMES = flags.DEFINE_integer("frames", 1000, "Timed frames per mode, batch 1.", lower_bound=1)
 _WARMUP = flags.DEFINE_integer("warmup", 20, "Untimed frames first.", lower_bound=0)
-_BATCHES = flags.DEFINE_list("batches", ["1", "4", "16", "64", "256", "1024"],
-                             "Streams per step for the throughput points.")
+_BATCHES = cli.define_ints("batches", [1, 4, 16, 64, 256, 1024],
+                           "Streams per step for the throughput points.")
 _MIN_SECONDS = flags.DEFINE_float("min_seconds", 1.0, "Per throughput point.", lower_bound=0)
 _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
@@ -117,7 +117,7 @@ def run():
                        max_ms=round(float(ms.max()), 3), compile_s=round(compile_s, 2)))
   print_table(rows)
   tput = [throughput(model, params, mode, t, h, w, b, _MIN_SECONDS.value)
-          for mode in streaming.MODES for b in cli.ints(_BATCHES.value, "batches")]
+          for mode in streaming.MODES for b in _BATCHES.value]
   print_table(tput)
   path = write_results(_OUT.value, "latency", rows, dict(
       source=source, seq_len=t, height=h, width=w, backbone=cfg.model.backbone,

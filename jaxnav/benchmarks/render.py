@@ -19,8 +19,8 @@ from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
 _CONFIG = cli.define_config("configs/default.py")
-_BATCH = flags.DEFINE_list("batch", ["16", "64", "256"], "Worlds rendered per call.")
-_RESOLUTION = flags.DEFINE_list("resolution", ["64"], "Square image sizes (camera.width = height).")
+_BATCH = cli.define_ints("batch", [16, 64, 256], "Worlds rendered per call.")
+_RESOLUTION = cli.define_ints("resolution", [64], "Square image sizes (camera.width = height).")
 _SCENES = flags.DEFINE_integer("scenes", 8, "Distinct scenes (the worlds tile them).", lower_bound=1)
 _REFERENCE = flags.DEFINE_integer("reference_frames", 64, "Frames rendered by mj_multiRay.",
                                   lower_bound=1)
@@ -73,7 +73,7 @@ def run():
   rows = []
   base = cli.config_value(_CONFIG)
   scenes, threads = _SCENES.value, _THREADS.value
-  for res in cli.ints(_RESOLUTION.value, "resolution"):
+  for res in _RESOLUTION.value:
     cfg = ml_collections.ConfigDict(base.to_dict())
     cfg.camera.width = cfg.camera.height = res
     env, spec, prims, cam_pos, cam_mat, states = _scenes(cfg, scenes)
@@ -82,7 +82,7 @@ def run():
     ours = np.asarray(jax.jit(jax.vmap(lambda p, c, m: raycast.render_depth(p, c, m, spec)))(
         prims, cam_pos, cam_mat))
     err = np.abs(ours - ref_depth)
-    for batch in cli.ints(_BATCH.value, "batch"):
+    for batch in _BATCH.value:
       idx = jnp.arange(batch) % scenes
       tile = jax.tree.map(lambda x: x[idx], prims)
       fn = jax.jit(lambda p, c, m: raycast.render_depth_batch(p, c, m, spec))
