@@ -20,20 +20,12 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 WORKER_BYTES = 5 << 30    # the most one test process holds (4.3 GB measured, its subprocesses' included)
-# The files that take longest start first, so that no worker is left with one at the end.
-LONGEST_FIRST = ("test_distributed.py", "test_dagger.py", "test_noise.py", "test_configs.py",
-                 "test_faults.py", "test_benchmarks.py", "test_infer.py", "test_kill_resume.py")
 
 
 def pytest_xdist_auto_num_workers(config):
   """`-n auto`: a worker per core, as many as the memory holds."""
   memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
   return max(1, min(len(os.sched_getaffinity(0)), memory // WORKER_BYTES))
-
-
-def pytest_collection_modifyitems(config, items):
-  rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-  items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: order kept within
 
 
 def tiny_config():

@@ -95,6 +95,7 @@ def rules_flights(view):
   return flights.fly(env, np.arange(2), [0.0], 2, False, policy=policies.rules_policy(camera))[0]
 
 
+@pytest.mark.slow
 def test_the_rules_fly_deterministically_and_decide(view, rules_flights):
   """Several different actions, the same ones every time."""
   env, camera = view[0], view[5]
@@ -105,6 +106,7 @@ def test_the_rules_fly_deterministically_and_decide(view, rules_flights):
   assert a["overflow"].shape == a["action"].shape + (4,) and not a["overflow"].any()
 
 
+@pytest.mark.slow
 def test_flights_whose_camera_drops_geometry_fail_naming_the_candidates(tiny_cfg):
   """A flight renders what its pilot sees and counts the in-view geoms the camera's candidate
   lists dropped: too many frames that dropped any fail the flights, naming the fix."""
@@ -117,6 +119,7 @@ def test_flights_whose_camera_drops_geometry_fail_naming_the_candidates(tiny_cfg
                 desc="rules flights")
 
 
+@pytest.mark.slow
 def test_the_rules_on_stored_frames_are_what_they_flew(view, tiny_cfg, rules_flights):
   """`label_frames` (the windowed score in `jaxnav.evaluate`) on the frames of a rules flight
   replayed from its seed gives back the actions flown, from the mm-rounded stored depth."""

@@ -51,6 +51,7 @@ def test_a_benchmark_runs_small_and_writes_its_results(tmp_path, name, args, out
     assert [(r["processes"], r["devices"]) for r in result["rows"]] == [(1, 1), (2, 2)]
 
 
+@pytest.mark.slow
 def test_an_unknown_benchmark_or_a_bad_list_is_one_line(tmp_path):
   r = subprocess.run([sys.executable, "-m", "jaxnav.benchmark", "renderer"], cwd=tmp_path,
                      env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True)

@@ -78,6 +78,7 @@ def test_default_scene_has_540_objects_and_compiles():
   assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)
 
 
+@pytest.mark.slow
 def test_exported_scene_opens_in_mujoco_and_matches(tiny_dataset):
   cfg = tiny_config()
   path = tiny_dataset / "scenes" / "episode_00000.xml"
@@ -164,6 +165,7 @@ def test_overflow_summary_names_the_candidates_that_keep_every_geom():
     check_overflow(overflow_summary(counts, (4, 8, 8, 8)), "x")
 
 
+@pytest.mark.slow
 def test_a_camera_that_drops_geometry_fails_at_its_first_batch(tmp_path):
   cfg = tiny_config()
   cfg.camera.candidates = (1, 1, 1, 1)
@@ -224,6 +226,7 @@ def test_expert_labels_are_its_own_actions(tiny_dataset):
   assert to_go[last].mean() < to_go[first].mean() - 0.5
 
 
+@pytest.mark.slow
 def test_same_config_gives_identical_bytes_and_resumes(tiny_dataset, tmp_path):
   out = tmp_path / "again"
   # A run killed after its first batch: batch 0 complete, batch 1 left a partial shard behind.

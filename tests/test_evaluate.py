@@ -104,6 +104,7 @@ def test_own_logits_stream_each_episode_like_its_windows(tiny_dataset):
   assert isinstance(tr.host_depth, dataset.MappedFrames)
 
 
+@pytest.mark.slow
 def test_evaluate_writes_json_and_figures(tiny_dataset, tmp_path, capsys):
   wd = tmp_path / "run"
   wd.mkdir()

@@ -280,6 +280,7 @@ def _as_recorded_by_a_wider_camera(folder, out):
   return out, math.degrees(2 * math.atan(120 / 96 * math.tan(math.radians(30.0))))
 
 
+@pytest.mark.slow
 def test_predict_on_another_camera_recording_equals_the_model_camera(workdir, sample_folder,
                                                                      tmp_path):
   """A 4:3 EXR recording in mm with a wider field of view, given --fov and --depth_unit=mm,
@@ -366,6 +367,7 @@ def _site_of(folder, names, follow=True):
   return folder
 
 
+@pytest.mark.slow
 def test_export_runs_without_jaxnav(change_model, tmp_path):
   """The export loads and runs, on CPU and CUDA platforms, in a process that can import only
   jax, numpy and flatbuffers (and fails without flatbuffers, as its docs say)."""

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 from mujoco import mjx
 
 from conftest import init_world, tiny_config
@@ -111,6 +112,7 @@ def test_camera_perception_hides_what_the_camera_cannot_see():
   assert moved.tolist() == [False, True, True, False]  # ahead and in the proximity bubble stay
 
 
+@pytest.mark.slow
 def test_bird_prediction_follows_the_noise_free_dynamics():
   """`birds.predict(turning=True)` is the mean path of `birds.step`: with zero noise the
   turn and climb rates only decay, and the stepped birds end where predicted (within 1 cm

@@ -174,6 +174,7 @@ def test_label_noise_is_deterministic_and_targets_the_victim():
   np.testing.assert_array_equal(labels.noisy_labels(y, vic, table, 0.0, "random", 5), y)
 
 
+@pytest.mark.slow
 def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(tiny_dataset,
                                                                               tmp_path):
   """train.teacher = "rules": the rule-based pilot's action on each stored frame (given the
@@ -249,6 +250,7 @@ def test_class_weights_are_inverse_frequency():
 # ------------------------------------------------------------------ the step
 
 
+@pytest.mark.slow
 def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   cfg = tiny_config()
   frames = dataset.load_split(tiny_dataset, "train")
@@ -353,6 +355,7 @@ def test_resume_equals_uninterrupted(runs):
           "val/own_accuracy", "val/own_macro_f1"} <= set(ma[0])
 
 
+@pytest.mark.slow
 def test_a_split_streamed_from_its_shards_trains_as_one_on_the_device(runs):
   info = json.loads((runs["c"] / loop.INFO_FILE).read_text())
   assert info["data_on_device"] == {"train": False, "val": False}
