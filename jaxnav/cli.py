@@ -103,15 +103,10 @@ class _NumbersParser(flags.ListParser):
                        "commas") from None
 
 
-def define_ints(name: str, default: list[int] | None, help_text: str):
-  """A `--name=1,2,3` flag whose value is a list of ints (`--name=16,many` is refused by name)."""
-  return flags.DEFINE(_NumbersParser(int), name, default, help_text,
-                      serializer=flags.CsvListSerializer(","))
-
-
-def define_floats(name: str, default: list[float] | None, help_text: str):
-  """A `--name=0,0.1` flag whose value is a list of floats."""
-  return flags.DEFINE(_NumbersParser(float), name, default, help_text,
+def define_numbers(name: str, default: list | None, help_text: str, kind: type = int):
+  """A `--name=1,2,3` flag whose value is a list of `kind` (`--name=16,many` is refused by name
+  when the flags are parsed)."""
+  return flags.DEFINE(_NumbersParser(kind), name, default, help_text,
                       serializer=flags.CsvListSerializer(","))
 
 

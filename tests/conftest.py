@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import pytest
 
 from jaxnav import config as jconfig
+from jaxnav.data.config import physical_memory_bytes
 from jaxnav.scene.geometry import Primitives
 from jaxnav import transforms as tf
 
@@ -19,13 +20,13 @@ jax.config.update("jax_compilation_cache_dir",
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
-WORKER_BYTES = 5 << 30    # the most one test process holds (4.3 GB measured, its subprocesses' included)
+WORKER_BYTES = 5 << 30    # a test process peaks at 3.7-4.3 GB (measured)
 
 
 def pytest_xdist_auto_num_workers(config):
   """`-n auto`: a worker per core, as many as the memory holds."""
-  memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-  return max(1, min(len(os.sched_getaffinity(0)), memory // WORKER_BYTES))
+  cores, memory = len(os.sched_getaffinity(0)), physical_memory_bytes()
+  return max(1, min(cores, memory // WORKER_BYTES)) if memory else cores
 
 
 def tiny_config():

@@ -88,19 +88,21 @@ def test_blocked_ahead_backs_off_detours_or_turns(view):
   assert chosen(view, far_wall, -5.0) == "right"
 
 
-@pytest.fixture(scope="module")
-def rules_flights(view):
+def fly_rules(view):
   """The rules' flights of episodes 0 and 1 (`jaxnav.fly`'s flight function, their own frames)."""
   env, camera = view[0], view[5]
   return flights.fly(env, np.arange(2), [0.0], 2, False, policy=policies.rules_policy(camera))[0]
 
 
+@pytest.fixture(scope="module")
+def rules_flights(view):
+  return fly_rules(view)
+
+
 @pytest.mark.slow
 def test_the_rules_fly_deterministically_and_decide(view, rules_flights):
   """Several different actions, the same ones every time."""
-  env, camera = view[0], view[5]
-  a = rules_flights
-  b = flights.fly(env, np.arange(2), [0.0], 2, False, policy=policies.rules_policy(camera))[0]
+  a, b = rules_flights, fly_rules(view)
   np.testing.assert_array_equal(a["action"], b["action"])
   assert len(np.unique(a["action"])) > 1
   assert a["overflow"].shape == a["action"].shape + (4,) and not a["overflow"].any()

@@ -122,8 +122,9 @@ def test_batched_maps_equal_single_world_maps():
   states = jax.jit(lambda e: episodes.init_batch(env, cfg.seed, e)[1])(jnp.arange(3))
   # in blocks of 2: one full block and the remainder
   blocks = jax.jit(lambda s: expert.prepare_batch(env, s, block=2).route)(states)
+  state_of = jax.jit(lambda i: episodes.init_world(env, cfg.seed, i)[2])    # compiled once
   for e in range(3):
-    one = jax.jit(lambda i: episodes.init_world(env, cfg.seed, i)[2])(jnp.int32(e))
+    one = state_of(jnp.int32(e))
     assert one.route.shape == (2,) + (route.grid(cfg)[2],) * 2
     np.testing.assert_allclose(np.asarray(states.route[e]), np.asarray(one.route), atol=1e-5)
     np.testing.assert_allclose(np.asarray(blocks[e]), np.asarray(one.route), atol=1e-5)

@@ -30,8 +30,8 @@ from jaxnav.sim.env import Env
 _CONFIG = cli.define_config("configs/default.py")
 _EPISODES = flags.DEFINE_integer("episodes", None, "Episodes 0..N-1 (default: data.num_episodes).",
                                  lower_bound=1)
-_NOISE = cli.define_floats("noise", None, "Executed-action noise levels (default: 0 and the "
-                           "config's expert.action_noise_prob).")
+_NOISE = cli.define_numbers("noise", None, "Executed-action noise levels (default: 0 and the "
+                            "config's expert.action_noise_prob).", kind=float)
 _WORLDS = flags.DEFINE_integer("worlds", None, "Worlds per call (default: data.worlds_per_batch).",
                                lower_bound=1)
 _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")

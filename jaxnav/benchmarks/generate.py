@@ -19,7 +19,7 @@ from jaxnav.reporting import device_name, print_table, timed, write_results
 from jaxnav.sim.env import Env
 
 _CONFIG = cli.define_config("configs/default.py")
-_WORLDS = cli.define_ints("worlds", [45, 180], "Worlds stepped per call.")
+_WORLDS = cli.define_numbers("worlds", [45, 180], "Worlds stepped per call.")
 _STEPS = flags.DEFINE_integer("steps", 10, "Control steps per timed call.", lower_bound=1)
 _PAPER = flags.DEFINE_boolean("paper_dataset", True, "Also time `generate` of the paper-sized "
                               "dataset (30 episodes of the config) end to end.")

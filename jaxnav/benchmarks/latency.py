@@ -33,8 +33,8 @@ _CONFIG = cli.define_config("configs/default.py")
 _WORKDIR = flags.DEFINE_string("workdir", None, "A trained run (else --config, random init).")
 _FRAMES = flags.DEFINE_integer("frames", 1000, "Timed frames per mode, batch 1.", lower_bound=1)
 _WARMUP = flags.DEFINE_integer("warmup", 20, "Untimed frames first.", lower_bound=0)
-_BATCHES = cli.define_ints("batches", [1, 4, 16, 64, 256, 1024],
-                           "Streams per step for the throughput points.")
+_BATCHES = cli.define_numbers("batches", [1, 4, 16, 64, 256, 1024],
+                              "Streams per step for the throughput points.")
 _MIN_SECONDS = flags.DEFINE_float("min_seconds", 1.0, "Per throughput point.", lower_bound=0)
 _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 

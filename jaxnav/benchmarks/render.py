@@ -19,8 +19,8 @@ from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
 _CONFIG = cli.define_config("configs/default.py")
-_BATCH = cli.define_ints("batch", [16, 64, 256], "Worlds rendered per call.")
-_RESOLUTION = cli.define_ints("resolution", [64], "Square image sizes (camera.width = height).")
+_BATCH = cli.define_numbers("batch", [16, 64, 256], "Worlds rendered per call.")
+_RESOLUTION = cli.define_numbers("resolution", [64], "Square image sizes (camera.width = height).")
 _SCENES = flags.DEFINE_integer("scenes", 8, "Distinct scenes (the worlds tile them).", lower_bound=1)
 _REFERENCE = flags.DEFINE_integer("reference_frames", 64, "Frames rendered by mj_multiRay.",
                                   lower_bound=1)

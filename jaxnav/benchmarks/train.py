@@ -51,19 +51,19 @@ from jaxnav.training import state as tstate
 from jaxnav.training import step as step_
 
 _CONFIG = cli.define_config("configs/paper.py")
-_BATCH = cli.define_ints("batch", [32, 256], "Global batch sizes.")
+_BATCH = cli.define_numbers("batch", [32, 256], "Global batch sizes.")
 _DTYPE = flags.DEFINE_list("dtype", None, "model.dtype values to time (default: the config's).")
 _FRAMES = flags.DEFINE_integer("frames", 4485, "Synthetic split size (paper: 4,485).", lower_bound=2)
 _STEPS = flags.DEFINE_integer("steps", 50, "Timed steps per point.", lower_bound=1)
-_DEVICES = cli.define_ints("devices", None, "Device counts to time, each on the first n devices "
-                           "(default: 1, 2, 4, ... and all of them; just 1 on one device).")
+_DEVICES = cli.define_numbers("devices", None, "Device counts to time, each on the first n devices "
+                              "(default: 1, 2, 4, ... and all of them; just 1 on one device).")
 _DATA = flags.DEFINE_multi_enum("data", ["device"], ["device", "host"], "Where the split lives: on "
                                 "the device (gathered in the step) or in a memory-mapped shard "
                                 "(gathered on the host); repeat the flag for both.")
-_PREFETCH = cli.define_ints("prefetch", [0, 4], "With --data=host: batches gathered ahead "
-                            "of the step (train.prefetch_batches).")
-_PROCESSES = cli.define_ints("processes", None, "Process counts to time, each as a job of "
-                             "that many processes on this machine (one CPU device each).")
+_PREFETCH = cli.define_numbers("prefetch", [0, 4], "With --data=host: batches gathered ahead "
+                               "of the step (train.prefetch_batches).")
+_PROCESSES = cli.define_numbers("processes", None, "Process counts to time, each as a job of "
+                                "that many processes on this machine (one CPU device each).")
 _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
@@ -147,7 +147,7 @@ def run():
     return run_processes(_PROCESSES.value)
   base = cli.config_value(_CONFIG)
   available = jax.device_count()
-  counts = _DEVICES.value if _DEVICES.value else device_counts(available)
+  counts = _DEVICES.value or device_counts(available)
   batches = _BATCH.value
   prefetches = _PREFETCH.value
   frames, data_at = _FRAMES.value, set(_DATA.value)
