@@ -25,12 +25,21 @@ LEAN = ["--config.data.num_episodes=120", "--config.data.worlds_per_batch=60",
         "--config.train.epochs=4", "--config.dagger.scenes=fresh", "--config.dagger.rounds=4",
         "--config.dagger.episodes=60", "--config.dagger.epochs=1",
         "--config.dagger.steps_per_epoch=600"]
+WIDE = ["--config.camera.fovy_deg=90", "--config.camera.candidates=(28,40,32,28)"]
+ACT = ["--config.model.prev_action_embed_dim=16"]
 RECIPES = {
     "readme": [],                                              # one round over the train scenes
     "fresh4": FRESH,                                           # four rounds of fresh scenes
     "lean": LEAN,
     "lean_soft": LEAN + ["--config.train.score_temperature=0.3"],
     "lean_beta": LEAN + ["--config.dagger.expert_prob=0.5", "--config.dagger.expert_decay=0.5"],
+    # what a real drone could have: a 90 degree camera (its candidate lists grown to keep every
+    # in-view geom), the action flown last as an input (DAgger's labels on the states it leads
+    # to are what keep it from copying), or both
+    "wide4": FRESH + WIDE,
+    "act4": FRESH + ACT,
+    "wide_act4": FRESH + WIDE + ACT,
+    "lean_wide_act": LEAN + WIDE + ACT,
 }
 DATA_FLAGS = ("--config.camera.", "--config.data.")   # the overrides that change the dataset
 
