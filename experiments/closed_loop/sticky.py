@@ -17,30 +17,21 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav.data.episodes import episode_ids
-from jaxnav.models import streaming
-from jaxnav.render import raycast
 from jaxnav.render.camera import Camera
 from jaxnav.rollout import flights, policies
 from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint
 
 
-def sticky_policy(model, params, seq_len: int, camera: Camera, bonus: float) -> policies.Policy:
-  """`learned_policy` whose argmax adds `bonus` to the log-probability of the action flown last."""
-  greedy = policies.learned_policy(model, params, seq_len, camera)
-  step = streaming.make_step(model, "stream")
+def sticky(bonus: float):
+  """A `choose` for `learned_policy`: the argmax after adding `bonus` to the log-probability of
+  the action flown last."""
 
-  def act(memory, env, mj_model, state, obs=None):
-    obs = camera.observe(mj_model, state) if obs is None else obs
-    frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
-    stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
-                          memory.flown[None], env.odometry(state)[None])
-    logp = jax.nn.log_softmax(logits[0])
-    last = jax.nn.one_hot(jnp.maximum(memory.flown, 0), logp.shape[0]) * (memory.flown >= 0)
-    action = jnp.argmax(logp + bonus * last).astype(jnp.int32)
-    return policies.Memory(stream=stream, flown=action), action
+  def choose(logits, flown):
+    last = jax.nn.one_hot(jnp.maximum(flown, 0), logits.shape[0]) * (flown >= 0)
+    return jnp.argmax(jax.nn.log_softmax(logits) + bonus * last)
 
-  return policies.Policy(init=greedy.init, act=act, camera=camera)
+  return choose
 
 
 def main():
@@ -54,7 +45,7 @@ def main():
   camera = Camera(env)
   rows = []
   for bonus in (float(b) for b in a.bonus.split(",")):
-    pilot = sticky_policy(model, params, cfg.train.seq_len, camera, bonus)
+    pilot = policies.learned_policy(model, params, cfg.train.seq_len, camera, sticky(bonus))
     flown = flights.fly(env, ids, [0.0], min(cfg.data.worlds_per_batch, ids.size), True,
                         policy=pilot, desc=f"bonus {bonus}")[0]
     rows.append(dict(flights.summary(flown, cfg.sim.control_dt_s, pilot="model"), bonus=bonus))

@@ -64,8 +64,11 @@ class Memory:
   flown: jax.Array                # () int32, the action predicted (and flown) last; -1 at first
 
 
-def learned_policy(model, params, seq_len: int, camera: Camera) -> Policy:
-  """A trained `DroneActionNet` with `params` flying what `camera` sees; greedy (argmax).
+def learned_policy(model, params, seq_len: int, camera: Camera,
+                   choose: Callable | None = None) -> Policy:
+  """A trained `DroneActionNet` with `params` flying what `camera` sees; greedy (argmax) unless
+  `choose(logits (A,), flown () int32) -> action` picks from the logits and the action flown
+  last (-1 at first) instead.
 
   The policy sees exactly what the dataset stores, computed the same way: the depth frame as
   uint16 millimetres through the model's input contract, the victim vector, the drone's
@@ -88,7 +91,8 @@ def learned_policy(model, params, seq_len: int, camera: Camera) -> Policy:
     frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
     stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
                           memory.flown[None], env.odometry(state)[None])
-    action = jnp.argmax(logits[0]).astype(jnp.int32)
+    action = (jnp.argmax(logits[0]) if choose is None else choose(logits[0], memory.flown))
+    action = action.astype(jnp.int32)
     return Memory(stream=stream, flown=action), action
 
   return Policy(init=init, act=act, camera=camera)
