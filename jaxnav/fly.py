@@ -2,7 +2,10 @@
 
 The trained model of DIR flies the held-out episodes of its split on its own: every control
 step the camera is rendered, the frame goes through the model, and the action it predicts
-is flown (it is also the action it is told it flew last). The rule-based pilot (the
+is flown (it is also the action it is told it flew last). With a rules prior (the run's
+`dagger.rules_prior`, or --rules_prior) the model also flies over the rule-based pilot: the
+rules' action on the same frame gets that many nats on the model's log-probabilities, so
+the model flies the rules' choice unless it prefers another by more. The rule-based pilot (the
 expert's rules on the depth frame and victim vector alone, `jaxnav/expert/rules.py`) and
 the expert fly the same episodes (same scenes, birds, start and victims, from the run's
 config and seed), all without executed-action noise, for `data.steps_per_episode` steps. An
@@ -29,6 +32,10 @@ _EPISODES = flags.DEFINE_integer("episodes", None, "Fly only the split's first N
 _SENSOR = flags.DEFINE_enum("sensor", "none", ["none", "stereo", "tof"], "What the model and the "
                             "rules see: the ideal depth, or every frame as that sensor would "
                             "report it (the run's `sensor` section, render/noise.py).")
+_RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly the model over the rule-based "
+                                  "pilot (row 'model+rules'): this many nats on the rules' action "
+                                  "(0: not flown; default: the run's dagger.rules_prior).",
+                                  lower_bound=0.0)
 _VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<split>.mp4: one episode flown "
                               "by the model beside the expert (one it failed, if any).")
 
@@ -37,7 +44,8 @@ def main(argv):
   cli.no_arguments(argv)
   from jaxnav.rollout import closed_loop  # pylint: disable=import-outside-toplevel
   closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value,
-                  video=_VIDEO.value, sensor=_SENSOR.value, progress=distributed.is_writer())
+                  video=_VIDEO.value, sensor=_SENSOR.value, rules_prior=_RULES_PRIOR.value,
+                  progress=distributed.is_writer())
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 2
+CONFIG_VERSION = 3
 VERSION_KEY = "config_version"
 
 
@@ -56,7 +56,14 @@ def _migrate_1(saved: dict) -> dict:
   return saved
 
 
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1}
+def _migrate_2(saved: dict) -> dict:
+  """2 -> 3: the model can also fly over the rules' action (not flown before)."""
+  if isinstance(saved.get("dagger"), dict):
+    saved["dagger"].setdefault("rules_prior", 0.0)
+  return saved
+
+
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2}
 
 
 # ------------------------------------------------------------------------ checks

@@ -131,3 +131,19 @@ def test_the_rules_on_stored_frames_are_what_they_flew(view, tiny_cfg, rules_fli
   frames = {k: np.asarray(v) for k, v in replay(jnp.asarray(flown)).items()}
   prev = np.concatenate([[-1], flown[:-1]]).astype(np.int32)
   np.testing.assert_array_equal(rules.label_frames(env, frames, prev, batch=16), flown)
+
+
+@pytest.mark.slow
+def test_a_model_over_a_strong_rules_prior_flies_the_rules(view, tiny_cfg, rules_flights):
+  """`rules_prior` adds its weight to the rules' action on the model's own frame, given the
+  action it flew last: far above the model's logit spread, the model flies exactly the
+  rules' flights (the same frames, the same hysteresis)."""
+  from jaxnav import models
+  from jaxnav.training import state as tstate
+  env, camera = view[0], view[5]
+  model = models.build_model(tiny_cfg.model)
+  t = tiny_cfg.train.seq_len
+  params = tstate.init_params(model, t, tiny_cfg.camera.height, tiny_cfg.camera.width, seed=0)
+  over = policies.learned_policy(model, params, t, camera, policies.rules_prior(1e3))
+  flown = flights.fly(env, np.arange(2), [0.0], 2, False, policy=over)[0]
+  np.testing.assert_array_equal(flown["action"], rules_flights["action"])

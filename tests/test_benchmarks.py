@@ -78,3 +78,8 @@ def test_fly_rates_over_seeds_are_mean_and_standard_error():
   assert model["reached_first"] == 0.625 and model["reached_first_se"] == 0.125
   assert model["runs"] == 2 and model["reached_first_each"] == [0.5, 0.75]
   assert rules["reached_first"] == 0.75 and expert["reached_first"] == 1.0
+  over = fly.aggregate([report(0.5, [("model+rules", 0.75), ("rules", 0.75), ("expert", 1.0)]),
+                        report(0.75, [("model+rules", 1.0), ("rules", 0.75), ("expert", 1.0)])])
+  assert [r["pilot"] for r in over] == ["model", "model+rules", "rules", "expert"]
+  assert over[1]["reached_first"] == 0.875 and over[1]["reached_first_se"] == 0.125
+  assert over[1]["reached_first_each"] == [0.75, 1.0]

@@ -5,9 +5,11 @@
 
 Each --workdir is one trained run (one training seed) of the same data config; every run's
 model flies the same episodes of --split ("unseen": scenes no run trained, validated or
-tuned on), and the rules and the expert fly them once beside it. The table gives each rate of
-the model as the mean and standard error over the runs (with every run's value), and the
-rules' and the expert's: reached a victim before any collision, success (a victim and no
+tuned on), and the rules and the expert fly them once beside it. With a rules prior (each
+run's `dagger.rules_prior`, or --rules_prior) each model also flies over the rule-based pilot
+(`policies.rules_prior`), the row "model+rules". The table gives each rate of the model (and
+of the model over the rules) as the mean and standard error over the runs (with every run's
+value), and the rules' and the expert's: reached a victim before any collision, success (a victim and no
 collision), scenery and bird collisions, timeouts, the time to the first victim, and the
 model's flown steps per second (compile excluded). Writes fly_<split>.{json,md,png} to --out.
 """
@@ -35,7 +37,13 @@ _EPISODES = flags.DEFINE_integer("episodes", None, "The split's first N episodes
                                  "new scenes, 200 by default).", lower_bound=1)
 _WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "Checkpoint of each run.")
 _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
+_RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly each model over the rule-based "
+                                  "pilot with this many nats on the rules' action (0: not "
+                                  "flown; default: each run's dagger.rules_prior).",
+                                  lower_bound=0.0)
 
+COLOURS = {"model": "tab:blue", "model+rules": "tab:cyan", "rules": "tab:orange",
+           "expert": "tab:green"}
 RATES = ("reached_first", "success", "scenery_collision", "bird_collision", "timeout")
 
 
@@ -46,20 +54,29 @@ def mean_se(values) -> tuple[float, float]:
   return float(v.mean()), se
 
 
+LEARNED = ("model", "model+rules")   # rows flown by each run's model (`closed_loop.fly`)
+
+
 def aggregate(reports: list[dict]) -> list[dict]:
-  """One row per pilot: the model's rates as mean and standard error over the runs (and each
-  run's), the rules' and the expert's as flown once."""
-  model = [next(r for r in rep["rows"] if r["pilot"] == "model") for rep in reports]
-  row = dict(pilot="model", runs=len(model), episodes=model[0]["episodes"])
-  for k in RATES:
-    m, se = mean_se([r[k] for r in model])
-    row[k] = round(m, 4)
-    row[f"{k}_se"] = round(se, 4)
-  row["reached_first_each"] = [r["reached_first"] for r in model]
-  times = [r["first_victim_s"] for r in model if r["first_victim_s"] is not None]
-  row["first_victim_s"] = round(float(np.mean(times)), 1) if times else None
-  row["steps_per_s"] = round(float(np.mean([rep["model_steps_per_s"] for rep in reports])))
-  rows = [row]
+  """One row per pilot: the model's rates (and the model's over the rules, where flown) as
+  mean and standard error over the runs (and each run's), the rules' and the expert's as
+  flown once."""
+  rows = []
+  for pilot in LEARNED:
+    each = [next((r for r in rep["rows"] if r["pilot"] == pilot), None) for rep in reports]
+    if any(r is None for r in each):
+      continue
+    row = dict(pilot=pilot, runs=len(each), episodes=each[0]["episodes"])
+    for k in RATES:
+      m, se = mean_se([r[k] for r in each])
+      row[k] = round(m, 4)
+      row[f"{k}_se"] = round(se, 4)
+    row["reached_first_each"] = [r["reached_first"] for r in each]
+    times = [r["first_victim_s"] for r in each if r["first_victim_s"] is not None]
+    row["first_victim_s"] = round(float(np.mean(times)), 1) if times else None
+    if pilot == "model":
+      row["steps_per_s"] = round(float(np.mean([rep["model_steps_per_s"] for rep in reports])))
+    rows.append(row)
   for pilot in ("rules", "expert"):
     r = next(x for x in reports[0]["rows"] if x["pilot"] == pilot)
     rows.append(dict(pilot=pilot, runs=1, episodes=r["episodes"],
@@ -71,7 +88,8 @@ def plot(path: pathlib.Path, rows: list[dict], title: str) -> pathlib.Path:
   fig, ax = plt.subplots(figsize=(8, 3.8))
   x = np.arange(len(RATES))
   width = 0.8 / len(rows)
-  for i, (row, colour) in enumerate(zip(rows, ("tab:blue", "tab:orange", "tab:green"))):
+  for i, row in enumerate(rows):
+    colour = COLOURS[row["pilot"]]
     err = [row.get(f"{k}_se", 0.0) for k in RATES]
     label = f"{row['pilot']} ({row['runs']} run{'s' if row['runs'] > 1 else ''})"
     ax.bar(x + (i - (len(rows) - 1) / 2) * width, [row[k] for k in RATES], width, yerr=err,
@@ -98,7 +116,8 @@ def run():
                       "drone, camera, expert, episode length or seed): not comparable")
   reports, theirs = [], None
   for wd in workdirs:
-    report = closed_loop.fly(wd, split, _WHICH.value, _EPISODES.value, reference_flights=theirs)
+    report = closed_loop.fly(wd, split, _WHICH.value, _EPISODES.value, reference_flights=theirs,
+                             rules_prior=_RULES_PRIOR.value)
     theirs = {k: report["flights"][k] for k in ("rules", "expert")}
     reports.append(report)
   rows = aggregate(reports)

@@ -1,7 +1,7 @@
 """The `dagger` config section, and every section the pipelines (DAgger, sweeps) read."""
 
 from jaxnav import schema
-from jaxnav.schema import PROBABILITY, Choice, Field, Int, Section
+from jaxnav.schema import PROBABILITY, Choice, Field, Int, Num, Section
 from jaxnav.training import config as train_config
 
 CHOOSE_BY = ("val", "tune")   # flights a round may be chosen by (never "test" or "unseen")
@@ -43,6 +43,10 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
           'scenes in no dataset to choose by; "unseen": 200 to report; "none": no flights); '
           'with "val" or "tune" the best round is the one that flew best', Choice(
               "val", "test", "tune", "unseen", "none")),
+    Field("rules_prior", 0.0, "every flight of a round's model over fly_split also flies it "
+          'over the rule-based pilot, as "model+rules": this many nats added to the log-'
+          "probability of the rules' action on the same frame (0: not flown; "
+          "rollout/policies.rules_prior)", Num(0)),
     Field("patience", 0, "stop after this many rounds in a row without a better flight over "
           'fly_split (0: fly every round; needs fly_split "val" or "tune")', Int(0)),
 ), checks=(_check_patience,))

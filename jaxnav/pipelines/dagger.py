@@ -172,6 +172,9 @@ def _row(r: int, run: pathlib.Path, train_frames: int, flown: dict | None,
     row.update(fly_reached_first=by["model"]["reached_first"], fly_success=by["model"]["success"],
                rules_reached_first=by["rules"]["reached_first"],
                expert_reached_first=by["expert"]["reached_first"])
+    if "model+rules" in by:
+      row.update(over_rules_reached_first=by["model+rules"]["reached_first"],
+                 over_rules_scenery=by["model+rules"]["scenery_collision"])
   return row
 
 
@@ -208,7 +211,8 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
         report = {}
       if (isinstance(report, dict) and report.get("which") == "best"
           and report.get("episode_ids") == ids
-          and report.get("step") == checkpoint.load_meta(run_path)["step"]):
+          and report.get("step") == checkpoint.load_meta(run_path)["step"]
+          and report.get("rules_prior", 0.0) == d.rules_prior):
         return report
     flown = closed_loop.fly(run_path, split, progress=progress, reference_flights=theirs)
     theirs = {k: flown["flights"][k] for k in ("rules", "expert")}

@@ -34,7 +34,8 @@ def sensor_config(cfg, sensor: str | None):
 @locks_workdir("workdir", create=False)     # no other command writes DIR meanwhile
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None,
-        video: bool = False, sensor: str | None = None) -> dict:
+        video: bool = False, sensor: str | None = None,
+        rules_prior: float | None = None) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone) and the expert over the split's episodes
   (`episode_ids`).
@@ -48,7 +49,9 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   by the model beside the expert (`jaxnav.rollout.video`): the first the model failed and the
   expert did not, else the first. sensor: "stereo" or "tof": the model and the rules see
   every frame as that depth sensor would report it (the run's `sensor` section; the expert is
-  privileged and unaffected); None or "none": the ideal depth.
+  privileged and unaffected); None or "none": the ideal depth. rules_prior: > 0 also flies
+  the model over the rule-based pilot (`policies.rules_prior`), as the row "model+rules";
+  None: the run's `dagger.rules_prior`.
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
   writable_folder(pathlib.Path(workdir) / "fly")   # before any flight, not after them
@@ -61,6 +64,13 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   ours = flights.fly(env, ids, [0.0], worlds, progress, policy=pilot, desc="model flights",
                      clock=clock)[0]
   seconds = clock["seconds"]
+  weight = cfg.dagger.rules_prior if rules_prior is None else rules_prior
+  learned = {"model": ours}
+  if weight > 0:
+    over = policies.learned_policy(model, params, cfg.train.seq_len, camera,
+                                   policies.rules_prior(weight))
+    learned["model+rules"] = flights.fly(env, ids, [0.0], worlds, progress, policy=over,
+                                         desc="model+rules flights")[0]
   refs = dict(reference_flights or {})
   cache = flights.FlightCache(pathlib.Path(workdir) / "dataset" / "flights",
                               flights.cache_key(cfg, ids, camera))
@@ -72,7 +82,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
     refs["expert"] = cache.get("expert", lambda: flights.fly(
         env, ids, [0.0], worlds, progress, desc="expert flights")[0])
   dt = cfg.sim.control_dt_s
-  rows = [flights.summary(ours, dt, pilot="model")] + [
+  rows = [flights.summary(f, dt, pilot=k) for k, f in learned.items()] + [
       flights.summary(refs[k], dt, pilot=k) for k in ("rules", "expert")]
   if progress:
     print(f"device: {device_name()}; {ids.size} '{split}' episodes of {workdir}, checkpoint "
@@ -85,16 +95,16 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                f"closed loop, {split} split of {workdir} ({which})", under=refs["expert"],
                caption=" flown by the model (dotted grey: the expert's)")
   report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
-                sensor=sensor or "none",
+                sensor=sensor or "none", rules_prior=float(weight),
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
-                failures={k: flights.failures(f, ids) for k, f in (("model", ours), *refs.items())})
+                failures={k: flights.failures(f, ids) for k, f in (*learned.items(), *refs.items())})
   if video:
     report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{split}.mp4"))
   path = write_results(out, split, rows, report)
   if progress:
     print(f"wrote {path} and {out / (split + '.png')}" + (f" and {report['video']}" if video else ""))
-  return dict(rows=rows, flights=dict(model=ours, **refs), **report)
+  return dict(rows=rows, flights=dict(learned, **refs), **report)
 
 
 def write_video(env, camera, ids, ours: dict, expert: dict, path: pathlib.Path) -> pathlib.Path:

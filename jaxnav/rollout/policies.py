@@ -42,17 +42,23 @@ def stateless(fn) -> Policy:
 EXPERT = stateless(expert.act)   # privileged: every obstacle and bird, its safety rollouts
 
 
+def rules_action(env, obs, state, flown) -> jax.Array:
+  """() int32 the configured action nearest to the rules' command on `obs` (the frame seen
+  from `state`), given the action flown last `flown` (-1: none)."""
+  table = np.asarray(env.actions)
+  prev = jnp.where(flown >= 0, jnp.asarray(table)[jnp.maximum(flown, 0)], jnp.zeros(4))
+  return pilot.nearest_action(table, rules.command(env, obs, state.data.qpos[:3],
+                                                   state.data.qpos[3:7], prev))
+
+
 def rules_policy(camera: Camera) -> Policy:
   """The rule-based pilot (`jaxnav.expert.rules`) flying what `camera` sees: each step it
   renders the frame and flies the configured action nearest to the rules' command; its carry
   is the action flown last (-1 at first)."""
 
   def act(flown, env, model, state, obs=None):
-    table = np.asarray(env.actions)
-    prev = jnp.where(flown >= 0, jnp.asarray(table)[jnp.maximum(flown, 0)], jnp.zeros(4))
     obs = camera.observe(model, state) if obs is None else obs
-    action = pilot.nearest_action(table, rules.command(env, obs, state.data.qpos[:3],
-                                                       state.data.qpos[3:7], prev))
+    action = rules_action(env, obs, state, flown)
     return action, action
 
   return Policy(init=lambda env, model, state: jnp.int32(-1), act=act, camera=camera)
@@ -65,10 +71,11 @@ class Memory:
 
 
 def learned_policy(model, params, seq_len: int, camera: Camera,
-                   choose: Callable | None = None) -> Policy:
-  """A trained `DroneActionNet` with `params` flying what `camera` sees; greedy (argmax) unless
-  `choose(logits (A,), flown () int32) -> action` picks from the logits and the action flown
-  last (-1 at first) instead.
+                   prior: Callable | None = None) -> Policy:
+  """A trained `DroneActionNet` with `params` flying what `camera` sees: the argmax of its
+  logits, or, given `prior(env, state, obs, flown) -> (A,)`, of its log-probabilities plus
+  that prior (a bonus per action from the frame `obs` of `state` and the action flown last
+  `flown`, -1 at first; e.g. `rules_prior`).
 
   The policy sees exactly what the dataset stores, computed the same way: the depth frame as
   uint16 millimetres through the model's input contract, the victim vector, the drone's
@@ -91,8 +98,20 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
     frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
     stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
                           memory.flown[None], env.odometry(state)[None])
-    action = (jnp.argmax(logits[0]) if choose is None else choose(logits[0], memory.flown))
-    action = action.astype(jnp.int32)
+    if prior is not None:
+      logits = jax.nn.log_softmax(logits) + prior(env, state, obs, memory.flown)[None]
+    action = jnp.argmax(logits[0]).astype(jnp.int32)
     return Memory(stream=stream, flown=action), action
 
   return Policy(init=init, act=act, camera=camera)
+
+
+def rules_prior(weight: float) -> Callable:
+  """A `prior` for `learned_policy`: `weight` added to the log-probability of the rules'
+  action on the same frame, so the model flies the rules' choice unless it prefers another
+  by more than `weight` nats (0: the model alone; large: the rules alone)."""
+
+  def prior(env, state, obs, flown):
+    return weight * jax.nn.one_hot(rules_action(env, obs, state, flown), len(env.actions))
+
+  return prior
