@@ -25,6 +25,7 @@ LEAN = ["--config.data.num_episodes=120", "--config.data.worlds_per_batch=60",
         "--config.train.epochs=4", "--config.dagger.scenes=fresh", "--config.dagger.rounds=4",
         "--config.dagger.episodes=60", "--config.dagger.epochs=1",
         "--config.dagger.steps_per_epoch=600"]
+OVER_RULES = ["--config.dagger.rules_prior=4"]   # each round also flies the model over the rules
 WIDE = ["--config.camera.fovy_deg=90", "--config.camera.candidates=(28,40,32,28)"]
 ACT = ["--config.model.prev_action_embed_dim=16"]
 RECIPES = {
@@ -36,6 +37,7 @@ RECIPES = {
     # what a real drone could have: a 90 degree camera (its candidate lists grown to keep every
     # in-view geom), the action flown last as an input (DAgger's labels on the states it leads
     # to are what keep it from copying), or both
+    "fresh4_rules": FRESH + OVER_RULES,
     "wide4": FRESH + WIDE,
     "act4": FRESH + ACT,
     "wide_act4": FRESH + WIDE + ACT,
@@ -113,7 +115,10 @@ def main():
       best = max(rows, key=lambda r: r["model_reached_first"])
       lines.append(f"| {run.rsplit('_s', 1)[0]} | {run.rsplit('_s', 1)[1]} | {best['round']} | "
                    f"{best['model_reached_first']:.3f} | {best['model_scenery_collision']:.3f} | "
-                   + " ".join(f"{r['model_reached_first']:.3f}" for r in rows) + " |")
+                   + " ".join(f"{r['model_reached_first']:.3f}" for r in rows)
+                   + ("; over the rules " + " ".join(f"{r['model+rules_reached_first']:.3f}"
+                                                     for r in rows)
+                      if "model+rules_reached_first" in rows[0] else "") + " |")
   any_rows = next((rows for rows in table.values() if rows), None)
   if any_rows:
     lines.append(f"\nrules {any_rows[0]['rules_reached_first']:.3f}, expert "
