@@ -10,7 +10,8 @@ does the learned pilot fly?" (DAgger on the CPU default). Two frames still let t
 see motion (birds), and the time saved on longer windows buys scenes ("Training: what lifts
 the windowed score"). The model sees the frames and the victim vector only: an input that
 tells it what the drone is doing scores higher on windows and flies worse ("Inputs: what the
-model is told about its own motion").
+model is told about its own motion"). Its flights also fly the model over the rules, which
+keeps the rules' action unless the model prefers another by more than 4 nats.
 """
 
 from jaxnav import config as jconfig
@@ -37,4 +38,8 @@ def get_config():
   c.dagger.rounds = 1
   c.dagger.fly_split = "test"            # the main job reports the test scenes; no round is
                                          # chosen on them (each round trains on the last)
+  # Every flight also flies the model over the rule-based pilot ("model+rules"): 4 nats on the
+  # rules' action, the best of 1-10 over the tune scenes (results.md, "Closed loop", the model
+  # over the rules).
+  c.dagger.rules_prior = 4.0
   return c

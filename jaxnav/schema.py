@@ -60,6 +60,7 @@ def _migrate_2(saved: dict) -> dict:
   """2 -> 3: the model can also fly over the rules' action (not flown before)."""
   if isinstance(saved.get("dagger"), dict):
     saved["dagger"].setdefault("rules_prior", 0.0)
+    saved["dagger"].setdefault("record_over_rules", False)
   return saved
 
 

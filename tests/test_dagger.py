@@ -193,6 +193,10 @@ def test_splits_and_episode_counts_a_user_gets_wrong_are_named():
   cfg.dagger.patience, cfg.dagger.fly_split = 2, "test"     # never choose by the test scenes
   with pytest.raises(ConfigError, match="dagger.patience"):
     validate_all(cfg)
+  cfg = tiny_config()
+  cfg.dagger.record_over_rules = True                        # over the rules, with no prior
+  with pytest.raises(ConfigError, match="set dagger.rules_prior > 0"):
+    validate_all(cfg)
 
 
 def test_fresh_rounds_stop_when_the_val_flights_stop_improving(dagger_run, tmp_path):

@@ -1,10 +1,17 @@
 """The `dagger` config section, and every section the pipelines (DAgger, sweeps) read."""
 
 from jaxnav import schema
-from jaxnav.schema import PROBABILITY, Choice, Field, Int, Num, Section
+from jaxnav.schema import PROBABILITY, Bool, Choice, Field, Int, Num, Section
 from jaxnav.training import config as train_config
 
 CHOOSE_BY = ("val", "tune")   # flights a round may be chosen by (never "test" or "unseen")
+
+
+def _check_over_rules(cfg) -> list[str]:
+  if cfg.dagger.record_over_rules and not cfg.dagger.rules_prior:
+    return ["dagger.record_over_rules flies the rounds over the rules with dagger.rules_prior; "
+            "set dagger.rules_prior > 0 (e.g. 4) or record_over_rules = False"]
+  return []
 
 
 def _check_patience(cfg) -> list[str]:
@@ -47,9 +54,12 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
           'over the rule-based pilot, as "model+rules": this many nats added to the log-'
           "probability of the rules' action on the same frame (0: not flown; "
           "rollout/policies.rules_prior)", Num(0)),
+    Field("record_over_rules", False, "each round records the model flown over the rules "
+          "(rules_prior) instead of the model alone: the expert labels the states that pilot "
+          "reaches", Bool()),
     Field("patience", 0, "stop after this many rounds in a row without a better flight over "
           'fly_split (0: fly every round; needs fly_split "val" or "tune")', Int(0)),
-), checks=(_check_patience,))
+), checks=(_check_patience, _check_over_rules))
 
 SECTIONS = train_config.SECTIONS + (DAGGER,)
 

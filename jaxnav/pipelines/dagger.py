@@ -95,14 +95,17 @@ def _recording_config(cfg, r: int, policy_dir: pathlib.Path, policy_step: int) -
   rounds or epochs, or another fly_split, leave the recordings made so far valid)."""
   return dict(format=FORMAT, round=r, data=json.loads(gen.data_config_json(cfg)),
               dagger=dict(expert_prob=expert_prob(cfg, r), episodes=cfg.dagger.episodes,
-                          scenes=cfg.dagger.scenes),
+                          scenes=cfg.dagger.scenes,
+                          **({"over_rules": cfg.dagger.rules_prior}
+                             if cfg.dagger.record_over_rules else {})),
               policy=dict(run=policy_dir.name, step=policy_step))
 
 
 def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
                  progress: bool = True) -> dict:
-  """Flies the best model of `policy_dir` over round r's scenes and stores every frame with
-  the expert's label (resumes a killed recording; a finished one is returned as it is)."""
+  """Flies the best model of `policy_dir` (over the rules, with `dagger.record_over_rules`)
+  over round r's scenes and stores every frame with the expert's label (resumes a killed
+  recording; a finished one is returned as it is)."""
   model, params, run_cfg, _ = checkpoint.load_model(policy_dir)
   step = int(checkpoint.load_meta(policy_dir)["step"])
   want = _recording_config(cfg, r, policy_dir, step)
@@ -126,7 +129,8 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
 
   env = Env(cfg)
   camera = gen.camera_of(env)
-  pilot = policies.learned_policy(model, params, run_cfg.train.seq_len, camera)
+  prior = policies.rules_prior(cfg.dagger.rules_prior) if cfg.dagger.record_over_rules else None
+  pilot = policies.learned_policy(model, params, run_cfg.train.seq_len, camera, prior)
   chunk = gen.chunk_length(cfg.data.steps_per_episode)
 
   def init(ids):
