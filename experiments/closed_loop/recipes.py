@@ -38,6 +38,7 @@ RECIPES = {
     # in-view geom), the action flown last as an input (DAgger's labels on the states it leads
     # to are what keep it from copying), or both
     "fresh4_rules": FRESH + OVER_RULES,
+    "fresh4_record_rules": FRESH + OVER_RULES + ["--config.dagger.record_over_rules=True"],
     "wide4": FRESH + WIDE,
     "act4": FRESH + ACT,
     "wide_act4": FRESH + WIDE + ACT,
