@@ -56,7 +56,7 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
           "rollout/policies.rules_prior)", Num(0)),
     Field("record_over_rules", False, "each round records the model flown over the rules "
           "(rules_prior) instead of the model alone: the expert labels the states that pilot "
-          "reaches", Bool()),
+          "reaches, and its flights choose and stop the rounds", Bool()),
     Field("patience", 0, "stop after this many rounds in a row without a better flight over "
           'fly_split (0: fly every round; needs fly_split "val" or "tune")', Int(0)),
 ), checks=(_check_patience, _check_over_rules))

@@ -223,6 +223,8 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
     flown_now[run_path] = flown
     return flown
 
+  # the pilot the rounds are recorded with is the one they are chosen and stopped by
+  judged_by = "over_rules_reached_first" if d.record_over_rules else "fly_reached_first"
   frames = dataset.manifest(base / "dataset")["frames_per_split"]["train"]
   rows = [_row(0, base, frames, fly(base), None)]
   data_dirs, prev, since_best = [], base, 0
@@ -247,9 +249,9 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
     flies = d.fly_rounds == "all" or r == d.rounds
     rows.append(_row(r, run_path, frames, fly(run_path) if flies else None, recorded))
     prev = run_path
-    if split in CHOOSE_BY and "fly_reached_first" in rows[-1]:
-      best_so_far = max(row.get("fly_reached_first", -1.0) for row in rows[:-1])
-      since_best = 0 if rows[-1]["fly_reached_first"] > best_so_far else since_best + 1
+    if split in CHOOSE_BY and judged_by in rows[-1]:
+      best_so_far = max(row.get(judged_by, -1.0) for row in rows[:-1])
+      since_best = 0 if rows[-1][judged_by] > best_so_far else since_best + 1
   write_rounds(base / "dagger", rows, f"DAgger rounds of {base} (flown: {split} scenes)", split)
   if len(rows) > 1:
     _link(base / "dagger" / "last", round_dir(base, rows[-1]["round"]))
@@ -262,8 +264,8 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
     if progress:
       print(f"a flight of the last model beside the expert: {movie}")
   if split in CHOOSE_BY:   # rounds are not monotone (results.md, "Closed loop"): pick by flying
-    best = max((row for row in rows if "fly_reached_first" in row),
-               key=lambda row: row["fly_reached_first"])["round"]
+    best = max((row for row in rows if judged_by in row),
+               key=lambda row: row[judged_by])["round"]
     _link(base / "dagger" / "best", round_dir(base, best) if best else base)
     if progress:
       print(f"best round by its {split} flights: {best} ({base / 'dagger' / 'best'})")
