@@ -12,7 +12,7 @@ config and seed), all without executed-action noise, for `data.steps_per_episode
 episode succeeds when the drone reaches a victim and never collides; `reached_first` counts
 a victim reached before any collision.
 
-Prints a table and writes DIR/fly/<split>.json, DIR/fly/<split>.png (outcomes of the three,
+Prints a table and writes DIR/fly/<split>.json, DIR/fly/<split>.png (outcomes of every pilot,
 and the model's paths over the expert's, seen from above) and DIR/fly/<split>.mp4 (one
 episode flown by the model beside the expert, with the depth frames it saw).
 """

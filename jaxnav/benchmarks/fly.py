@@ -9,9 +9,10 @@ tuned on), and the rules and the expert fly them once beside it. With a rules pr
 run's `dagger.rules_prior`, or --rules_prior) each model also flies over the rule-based pilot
 (`policies.rules_prior`), the row "model+rules". The table gives each rate of the model (and
 of the model over the rules) as the mean and standard error over the runs (with every run's
-value), and the rules' and the expert's: reached a victim before any collision, success (a victim and no
-collision), scenery and bird collisions, timeouts, the time to the first victim, and the
-model's flown steps per second (compile excluded). Writes fly_<split>.{json,md,png} to --out.
+value), and the rules' and the expert's: reached a victim before any collision, success (a
+victim and no collision), scenery and bird collisions, timeouts, the time to the first
+victim, and the model's flown steps per second (compile excluded). Writes
+fly_<split>.{json,md,png} to --out.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly each model over
                                   "flown; default: each run's dagger.rules_prior).",
                                   lower_bound=0.0)
 
+LEARNED = ("model", "model+rules")   # rows flown by each run's model (`closed_loop.fly`)
 COLOURS = {"model": "tab:blue", "model+rules": "tab:cyan", "rules": "tab:orange",
            "expert": "tab:green"}
 RATES = ("reached_first", "success", "scenery_collision", "bird_collision", "timeout")
@@ -52,9 +54,6 @@ def mean_se(values) -> tuple[float, float]:
   v = np.asarray(values, np.float64)
   se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
   return float(v.mean()), se
-
-
-LEARNED = ("model", "model+rules")   # rows flown by each run's model (`closed_loop.fly`)
 
 
 def aggregate(reports: list[dict]) -> list[dict]:

@@ -98,7 +98,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                 sensor=sensor or "none", rules_prior=float(weight),
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
-                failures={k: flights.failures(f, ids) for k, f in (*learned.items(), *refs.items())})
+                failures={k: flights.failures(f, ids)
+                          for k, f in (*learned.items(), *refs.items())})
   if video:
     report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{split}.mp4"))
   path = write_results(out, split, rows, report)
