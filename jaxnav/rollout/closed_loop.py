@@ -59,18 +59,16 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   worlds = min(cfg.data.worlds_per_batch, ids.size)
   env = Env(cfg)
   camera = Camera(env, sensor_config(cfg, sensor))
-  pilot = policies.learned_policy(model, params, cfg.train.seq_len, camera)
-  clock = {}
-  ours = flights.fly(env, ids, [0.0], worlds, progress, policy=pilot, desc="model flights",
-                     clock=clock)[0]
-  seconds = clock["seconds"]
   weight = cfg.dagger.rules_prior if rules_prior is None else rules_prior
-  learned = {"model": ours}
+  priors = {"model": None}          # the model alone, and over the rules where asked
   if weight > 0:
-    over = policies.learned_policy(model, params, cfg.train.seq_len, camera,
-                                   policies.rules_prior(weight))
-    learned["model+rules"] = flights.fly(env, ids, [0.0], worlds, progress, policy=over,
-                                         desc="model+rules flights")[0]
+    priors["model+rules"] = policies.rules_prior(weight)
+  clock = {}                        # the model alone's flights are the timed ones
+  learned = {name: flights.fly(
+      env, ids, [0.0], worlds, progress, desc=f"{name} flights",
+      policy=policies.learned_policy(model, params, cfg.train.seq_len, camera, prior),
+      clock=clock if name == "model" else None)[0] for name, prior in priors.items()}
+  ours, seconds = learned["model"], clock["seconds"]
   refs = dict(reference_flights or {})
   cache = flights.FlightCache(pathlib.Path(workdir) / "dataset" / "flights",
                               flights.cache_key(cfg, ids, camera))
