@@ -14,7 +14,7 @@ from jaxnav.pipelines import sweep
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
 
-@pytest.mark.parametrize("name", ["default", "paper", "gpu", "gpu_large"])
+@pytest.mark.parametrize("name", ["default", "paper", "gpu", "gpu_large", "gpu_dagger"])
 def test_config_files_load_and_validate(name):
   path = CONFIGS / f"{name}.py"
   cfg = jconfig.load_config_file(path)

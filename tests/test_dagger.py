@@ -1,7 +1,9 @@
 """DAgger: the recordings are the model's own flights labelled by the expert, the next round
 trains on them, and every step resumes."""
 
+import importlib.util
 import json
+import pathlib
 import re
 import shutil
 
@@ -12,7 +14,7 @@ import pytest
 from conftest import tiny_config
 
 from jaxnav.data import dataset, episodes, recorder
-from jaxnav.errors import ConfigError, DataError
+from jaxnav.errors import CheckpointError, ConfigError, DataError
 from jaxnav.files import LOCK_FILE, sha256
 from jaxnav.pipelines import dagger
 from jaxnav.pipelines.config import validate as validate_all
@@ -197,6 +199,41 @@ def test_splits_and_episode_counts_a_user_gets_wrong_are_named():
   cfg.dagger.record_over_rules = True                        # over the rules, with no prior
   with pytest.raises(ConfigError, match="set dagger.rules_prior > 0"):
     validate_all(cfg)
+
+
+def _carry_state():
+  """experiments/closed_loop/carry_state.py, what `experiments/gpu_bench.sh gpu_dagger` carries
+  from one device call to the next."""
+  path = pathlib.Path(__file__).parents[1] / "experiments" / "closed_loop" / "carry_state.py"
+  spec = importlib.util.spec_from_file_location("carry_state", path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+def test_a_run_carried_without_frames_or_finished_latest_checkpoints_resumes_unchanged(
+    dagger_run, tmp_path):
+  wd, rows = dagger_run
+  carry = _carry_state()
+  recorded = {p.name: sha256(p) for p in (dagger.round_dir(wd, 1) / "data").glob("*.npz")}
+  carry.pack(wd, tmp_path / "state", max_mb=100)
+  kept = [p.relative_to(tmp_path / "state") for p in (tmp_path / "state").rglob("*")]
+  assert kept and not [p for p in kept if p.suffix == ".npz" or "latest" in p.parts]
+  assert not [p for p in kept if p.is_symlink()]            # links travel as links.json
+  run = tmp_path / wd.name          # a recording names the run that flew it
+  carry.restore(tmp_path / "state", run)
+  assert (run / "dagger" / "last").resolve() == dagger.round_dir(run, 1).resolve()
+  # Both trainings finished, so neither is trained again (none could resume: their latest
+  # checkpoints stayed behind); the recording is flown again from round 0's best, byte for byte.
+  metrics = [(r / loop.METRICS_FILE).read_bytes() for r in (run, dagger.round_dir(run, 1))]
+  assert dagger.run(_config(), run, progress=False) == rows
+  assert {p.name: sha256(p) for p in (dagger.round_dir(run, 1) / "data").glob("*.npz")} == recorded
+  assert [(r / loop.METRICS_FILE).read_bytes() for r in (run, dagger.round_dir(run, 1))] == metrics
+  assert not (run / "checkpoints" / "latest").exists()
+  cfg = _config()
+  cfg.model.head_hidden *= 2                    # and a finished run of another config is refused
+  with pytest.raises(CheckpointError, match="different config"):
+    dagger.run(cfg, run, progress=False)
 
 
 def test_fresh_rounds_stop_when_the_val_flights_stop_improving(dagger_run, tmp_path):

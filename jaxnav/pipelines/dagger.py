@@ -31,7 +31,8 @@ the rule-based pilot relabels each recorded frame); `dagger.teacher` can give th
 another teacher than round 0's.
 
 Every step is resumable: recorded batches are verified shards, the trainings resume from
-their checkpoints, and a finished round is not redone.
+their checkpoints, and a finished round is not redone (its run's trained.json: a finished
+training needs only its best checkpoint).
 """
 
 from __future__ import annotations
@@ -56,9 +57,10 @@ from jaxnav.reporting import markdown_table, write_results
 from jaxnav.rollout import closed_loop, policies
 from jaxnav.pipelines.config import CHOOSE_BY, validate
 from jaxnav.sim.env import Env
-from jaxnav.training import checkpoint, loop
+from jaxnav.training import checkpoint, loop, splits
 
 FORMAT = "jaxnav-dagger-1"
+TRAINED = "trained.json"   # in a round's run: its training finished, with what, and its best step
 
 
 def round_dir(workdir, r: int) -> pathlib.Path:
@@ -162,6 +164,34 @@ def _agreement(out: pathlib.Path, shards) -> float:
   return same / max(total, 1)
 
 
+def train_round(cfg, run_path: pathlib.Path, progress: bool = True, data_dirs=(),
+                init_from: pathlib.Path | None = None) -> None:
+  """Trains a round's run (round 0: the base run) on its dataset plus the recordings
+  `data_dirs`, from the best parameters of `init_from` (or train.seed's), and writes its
+  TRAINED record. A run whose record says it finished with these epochs and recordings, and
+  whose best checkpoint is the one it ended with, is left as it is (its config still checked):
+  its `latest` checkpoint is not needed again, so a run carried to another machine may leave
+  it behind (`experiments/closed_loop/carry_state.py`)."""
+  t = cfg.train
+  want = dict(epochs=t.epochs, steps_per_epoch=t.steps_per_epoch,
+              recordings=[d.parent.name for d in data_dirs])
+  record = run_path / TRAINED
+  if record.is_file():
+    try:
+      seen, man = read_json(record), dataset.manifest(run_path / "dataset")
+    except DataError:       # cut short, or no dataset: trained (resumed) as any run
+      seen = None
+    if isinstance(seen, dict) and {k: seen.get(k) for k in want} == want:
+      # refuses a workdir of another config, as training it would
+      checkpoint.write_run_files(run_path, splits.with_dataset(cfg, man), man["action_names"])
+      if (checkpoint.load_meta(run_path) or {}).get("step") == seen.get("best_step"):
+        return
+  params = None if init_from is None else checkpoint.load_model(init_from)[1]
+  loop.train(cfg, run_path, progress, extra_train=list(data_dirs), init_params=params)
+  if distributed.is_writer():
+    write_json(record, dict(want, best_step=checkpoint.load_meta(run_path)["step"]))
+
+
 def _row(r: int, run: pathlib.Path, train_frames: int, flown: dict | None,
          recorded: dict | None) -> dict:
   best = (checkpoint.load_meta(run) or {}).get("metrics", {})
@@ -196,7 +226,7 @@ def run(cfg, workdir, progress: bool = True) -> list[dict]:
 
 def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
   d = cfg.dagger
-  loop.train(cfg, base, progress)
+  train_round(cfg, base, progress)
   split = d.fly_split
 
   ids = None if split == "none" else episodes.episode_ids(cfg, split).tolist()
@@ -238,13 +268,12 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
     recorded = record_round(cfg, prev, run_path / "data", r, progress)
     data_dirs.append(run_path / "data")
     dataset.link_dataset(run_path, base / "dataset")
-    _, params, _, _ = checkpoint.load_model(prev)
     if progress:
       print(f"dagger round {r}: the model of {prev.name} reached a victim without collision in "
             f"{100 * recorded['model']['success_rate']:.1f}% of {recorded['num_episodes']} "
             f"{'fresh' if d.scenes == 'fresh' else 'train'} scenes; training on "
             f"{len(data_dirs)} recording(s) + the dataset")
-    loop.train(round_config(cfg), run_path, progress, extra_train=data_dirs, init_params=params)
+    train_round(round_config(cfg), run_path, progress, data_dirs, init_from=prev)
     frames += recorded["num_frames"]
     flies = d.fly_rounds == "all" or r == d.rounds
     rows.append(_row(r, run_path, frames, fly(run_path) if flies else None, recorded))

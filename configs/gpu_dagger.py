@@ -1,0 +1,33 @@
+"""The GPU recipe of the closed-loop target: `configs/gpu.py` (1,000 scenes, MobileNetV3-Small +
+ConvLSTM-64, bf16) trained 10 epochs, then three DAgger rounds of 500 fresh scenes each
+(3 epochs of 600 steps a round, over the dataset and every recording so far). Every round
+flies the 200 val scenes alone and over the rules (4 nats, the CPU default's weight); the
+round that flew best there is the one reported.
+
+  python -m jaxnav.dagger --config=configs/gpu_dagger.py --workdir=runs/gpu_dagger
+  python -m jaxnav.benchmark fly --workdir=runs/gpu_dagger/dagger/best --split=unseen --episodes=1000
+
+Three seeds on one GPU, resumable across device calls of 10 minutes (the run's state without
+its frames comes back and is carried into the next call):
+
+  bash experiments/gpu_bench.sh gpu_dagger
+
+Measured: experiments/results.md, "Closed loop", the GPU recipe.
+"""
+
+import pathlib
+
+from jaxnav import config as jconfig
+
+
+def get_config():
+  c = jconfig.load_config_file(pathlib.Path(__file__).with_name("gpu.py"))
+  c.train.epochs = 10
+  c.dagger.rounds = 3
+  c.dagger.scenes = "fresh"
+  c.dagger.episodes = 500
+  c.dagger.epochs = 3
+  c.dagger.steps_per_epoch = 600       # a round costs the same however many frames are recorded
+  c.dagger.fly_split = "val"           # the best round is chosen on val, never on unseen
+  c.dagger.rules_prior = 4.0
+  return c
