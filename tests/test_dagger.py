@@ -101,6 +101,13 @@ def test_rerun_resumes_and_a_changed_recording_is_refused(dagger_run):
   stamps = [p.stat().st_mtime_ns for p in shards]
   assert dagger.run(_config(), wd, progress=False) == rows          # nothing redone
   assert [p.stat().st_mtime_ns for p in shards] == stamps
+  # nor when the recording names its policy by the run's folder, as older recordings do
+  cfg_file = dagger.round_dir(wd, 1) / "data" / "config.json"
+  seen = json.loads(cfg_file.read_text())
+  cfg_file.write_text(json.dumps(dict(seen, policy=dict(run=wd.name, step=seen["policy"]["step"]))))
+  assert dagger.run(_config(), wd, progress=False) == rows
+  assert [p.stat().st_mtime_ns for p in shards] == stamps
+  cfg_file.write_text(json.dumps(seen))
   # a recording killed before its manifest, one shard lost: redone byte for byte
   data = dagger.round_dir(wd, 1) / "data"
   digest = sha256(shards[0])
@@ -220,7 +227,7 @@ def test_a_run_carried_without_frames_or_finished_latest_checkpoints_resumes_unc
   kept = [p.relative_to(tmp_path / "state") for p in (tmp_path / "state").rglob("*")]
   assert kept and not [p for p in kept if p.suffix == ".npz" or "latest" in p.parts]
   assert not [p for p in kept if p.is_symlink()]            # links travel as links.json
-  run = tmp_path / wd.name          # a recording names the run that flew it
+  run = tmp_path / "moved"           # another folder, as on another machine
   carry.restore(tmp_path / "state", run)
   assert (run / "dagger" / "last").resolve() == dagger.round_dir(run, 1).resolve()
   # Both trainings finished, so neither is trained again (none could resume: their latest

@@ -92,15 +92,25 @@ def expert_prob(cfg, r: int) -> float:
   return float(cfg.dagger.expert_prob * cfg.dagger.expert_decay ** (r - 1))
 
 
-def _recording_config(cfg, r: int, policy_dir: pathlib.Path, policy_step: int) -> dict:
-  """What a recording depends on: the scenes, how it is flown, and by which checkpoint (more
-  rounds or epochs, or another fly_split, leave the recordings made so far valid)."""
+def _recording_config(cfg, r: int, policy_step: int) -> dict:
+  """What a recording depends on: the scenes, how it is flown, and by which checkpoint: the
+  best of round r - 1's run, at its step (more rounds or epochs, or another fly_split, leave
+  the recordings made so far valid; so does a workdir moved or renamed)."""
   return dict(format=FORMAT, round=r, data=json.loads(gen.data_config_json(cfg)),
               dagger=dict(expert_prob=expert_prob(cfg, r), episodes=cfg.dagger.episodes,
                           scenes=cfg.dagger.scenes,
                           **({"over_rules": cfg.dagger.rules_prior}
                              if cfg.dagger.record_over_rules else {})),
-              policy=dict(run=policy_dir.name, step=policy_step))
+              policy=dict(round=r - 1, step=policy_step))
+
+
+def _named_by_round(seen, policy_dir: pathlib.Path, r: int):
+  """A recording config written when the policy was named by its run's folder (which moving
+  or renaming the workdir changes), in the form that names its round."""
+  policy = seen.get("policy") if isinstance(seen, dict) else None
+  if isinstance(policy, dict) and set(policy) == {"run", "step"} and policy["run"] == policy_dir.name:
+    return dict(seen, policy=dict(round=r - 1, step=policy["step"]))
+  return seen
 
 
 def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
@@ -110,14 +120,15 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
   recording; a finished one is returned as it is)."""
   model, params, run_cfg, _ = checkpoint.load_model(policy_dir)
   step = int(checkpoint.load_meta(policy_dir)["step"])
-  want = _recording_config(cfg, r, policy_dir, step)
+  want = _recording_config(cfg, r, step)
 
   def finished():   # on process 0 in a job of several processes; the others follow
     out.mkdir(parents=True, exist_ok=True)
     cfg_file = out / "config.json"
     if cfg_file.is_file():
       redo = f"delete the folder '{out}' (and the rounds after it) to record round {r} again"
-      if read_json(cfg_file, f"it says what round {r} was recorded with: {redo}") != want:
+      seen = read_json(cfg_file, f"it says what round {r} was recorded with: {redo}")
+      if _named_by_round(seen, policy_dir, r) != want:
         raise DataError(f"'{out}' holds round {r} recorded with another config or model; "
                         f"refusing to mix them. To redo them, {redo}.")
       return gen.finished_manifest(out, progress) is not None   # damaged: rebuilt below
