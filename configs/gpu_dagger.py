@@ -12,7 +12,7 @@ its frames comes back and is carried into the next call):
 
   bash experiments/gpu_bench.sh gpu_dagger
 
-Measured: experiments/results.md, "Closed loop", the GPU recipe.
+Its CPU smoke run over three calls: experiments/results.md, "Checks from fresh clones".
 """
 
 import pathlib
