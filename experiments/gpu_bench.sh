@@ -8,6 +8,8 @@ if ! python3 -c "import mujoco.mjx, ml_collections" 2>/dev/null; then   # the GP
 fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 TQDM_DISABLE=1   # no progress bars in the logs
 OUT=${OUT:-runs/gpu}; mkdir -p "$OUT"
+clean() { grep -v warp | tr '\r' '\n' | grep -v '%|'; }                 # warp's import notes and progress bars out of a log
+share() { python3 -c "print(round(0.9 / len('$1'.split()), 2))"; }   # the GPU memory fraction of each of the runs "$1" at once
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/card.txt"
 [ $# -gt 0 ] || set -- render generate latency
 for what in "$@"; do
@@ -18,13 +20,13 @@ for what in "$@"; do
     render_small) python -m jaxnav.benchmark render --batch=4096,16384 --scenes=16 --reference_frames=64 --out "$OUT/render_default" 2>&1 | grep -v warp | tee "$OUT/render_default.log" ;;
     train) python -m jaxnav.benchmark train --config=configs/paper.py --batch=32,256 --dtype=float32,bfloat16 --out "$OUT" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/train.log" ;;
     paper)  # the paper config end to end: generate, 80 epochs, evaluate on test
-      ( time timeout ${PAPER_TIMEOUT:-1800} python -m jaxnav.train --config=configs/paper.py --workdir=/tmp/paper ${PAPER_FLAGS:-} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 30 | tee "$OUT/paper_train.log"
+      ( time timeout ${PAPER_TIMEOUT:-1800} python -m jaxnav.train --config=configs/paper.py --workdir=/tmp/paper ${PAPER_FLAGS:-} ) 2>&1 | clean | tail -n 30 | tee "$OUT/paper_train.log"
       python -m jaxnav.evaluate --workdir=/tmp/paper --split=test 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/paper_eval.log"
       mkdir -p "$OUT/paper" && cp /tmp/paper/metrics.jsonl /tmp/paper/train_info.json "$OUT/paper/" && cp -r /tmp/paper/eval "$OUT/paper/" ;;
     paper_sweep|ablation|seq_len|coords|onsets|memory|capacity|history)  # a sweep of configs/sweeps/<name>.py, each run scored on test too
       base=${SWEEP_BASE:-configs/default.py}; sweep=$what
       [ "$what" = paper_sweep ] && base=configs/paper.py && sweep=paper_recipe
-      timeout ${SWEEP_TIMEOUT:-1800} python -m jaxnav.sweep --config=$base --sweep=configs/sweeps/$sweep.py --workdir=/tmp/sweep_$what 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 40 | tee "$OUT/sweep_$what.log"
+      timeout ${SWEEP_TIMEOUT:-1800} python -m jaxnav.sweep --config=$base --sweep=configs/sweeps/$sweep.py --workdir=/tmp/sweep_$what 2>&1 | clean | tail -n 40 | tee "$OUT/sweep_$what.log"
       mkdir -p "$OUT/sweeps/$what"; cp /tmp/sweep_$what/results.* "$OUT/sweeps/$what/"
       for run in /tmp/sweep_$what/runs/*/; do
         for split in val test; do
@@ -34,10 +36,10 @@ for what in "$@"; do
       done ;;
     streamed)  # configs/gpu.py: the split on the device vs left in its memory-mapped shards, gathered on the host
       python -m jaxnav.benchmark train --config=configs/gpu.py --batch=256 --data=device --data=host --prefetch=0,2,4,8 --out "$OUT/streamed" 2>&1 | grep -v warp | tail -n 8 | tee "$OUT/streamed_bench.log"
-      python -m jaxnav.generate --config=configs/gpu.py --workdir=/tmp/st_device 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
+      python -m jaxnav.generate --config=configs/gpu.py --workdir=/tmp/st_device 2>&1 | clean | tail -n 2
       for v in "device:" "host0:--config.train.device_data_max_mb=0 --config.train.prefetch_batches=0" "host8:--config.train.device_data_max_mb=0 --config.train.prefetch_batches=8"; do
         name=${v%%:*}; mkdir -p /tmp/st_$name; [ -e /tmp/st_$name/dataset ] || ln -s /tmp/st_device/dataset /tmp/st_$name/dataset
-        ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/st_$name --config.train.epochs=${ST_EPOCHS:-3} ${v#*:} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep "epoch \|real\|on the device" | sed "s|^|$name: |" | tee -a "$OUT/streamed_train.log"
+        ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/st_$name --config.train.epochs=${ST_EPOCHS:-3} ${v#*:} ) 2>&1 | clean | grep "epoch \|real\|on the device" | sed "s|^|$name: |" | tee -a "$OUT/streamed_train.log"
       done
       python - <<'PY' 2>&1 | tee -a "$OUT/streamed_train.log"
 import json, pathlib, jax, numpy as np
@@ -57,7 +59,7 @@ PY
     scaling)  # configs/gpu.py frames-only on more scenes ($SCALE_SCENES), $SCALE_EPOCHS epochs each, every split on the device; flown on $SCALE_FLY if set
       for n in ${SCALE_SCENES:-4000}; do
         flags="--config.data.num_episodes=$n --config.train.epochs=${SCALE_EPOCHS:-10} --config.train.device_data_max_mb=30000"
-        ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/sc_$n $flags ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep "episodes\|epoch \|real\|done\|rror" | sed "s|^|$n scenes: |" | tee -a "$OUT/scaling.log"
+        ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/sc_$n $flags ) 2>&1 | clean | grep "episodes\|epoch \|real\|done\|rror" | sed "s|^|$n scenes: |" | tee -a "$OUT/scaling.log"
         mkdir -p "$OUT/scaling_$n" && cp /tmp/sc_$n/metrics.jsonl /tmp/sc_$n/train_info.json /tmp/sc_$n/dataset/manifest.json "$OUT/scaling_$n/" 2>/dev/null
         if [ -n "${SCALE_FLY:-}" ]; then   # and fly it, the rules and the expert over $SCALE_FLY (val, test or unseen)
           ( time python -m jaxnav.fly --workdir=/tmp/sc_$n --split=$SCALE_FLY ) 2>&1 | grep -v warp | tr '\r' '\n' | grep '^model\|^rules\|^expert\|real\|rror' | sed "s|^|$n scenes, $SCALE_FLY: |" | tee -a "$OUT/scaling.log"
@@ -65,20 +67,20 @@ PY
         fi
       done ;;
     teacher)  # configs/gpu.py frames-only learning the rules' labels (train.teacher=rules), $TEACHER_EPOCHS epochs, flown on val
-      ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/teacher --config.train.teacher=rules --config.train.epochs=${TEACHER_EPOCHS:-10} ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep "episodes\|epoch \|real\|done\|rror" | tee -a "$OUT/teacher.log"
+      ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/teacher --config.train.teacher=rules --config.train.epochs=${TEACHER_EPOCHS:-10} ) 2>&1 | clean | grep "episodes\|epoch \|real\|done\|rror" | tee -a "$OUT/teacher.log"
       python -m jaxnav.evaluate --workdir=/tmp/teacher --split=val 2>&1 | grep -v warp | grep -i "^accuracy\|^error rate\|baseline\|rror" | tee -a "$OUT/teacher.log"
       ( time python -m jaxnav.fly --workdir=/tmp/teacher --split=val ) 2>&1 | grep -v warp | tr '\r' '\n' | grep '^model\|^rules\|^expert\|real\|rror' | tee -a "$OUT/teacher.log"
       mkdir -p "$OUT/teacher" && cp /tmp/teacher/metrics.jsonl /tmp/teacher/train_info.json /tmp/teacher/eval/val.json /tmp/teacher/fly/val.* "$OUT/teacher/" 2>/dev/null ;;
     gpu)  # the 1,000-scene GPU config end to end
-      ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/gpu ) 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 20 | tee "$OUT/gpu_train.log"
+      ( time python -m jaxnav.train --config=configs/gpu.py --workdir=/tmp/gpu ) 2>&1 | clean | tail -n 20 | tee "$OUT/gpu_train.log"
       python -m jaxnav.evaluate --workdir=/tmp/gpu --split=test 2>&1 | grep -v warp | tail -n 30 | tee "$OUT/gpu_eval.log"
       mkdir -p "$OUT/gpu" && cp /tmp/gpu/metrics.jsonl /tmp/gpu/train_info.json "$OUT/gpu/" ;;
     dagger_seeds)  # configs/gpu.py frames-only (+ $DS_FLAGS), one DAgger round, for each training seed in $DAGGER_SEEDS at once
-      python -m jaxnav.generate --config=configs/gpu.py --workdir=runs/ds_0 ${DS_FLAGS:-} 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2
-      seeds=${DAGGER_SEEDS:-0 1 2}; frac=$(python3 -c "print(round(0.9 / len('$seeds'.split()), 2))")
+      python -m jaxnav.generate --config=configs/gpu.py --workdir=runs/ds_0 ${DS_FLAGS:-} 2>&1 | clean | tail -n 2
+      seeds=${DAGGER_SEEDS:-0 1 2}; frac=$(share "$seeds")
       for s in $seeds; do
         mkdir -p runs/ds_$s && [ -e runs/ds_$s/dataset ] || ln -s ../ds_0/dataset runs/ds_$s/dataset
-        XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout ${DAGGER_TIMEOUT:-1800} python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/ds_$s ${DS_FLAGS:-} --config.train.seed=$s --config.train.epochs=${CL_EPOCHS:-10} --config.dagger.rounds=1 --config.dagger.epochs=${DAGGER_EPOCHS:-3} 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^rules\|rror' | sed "s|^|seed $s: |" >> "$OUT/dagger_seeds.log" &
+        XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout ${DAGGER_TIMEOUT:-1800} python -m jaxnav.dagger --config=configs/gpu.py --workdir=runs/ds_$s ${DS_FLAGS:-} --config.train.seed=$s --config.train.epochs=${CL_EPOCHS:-10} --config.dagger.rounds=1 --config.dagger.epochs=${DAGGER_EPOCHS:-3} 2>&1 | clean | grep '^done\|^dagger\|^model\|^expert\|^rules\|rror' | sed "s|^|seed $s: |" >> "$OUT/dagger_seeds.log" &
       done; wait
       for s in $seeds; do
         mkdir -p "$OUT/dagger_seed$s"; cp runs/ds_$s/dagger/rounds.* runs/ds_$s/metrics.jsonl "$OUT/dagger_seed$s/" 2>/dev/null
@@ -92,23 +94,24 @@ PY
       t0=$(date +%s); root=${GD_ROOT:-/tmp/gpu_dagger}; cfg=${GD_CONFIG:-configs/gpu_dagger.py}; seeds=${GD_SEEDS:-0 1 2}
       state=${GD_STATE:-runs/gpu_dagger_state}; log="$OUT/gpu_dagger.log"; left() { local n=$(( t0 + ${GD_BUDGET:-520} - $(date +%s) )); echo $(( n > 1 ? n : 1 )); }
       if [ -d "$state" ] && [ ! -d "$root" ]; then python experiments/closed_loop/carry_state.py restore "$state" "$root" | tee -a "$log" || exit 1; fi
-      todo=; for s in $seeds; do [ -f $root/s$s/dagger/rounds.json ] || todo="$todo $s"; done
+      unfinished() { for s in $seeds; do [ -f $root/s$s/dagger/rounds.json ] || printf "%s " $s; done; }   # rounds.json: all rounds done
+      todo=$(unfinished)
       if [ -n "$todo" ]; then
-        python -m jaxnav.generate --config=$cfg --workdir=$root/data ${GD_FLAGS:-} 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 2 | tee -a "$log"
-        frac=$(python3 -c "print(round(0.9 / len('$todo'.split()), 2))")
+        python -m jaxnav.generate --config=$cfg --workdir=$root/data ${GD_FLAGS:-} 2>&1 | clean | tail -n 2 | tee -a "$log"
+        frac=$(share "$todo")
         for s in $todo; do
           mkdir -p $root/s$s && { [ -e $root/s$s/dataset ] || ln -s ../data/dataset $root/s$s/dataset; }
-          XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout $(left) python -m jaxnav.dagger --config=$cfg --workdir=$root/s$s ${GD_FLAGS:-} --config.train.seed=$s 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | grep '^done\|^dagger\|^model\|^expert\|^rules\|^epoch\|resuming\|again\|rror' | sed "s|^|seed $s: |" >> "$log" &
+          XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout $(left) python -m jaxnav.dagger --config=$cfg --workdir=$root/s$s ${GD_FLAGS:-} --config.train.seed=$s 2>&1 | clean | grep '^done\|^dagger\|^model\|^expert\|^rules\|^epoch\|resuming\|again\|rror' | sed "s|^|seed $s: |" >> "$log" &
         done; wait
       fi
       bests=$(for s in $seeds; do printf "%s," $root/s$s/dagger/best; done)
-      if [ ! -f $root/unseen/fly_unseen.json ] && [ "$(for s in $seeds; do [ -f $root/s$s/dagger/rounds.json ] || echo no; done)" = "" ] && [ "$(left)" -gt 30 ]; then
-        timeout $(left) python -m jaxnav.benchmark fly --workdir=${bests%,} --split=unseen --episodes=${GD_EPISODES:-1000} --out=$root/unseen 2>&1 | grep -v warp | tr '\r' '\n' | grep -v '%|' | tail -n 12 | tee -a "$log"
+      if [ ! -f $root/unseen/fly_unseen.json ] && [ -z "$(unfinished)" ] && [ "$(left)" -gt 30 ]; then
+        timeout $(left) python -m jaxnav.benchmark fly --workdir=${bests%,} --split=unseen --episodes=${GD_EPISODES:-1000} --out=$root/unseen 2>&1 | clean | tail -n 12 | tee -a "$log"
       fi
       python experiments/closed_loop/carry_state.py pack $root "$OUT/gpu_dagger_state" --max_mb=${GD_MAX_MB:-40} | tee -a "$log"
       mkdir -p "$OUT/gpu_dagger"; for s in $seeds; do for f in md png; do cp $root/s$s/dagger/rounds.$f "$OUT/gpu_dagger/rounds_seed$s.$f" 2>/dev/null; done; done
       cp $root/unseen/fly_unseen.* "$OUT/gpu_dagger/" 2>/dev/null
-      echo "gpu_dagger: $(( $(date +%s) - t0 )) s; seeds done: $(for s in $seeds; do [ -f $root/s$s/dagger/rounds.json ] && printf "%s " $s; done); unseen report: $([ -f $root/unseen/fly_unseen.json ] && echo yes || echo no)" | tee -a "$log"
+      echo "gpu_dagger: $(( $(date +%s) - t0 )) s; seeds still unfinished: $(unfinished); unseen report: $([ -f $root/unseen/fly_unseen.json ] && echo yes || echo no)" | tee -a "$log"
       tail -n 40 "$log" ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes=1000 --worlds=500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
     experts)  # the pilot as the default dataset flies it, and with the map and turning birds
