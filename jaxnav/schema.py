@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 3
+CONFIG_VERSION = 4
 VERSION_KEY = "config_version"
 
 
@@ -64,7 +64,15 @@ def _migrate_2(saved: dict) -> dict:
   return saved
 
 
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2}
+def _migrate_3(saved: dict) -> dict:
+  """3 -> 4: a model can learn over the rules' action (it learned alone before)."""
+  if isinstance(saved.get("train"), dict):
+    saved["train"].setdefault("rules_prior", 0.0)
+  return saved
+
+
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
+                                                 3: _migrate_3}
 
 
 # ------------------------------------------------------------------------ checks

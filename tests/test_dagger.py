@@ -206,6 +206,10 @@ def test_splits_and_episode_counts_a_user_gets_wrong_are_named():
   cfg.dagger.record_over_rules = True                        # over the rules, with no prior
   with pytest.raises(ConfigError, match="set dagger.rules_prior > 0"):
     validate_all(cfg)
+  cfg = tiny_config()
+  cfg.train.rules_prior, cfg.dagger.rules_prior = 4.0, 2.0   # learned at one weight, flown at another
+  with pytest.raises(ConfigError, match="set them equal"):
+    validate_all(cfg)
 
 
 def _carry_state():

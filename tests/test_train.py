@@ -465,3 +465,49 @@ def test_soft_targets_are_the_experts_scores_at_a_temperature(tiny_dataset):
   bad.train.score_temperature, bad.train.teacher = 0.5, "rules"
   with pytest.raises(jconfig.ConfigError, match="train.score_temperature"):
     validate_all(bad)
+
+
+def test_learning_over_the_rules_scores_the_policy_that_flies(tiny_dataset):
+  """train.rules_prior: the loss is the CE of what `policies.rules_prior` flies (NumPy closed
+  form), predictions score that policy, and the rules' action is mirrored with the frames."""
+  cfg = tiny_config()
+  cfg.train.rules_prior = 3.0
+  cfg.model.dropout, cfg.model.prev_action_embed_dim = 0.0, 0     # the loss is then deterministic
+  frames = dataset.load_split(tiny_dataset, "train")
+  cfg.model.num_actions = int(frames["scores"].shape[1])
+  rules_ = labels.rules_labels(cfg, frames)
+  s = windows.Split(dict(frames, rules=rules_), cfg.train.seq_len)
+  model = models.build_model(cfg.model)
+  tx = tstate.make_optimizer(1e-3)
+  state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
+  idx = jnp.asarray(s.ends[:16])
+  plain = np.asarray(step_.make_predict(model, cfg.train.seq_len)(state.params, s.data, idx))
+  over = np.asarray(step_.make_predict(model, cfg.train.seq_len, rules_prior=3.0)(
+      state.params, s.data, idx))
+  z = plain - plain.max(-1, keepdims=True)
+  logp = z - np.log(np.exp(z).sum(-1, keepdims=True))
+  expected = logp + 3.0 * np.eye(plain.shape[1])[rules_[np.asarray(idx)]]
+  np.testing.assert_allclose(over, expected, atol=1e-5)
+  # the loss: CE of that policy
+  y = s.labels[np.asarray(idx)]
+  q = expected - expected.max(-1, keepdims=True)
+  ce = -(q - np.log(np.exp(q).sum(-1, keepdims=True)))[np.arange(len(y)), y]
+  hp = step_.StepConfig(cfg.train.seq_len, rules_prior=3.0)
+  _, out = step_.make_train_step(model, tx, hp)(jax.tree.map(jnp.copy, state), s.data, idx)
+  assert float(out["loss"]) == pytest.approx(float(np.mean(ce)), rel=1e-4)
+  # mirrored, the rules' action is the mirror of the one on the frame
+  perm = np.arange(cfg.model.num_actions)[::-1].copy()
+  b = windows.gather(s.data, idx, cfg.train.seq_len)
+  one = jax.nn.one_hot(b["rules"], cfg.model.num_actions)
+  *_, mirrored = augment.mirror_batch(jax.random.PRNGKey(0), jnp.zeros((16, 2, 4, 4, 1)),
+                                      b["victim"], b["prev_action"], b["odometry"], b["label"],
+                                      perm, 1.0, {"rules": one})
+  np.testing.assert_array_equal(np.argmax(mirrored["rules"], -1), perm[np.asarray(b["rules"])])
+  bad = tiny_config()
+  bad.train.rules_prior, bad.train.teacher = 3.0, "rules"
+  with pytest.raises(jconfig.ConfigError, match="train.teacher"):
+    validate_all(bad)
+  fed = tiny_config()
+  fed.train.rules_prior, fed.model.prev_action_embed_dim = 3.0, 8
+  with pytest.raises(jconfig.ConfigError, match="prev_action_embed_dim"):
+    validate_all(fed)

@@ -40,7 +40,8 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
         f"the dataset in {data_dir} has actions {man['action_names']}, the model {names}")
   s = splits.load_splits(cfg, data_dir, names, splits=(split,), noisy_train=False,
                        progress=progress)[split]
-  predict = step.make_predict(model, cfg.train.seq_len, indexed=s.on_device)
+  predict = step.make_predict(model, cfg.train.seq_len, indexed=s.on_device,
+                              rules_prior=cfg.train.rules_prior)
   logits = step.predict_split(predict, params, s, cfg.train.eval_batch_size)
   y = s.true_labels[s.ends]
   pred = np.argmax(logits, -1).astype(np.int32)
@@ -79,9 +80,12 @@ def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: 
                  progress: bool = False) -> dict:
   """Accuracy and macro-F1 of the rule-based pilot on the windows' last frames: what the
   expert's rules make of the depth frame, the victim vector and the action flown last.
-  With train.teacher = "rules" those are the split's labels already, not labelled again."""
+  With train.teacher = "rules" those are the split's labels already, and with
+  train.rules_prior > 0 the split keeps them beside the labels: not labelled again."""
   if cfg.train.teacher == "rules":
     rules = s.true_labels
+  elif "rules" in s.data:
+    rules = np.asarray(s.data["rules"])
   else:
     rules = labels.rules_labels(cfg, dataset.load_split(data_dir, split, mapped=True), progress)
   return metrics.scores(y, rules[s.ends], k)

@@ -8,9 +8,14 @@ CHOOSE_BY = ("val", "tune")   # flights a round may be chosen by (never "test" o
 
 
 def _check_over_rules(cfg) -> list[str]:
-  if cfg.dagger.record_over_rules and not cfg.dagger.rules_prior:
+  d, t = cfg.dagger, cfg.train
+  if d.record_over_rules and not d.rules_prior:
     return ["dagger.record_over_rules flies the rounds over the rules with dagger.rules_prior; "
             "set dagger.rules_prior > 0 (e.g. 4) or record_over_rules = False"]
+  if t.rules_prior and d.rules_prior != t.rules_prior:
+    return [f"train.rules_prior = {t.rules_prior!r} trains the model to be flown over the rules "
+            f"at that weight, but dagger.rules_prior = {d.rules_prior!r} flies it at another; "
+            "set them equal"]
   return []
 
 

@@ -12,11 +12,11 @@ MIRROR_ODOMETRY = (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
 
 
 def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: float,
-                 scores=None):
+                 per_action=None):
   """Each window, with probability prob, as seen in the left-right mirror world: frames
   flipped, the victim's dy negated, odometry mirrored, actions (label and the one flown
-  last) mirrored by perm. With scores (B, K), the teacher's scores of each action are
-  mirrored too and returned sixth."""
+  last) mirrored by perm. per_action: a dict of (B, K) arrays with a value for each action
+  (the teacher's scores, the bonus of the rules' action), mirrored too and returned sixth."""
   flip = jax.random.uniform(key, label.shape) < prob
   perm = jnp.asarray(perm)
   depth = jnp.where(flip[:, None, None, None, None], depth[:, :, :, ::-1], depth)
@@ -25,9 +25,9 @@ def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: f
   prev_action = jnp.where(flip & (prev_action >= 0), perm[jnp.maximum(prev_action, 0)], prev_action)
   odometry = jnp.where(flip[:, None], odometry * jnp.array(MIRROR_ODOMETRY), odometry)
   out = depth, victim, prev_action, odometry, jnp.where(flip, perm[label], label)
-  if scores is None:
+  if per_action is None:
     return out
-  return out + (jnp.where(flip[:, None], scores[:, perm], scores),)
+  return out + ({k: jnp.where(flip[:, None], v[:, perm], v) for k, v in per_action.items()},)
 
 
 def mirror_permutation(action_table: np.ndarray, names: list[str]) -> np.ndarray:

@@ -34,6 +34,14 @@ def _check_inputs(cfg) -> list[str]:
   if t.score_temperature > 0 and t.label_noise > 0:
     errors.append("train.score_temperature > 0 learns the expert's scores, which "
                   "train.label_noise does not corrupt; set one of them to 0")
+  if t.rules_prior > 0 and t.teacher == "rules":
+    errors.append(f"train.rules_prior = {t.rules_prior!r} learns over the rules' action, which "
+                  "train.teacher = \"rules\" makes the label itself; set one of them back")
+  if t.rules_prior > 0 and cfg.model.prev_action_embed_dim:
+    errors.append(f"train.rules_prior = {t.rules_prior!r}: the rules' action is taken with the "
+                  "action flown before each stored frame, which a model fed its own predictions "
+                  "(model.prev_action_embed_dim > 0) would not have flown; set "
+                  "model.prev_action_embed_dim = 0 or train.rules_prior = 0")
   if t.mirror_prob > 0:
     from jaxnav.training import augment  # pylint: disable=import-outside-toplevel
     try:
@@ -67,6 +75,10 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
           "would report it, new noise every step (augmentation)", Bool()),
     Field("teacher", "expert", 'whose labels every split is learned and scored on: "expert" '
           '(stored) or "rules" (the rule-based pilot on each stored frame)', Choice(*TEACHERS)),
+    Field("rules_prior", 0.0, "> 0: learn over the rule-based pilot, as the model flies over "
+          "it (dagger.rules_prior): the loss and the val scores see its log-probabilities plus "
+          "this many nats on the rules' action of each window's last frame (0: the model alone)",
+          Num(0)),
     Field("score_temperature", 0.0, "0: learn the expert's label; > 0: the softmax of its "
           "scores of every action at this temperature (equally good actions share the target)",
           Num(0)),

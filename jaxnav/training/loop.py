@@ -191,7 +191,8 @@ def _prepare(cfg, workdir: pathlib.Path, mesh, progress: bool, extra_train, init
   hp = step_.StepConfig.of(t, train_labels, names, action_table(cfg.sim), cfg.sensor,
                            cfg.camera.max_range_m)
   step_fn = step_.make_train_step(model, tx, hp, indexed=train_split.on_device, mesh=mesh)
-  predict = step_.make_predict(model, t.seq_len, indexed=val_split.on_device, mesh=mesh)
+  predict = step_.make_predict(model, t.seq_len, indexed=val_split.on_device, mesh=mesh,
+                               rules_prior=t.rules_prior)
   return Run(cfg=cfg, workdir=workdir, names=names, train_split=train_split, val_split=val_split,
              model=model, state=state, step_fn=step_fn, predict=predict, ckpt=ckpt, mesh=mesh,
              meta=meta, history=history, progress=progress, step=int(meta["step"]),

@@ -36,6 +36,9 @@ class StepConfig:
     (stored beside each label) instead of the label alone.
   sensor: a `sensor` config section: every window's depth passes through its model
     (render/noise.py, new noise every step); None: the stored depth.
+  rules_prior: > 0: the model learns over the rule-based pilot, as it flies with
+    `policies.rules_prior`: its log-probabilities plus this many nats on the rules' action of
+    the window's last frame (the batch's `rules`) are what the loss scores.
   """
   seq_len: int
   class_weights: np.ndarray | None = None
@@ -47,6 +50,7 @@ class StepConfig:
   score_temperature: float = 0.0
   sensor: object = None
   max_range_m: float = 12.0
+  rules_prior: float = 0.0
 
   @classmethod
   def of(cls, train_cfg, train_labels: np.ndarray, names: list[str], table: np.ndarray,
@@ -63,7 +67,8 @@ class StepConfig:
         mirror=augment.mirror_permutation(table, names) if t.mirror_prob > 0 else None,
         mirror_prob=float(t.mirror_prob), change_weight=float(t.change_weight),
         score_temperature=float(t.score_temperature),
-        sensor=sensor if t.sensor_noise else None, max_range_m=float(max_range_m))
+        sensor=sensor if t.sensor_noise else None, max_range_m=float(max_range_m),
+        rules_prior=float(t.rules_prior))
 
 
 def model_inputs(model, batch):
@@ -73,12 +78,22 @@ def model_inputs(model, batch):
           batch["odometry"])
 
 
+def over_rules(logits, rules_one_hot, weight: float):
+  """(B, K) what a model flown over the rules scores (`policies.rules_prior`): its
+  log-probabilities plus `weight` nats on the rules' action (rules_one_hot (B, K)); weight
+  0: the logits."""
+  if not weight:
+    return logits
+  return jax.nn.log_softmax(logits) + weight * rules_one_hot
+
+
 def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
                logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0,
-               sensor=None, max_range_m: float = 12.0):
+               sensor=None, max_range_m: float = 12.0, rules_prior: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
-  odometry (B,6), label (B,)} (the keyword arguments: `StepConfig`).
+  odometry (B,6), label (B,)[, scores (B,K)][, rules (B,)]} (the keyword arguments:
+  `StepConfig`).
 
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
@@ -95,17 +110,22 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
   if prev_action_dropout > 0:   # teach the "not known" input (-1): recorded frames, first frames
     hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
     prev_action = jnp.where(hide, -1, prev_action)
-  scores = batch["scores"] if score_temperature > 0 else None
+  per_action = {}     # (B, K) a value per action, mirrored with the actions
+  if score_temperature > 0:
+    per_action["scores"] = batch["scores"]
+  if rules_prior:
+    per_action["rules"] = jax.nn.one_hot(batch["rules"], model.spec.num_actions)
   if mirror is not None and mirror_prob > 0:
     mirrored = augment.mirror_batch(
         jax.random.fold_in(hide_key, 1), depth, victim, prev_action, odometry, label, mirror,
-        mirror_prob, scores)
-    depth, victim, prev_action, odometry, label = mirrored[:5]
-    scores = mirrored[5] if scores is not None else None
+        mirror_prob, per_action)
+    (depth, victim, prev_action, odometry, label), per_action = mirrored[:5], mirrored[5]
+  scores = per_action.get("scores")
 
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=True,
                          rngs={"dropout": dropout_key}, method="unrolled")
+    logits = over_rules(logits, per_action.get("rules"), rules_prior)
     fitted = logits if logit_prior is None else logits + logit_prior
     if scores is None:
       return losses.weighted_cross_entropy(fitted, label, class_weights, changes), logits
@@ -138,7 +158,7 @@ def make_train_step(model, tx, hp: StepConfig, indexed: bool = True, mesh=None):
                            mirror_prob=hp.mirror_prob, change_weight=hp.change_weight,
                            logit_prior=as_jnp(hp.logit_prior),
                            score_temperature=hp.score_temperature, sensor=hp.sensor,
-                           max_range_m=hp.max_range_m)
+                           max_range_m=hp.max_range_m, rules_prior=hp.rules_prior)
   seq_len = hp.seq_len
   if mesh is None:
     if indexed:
@@ -157,17 +177,20 @@ def _gather_rows(data, idx, seq_len: int, rows):
   return jax.lax.with_sharding_constraint(windows.gather(data, idx, seq_len), rows)
 
 
-def make_predict(model, seq_len: int, indexed: bool = True, mesh=None):
+def make_predict(model, seq_len: int, indexed: bool = True, mesh=None, rules_prior: float = 0.0):
   """Jitted logits: predict(params, data, idx) (device split) or predict(params, batch).
 
   mesh: as in `make_train_step` (params and data replicated, idx / batch sharded); the
-  logits come back replicated, readable on every process.
+  logits come back replicated, readable on every process. rules_prior > 0: the scores of the
+  model flown over the rules (`over_rules`, the batch's `rules`) instead of its logits.
   """
 
   def logits_of(params, batch):
     depth, victim, prev_action, odometry = model_inputs(model, batch)
-    return model.apply({"params": params}, depth, victim, prev_action, odometry, train=False,
-                       method="unrolled")
+    logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=False,
+                         method="unrolled")
+    rules = jax.nn.one_hot(batch["rules"], logits.shape[-1]) if rules_prior else None
+    return over_rules(logits, rules, rules_prior)
 
   if mesh is None:
     if indexed:

@@ -49,6 +49,8 @@ class Split:
                      label=xp(self.labels))
     if "scores" in frames:    # the expert's score of every action (soft targets)
       self.data["scores"] = xp(np.asarray(frames["scores"], np.float32))
+    if "rules" in frames:     # the rules' action on every frame (train.rules_prior)
+      self.data["rules"] = xp(np.asarray(frames["rules"], np.int32))
     self.host_depth = depth
 
   @property
@@ -101,14 +103,15 @@ def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
 
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
   """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16 and victim (B, T, 4) of the
-  window's frames [i-T+1 .. i], and prev_action (B,), odometry (B, 6) and label (B,) of frame i.
+  window's frames [i-T+1 .. i], and prev_action (B,), odometry (B, 6) and label (B,) of frame
+  i (and its scores (B, K) and rules (B,) where the split has them).
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
   xp = jnp if isinstance(data["depth_mm"], jax.Array) else np    # traced: a jax.Array too
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
   return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][frames],
-              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores")
+              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules")
                  if k in data})
 
 
