@@ -16,8 +16,12 @@ from jaxnav.files import temporary_name
 from jaxnav.scene import layout as L
 
 
-def _frame_of(fig) -> np.ndarray:
-  fig.canvas.draw()
+def _frame_of(fig, background, moving) -> np.ndarray:
+  """The figure as a BGR image: the still background (drawn once) with only the `moving`
+  artists drawn over it (blitting: the ~500 obstacle patches are not drawn again each step)."""
+  fig.canvas.restore_region(background)
+  for artist in moving:
+    fig.draw_artist(artist)
   rgba = np.asarray(fig.canvas.buffer_rgba())
   return cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
 
@@ -67,6 +71,12 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
   fig.colorbar(image, ax=ad, fraction=0.046, label="z-depth (m); no return at the far end")
   title = fig.suptitle("")
   fig.tight_layout(rect=(0, 0, 1, 0.93))
+  title.set_text(f"episode {episode}: the model {outcome}")
+  moving = (path_line, drone, bird_dots, image, ad.title)
+  for artist in moving:
+    artist.set_animated(True)     # left out of the background, drawn each step
+  fig.canvas.draw()
+  background = fig.canvas.copy_from_bbox(fig.bbox)
 
   path = pathlib.Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
@@ -81,8 +91,7 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
       image.set_data(np.where(d > 0, d, cfg.camera.max_range_m))
       ad.set_title(f"step {t} ({t * cfg.sim.control_dt_s:.1f} s): the model flies "
                    f"{names[int(actions[t])]}", fontsize=9)
-      title.set_text(f"episode {episode}: the model {outcome}")
-      img = _frame_of(fig)
+      img = _frame_of(fig, background, moving)
       if writer is None:
         writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
                                  (img.shape[1], img.shape[0]))
