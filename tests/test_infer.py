@@ -403,6 +403,7 @@ def test_export_runs_without_jaxnav(change_model, tmp_path):
   np.testing.assert_allclose(child["window"], child["stream"][-1], atol=1e-5)
   meta = json.loads((out / "export.json").read_text())
   assert meta["action_names"][0] and meta["inputs"]["uses_odometry"] is False
+  assert meta["rules_prior"] == 0.0                  # trained alone: flies its own argmax
   assert meta["inputs"]["uses_victim_change"] is True and meta["format"] == jexport.EXPORT_FORMAT
   assert meta["model"]["depth_max_m"] == model.spec.depth_max_m and "millimetres" in meta["inputs"]["depth_mm"]
   assert set(meta["platforms"]) == {"cpu", "cuda"} and "jax, numpy and flatbuffers" in meta["runtime"]

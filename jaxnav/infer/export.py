@@ -91,7 +91,9 @@ def export_workdir(workdir, out, which: str = "best") -> pathlib.Path:
   model, params, cfg, names = checkpoint.load_model(workdir, which)
   ex_s, ex_w, meta = export_model(model, params, cfg.train.seq_len, cfg.camera.height,
                                   cfg.camera.width)
-  meta.update(action_names=list(names))
+  # > 0: the model flies over the rule-based pilot, its log-probabilities plus this many
+  # nats on the rules' action (`jaxnav.rollout.policies.rules_prior`)
+  meta.update(action_names=list(names), rules_prior=float(cfg.train.rules_prior))
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
   atomic_write(out / STREAM_FILE, bytes(ex_s.serialize()))

@@ -85,6 +85,11 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
         f"the model of '{workdir}' takes the drone's odometry (model.odometry_embed_dim="
         f"{model.spec.odometry_embed_dim}): pass --odometry=CSV with one row per frame of "
         f"{', '.join(jframes.ODOMETRY_COLUMNS)}")
+  if cfg.train.rules_prior:
+    warnings.warn(f"the model of '{workdir}' was trained over the rule-based pilot "
+                  f"(train.rules_prior = {cfg.train.rules_prior}): these are its own predictions, "
+                  "not those of the policy it flies, which adds that many nats to the rules' "
+                  "action (the rules need each frame's camera pose and attitude)")
   h, w, t = cfg.camera.height, cfg.camera.width, cfg.train.seq_len
   depth_mm, files = jframes.read_frames(frames_dir, h, w, cfg.camera.fovy_deg, fovy_deg,
                                         intrinsics, depth_unit, aspect)
