@@ -8,6 +8,7 @@ from jaxnav.models.net import (
     check_model_config,
     count_params,
     normalize_depth,
+    over_prior,
     with_coordinates,
 )
 
@@ -20,5 +21,6 @@ __all__ = [
     'check_model_config',
     'count_params',
     'normalize_depth',
+    'over_prior',
     'with_coordinates',
 ]

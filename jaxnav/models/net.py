@@ -209,6 +209,13 @@ def normalize_depth(depth_mm, max_range_m: float):
   return xp.clip(d, 0.0, 1.0).astype(xp.float32)
 
 
+def over_prior(logits, bonus=None):
+  """(..., K) the scores of a policy that flies the model over a prior: its log-probabilities
+  plus `bonus` (..., K) nats per action (the rules' action: `rollout.policies.rules_prior`);
+  bonus None: the logits. Training over the rules (`train.rules_prior`) scores the same."""
+  return logits if bonus is None else jax.nn.log_softmax(logits) + bonus
+
+
 def count_params(params) -> int:
   """Total number of scalars in a params pytree."""
   return int(sum(np.prod(np.shape(x)) for x in jax.tree_util.tree_leaves(params)))

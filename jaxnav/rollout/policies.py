@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import expert
+from jaxnav import expert, models
 from jaxnav.expert import pilot, rules
 from jaxnav.models import streaming
 from jaxnav.render import raycast
@@ -99,7 +99,7 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
     stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
                           memory.flown[None], env.odometry(state)[None])
     if prior is not None:
-      logits = jax.nn.log_softmax(logits) + prior(env, state, obs, memory.flown)[None]
+      logits = models.over_prior(logits, prior(env, state, obs, memory.flown)[None])
     action = jnp.argmax(logits[0]).astype(jnp.int32)
     return Memory(stream=stream, flown=action), action
 

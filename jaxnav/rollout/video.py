@@ -69,7 +69,7 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
   image = ad.imshow(np.zeros(depth.shape[1:]), cmap="turbo_r", vmin=0, vmax=cfg.camera.max_range_m)
   ad.axis("off")
   fig.colorbar(image, ax=ad, fraction=0.046, label="z-depth (m); no return at the far end")
-  title = fig.suptitle("")
+  title = fig.suptitle("")                    # laid out empty: the text may overhang the rect
   fig.tight_layout(rect=(0, 0, 1, 0.93))
   title.set_text(f"episode {episode}: the model {outcome}")
   moving = (path_line, drone, bird_dots, image, ad.title)

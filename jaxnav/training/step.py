@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxnav import models
 from jaxnav.render import noise
 from jaxnav.training import augment, labels, losses, metrics, parallel, windows
 from jaxnav.training.state import KEY_IMPL, TrainState
@@ -78,15 +79,6 @@ def model_inputs(model, batch):
           batch["odometry"])
 
 
-def over_rules(logits, rules_one_hot, weight: float):
-  """(B, K) what a model flown over the rules scores (`policies.rules_prior`): its
-  log-probabilities plus `weight` nats on the rules' action (rules_one_hot (B, K)); weight
-  0: the logits."""
-  if not weight:
-    return logits
-  return jax.nn.log_softmax(logits) + weight * rules_one_hot
-
-
 def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
                logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0,
@@ -125,7 +117,8 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=True,
                          rngs={"dropout": dropout_key}, method="unrolled")
-    logits = over_rules(logits, per_action.get("rules"), rules_prior)
+    if rules_prior:   # what the model flies over the rules (`models.over_prior`)
+      logits = models.over_prior(logits, rules_prior * per_action["rules"])
     fitted = logits if logit_prior is None else logits + logit_prior
     if scores is None:
       return losses.weighted_cross_entropy(fitted, label, class_weights, changes), logits
@@ -182,15 +175,16 @@ def make_predict(model, seq_len: int, indexed: bool = True, mesh=None, rules_pri
 
   mesh: as in `make_train_step` (params and data replicated, idx / batch sharded); the
   logits come back replicated, readable on every process. rules_prior > 0: the scores of the
-  model flown over the rules (`over_rules`, the batch's `rules`) instead of its logits.
+  model flown over the rules (`models.over_prior`, the batch's `rules`) instead of its logits.
   """
 
   def logits_of(params, batch):
     depth, victim, prev_action, odometry = model_inputs(model, batch)
     logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=False,
                          method="unrolled")
-    rules = jax.nn.one_hot(batch["rules"], logits.shape[-1]) if rules_prior else None
-    return over_rules(logits, rules, rules_prior)
+    if not rules_prior:
+      return logits
+    return models.over_prior(logits, rules_prior * jax.nn.one_hot(batch["rules"], logits.shape[-1]))
 
   if mesh is None:
     if indexed:
