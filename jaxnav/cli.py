@@ -7,6 +7,12 @@ damaged or missing files (`jaxnav.errors.UserError`) and OS errors (a missing pa
 where a folder should be, a read-only or full disk) print one line naming the thing and exit
 with status 1. Anything else is a bug and keeps its traceback.
 
+Compiled programs persist in a folder (`compile_cache`, default `~/.cache/jaxnav/jit`;
+`JAXNAV_JIT_CACHE` names another, empty turns it off), so a command that compiles what an
+earlier one did (another DAgger round of the same model, `evaluate` after `train`, the same
+config again) loads the program instead of compiling it again. A damaged entry is compiled
+again (JAX checks each one as it reads it).
+
 Several processes (`jaxnav.distributed`): `train`, `generate`, `dagger` and `fly` run as one
 job of N processes when the flags below or the environment (JAX_COORDINATOR_ADDRESS,
 JAX_NUM_PROCESSES, JAX_PROCESS_ID; an srun step) say so, every process running the same
@@ -25,6 +31,7 @@ import sys
 import traceback
 from typing import Callable
 
+import jax
 import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
@@ -32,6 +39,7 @@ from ml_collections import config_flags
 from jaxnav import config as jconfig
 from jaxnav import distributed
 from jaxnav.errors import ConfigError, UserError
+from jaxnav.files import writable_folder
 
 FLAGS = flags.FLAGS
 
@@ -54,6 +62,37 @@ _SYNC_S = flags.DEFINE_integer(
 
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"   # in a source checkout
+COMPILE_CACHE_MIN_S = 1.0   # programs that compile faster than this are not worth a file
+
+
+def compile_cache_folder(environ=os.environ) -> str | None:
+  """The folder of the persistent compilation cache: $JAXNAV_JIT_CACHE, default
+  $XDG_CACHE_HOME/jaxnav/jit, else ~/.cache/jaxnav/jit, made if missing. None when turned off
+  (JAXNAV_JIT_CACHE set empty) or when it cannot be made or written there, which is said on
+  stderr (it costs only the compiles)."""
+  home = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+  folder = environ.get("JAXNAV_JIT_CACHE", os.path.join(home, "jaxnav", "jit"))
+  if not folder:
+    return None
+  try:
+    writable_folder(folder, "JAXNAV_JIT_CACHE")
+  except (UserError, OSError) as e:
+    print(f"note: no compile cache ({describe(e)}); set JAXNAV_JIT_CACHE to a writable folder, "
+          "or empty to turn it off", file=sys.stderr)
+    return None
+  return folder
+
+
+def compile_cache() -> str | None:
+  """Points JAX's persistent compilation cache at `compile_cache_folder()` unless a folder
+  is set already (JAX_COMPILATION_CACHE_DIR, or a test's); returns the folder in use."""
+  if not jax.config.jax_compilation_cache_dir:
+    folder = compile_cache_folder()
+    if folder is None:
+      return None
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_S)
+  return jax.config.jax_compilation_cache_dir
 
 
 def define_config(default: str | None = None, required: bool = True):
@@ -234,6 +273,7 @@ def run(main: Callable[[list[str]], object], processes: bool = False) -> None:
 
   def wrapped(argv):
     logging.set_verbosity(logging.WARNING)   # Orbax logs every file it writes at INFO
+    compile_cache()
     status = run_cli(lambda: join_job(_command_name(), processes))
     if status:
       sys.exit(status)

@@ -380,6 +380,23 @@ def test_a_missing_config_or_a_file_for_a_workdir_is_one_line(tmp_path, capsys):
   assert afile.read_text() == "mine"
 
 
+def test_the_compile_cache_folder_is_chosen_made_or_refused_with_a_note(tmp_path, capsys):
+  from jaxnav import cli
+  home = tmp_path / "cache"
+  assert cli.compile_cache_folder({"XDG_CACHE_HOME": str(home)}) == str(home / "jaxnav" / "jit")
+  assert (home / "jaxnav" / "jit").is_dir()
+  mine = tmp_path / "mine"
+  assert cli.compile_cache_folder({"JAXNAV_JIT_CACHE": str(mine)}) == str(mine)
+  assert cli.compile_cache_folder({"JAXNAV_JIT_CACHE": ""}) is None        # turned off
+  capsys.readouterr()
+  afile = tmp_path / "afile"
+  afile.write_text("mine")
+  assert cli.compile_cache_folder({"JAXNAV_JIT_CACHE": str(afile / "jit")}) is None
+  err = capsys.readouterr().err
+  assert err.startswith("note: no compile cache (") and f"'{afile}' is a file" in err, err
+  assert "JAXNAV_JIT_CACHE" in err and afile.read_text() == "mine"
+
+
 def test_an_unwritable_workdir_is_named_before_any_compute(trained, tmp_path, monkeypatch, capsys):
   wd = copy_run(trained, tmp_path)
   real_open = os.open

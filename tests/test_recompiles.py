@@ -70,3 +70,21 @@ def test_the_flight_step_traces_once(monkeypatch):
     out = fly(models_, states, keys, 0.0)
     assert np.asarray(out["action"]).shape == (2, 4)
   assert counter["traces"] == 1
+
+
+def test_one_flight_program_flies_every_checkpoint():
+  """A trained model's flights take its parameters as an argument, not as constants: the
+  programs of two checkpoints are one program (a DAgger round's flights, `fly` after `train`,
+  find it in the compile cache)."""
+  cfg = tiny_config()
+  env = Env(cfg)
+  model = models.build_model(cfg.model)
+  t, h, w = cfg.train.seq_len, cfg.camera.height, cfg.camera.width
+  init = jax.jit(lambda ids: episodes.init_batch(env, cfg.seed, ids))
+  batch = init(jnp.arange(2, dtype=jnp.int32))
+  texts = []
+  for seed in (0, 1):
+    params = tstate.init_params(model, t, h, w, seed=seed)
+    fly = flights.make_flight_fn(env, 2, policies.learned_policy(model, params, t, Camera(env)))
+    texts.append(fly.func.lower(*fly.args, *batch, 0.0).as_text())
+  assert texts[0] == texts[1]

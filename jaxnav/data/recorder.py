@@ -46,7 +46,7 @@ def fly_step(env: Env, model, state: EnvState, key, chosen, noise_prob, plan=Non
   return expert.remember(env, stepped, chosen if plan is None else plan), key, executed
 
 
-def _control_step(env: Env, camera: Camera, model, policy, expert_prob, carry, _):
+def _control_step(env: Env, camera: Camera, model, policy, params, expert_prob, carry, _):
   """One recorded step. Without a policy the expert flies its label with the config's
   executed-action noise (the dataset); with one, the policy flies (the expert's label with
   probability expert_prob instead) and the expert only labels (DAgger)."""
@@ -56,7 +56,7 @@ def _control_step(env: Env, camera: Camera, model, policy, expert_prob, carry, _
   if policy is None:
     chosen, noise = label, env.cfg.expert.action_noise_prob
   else:
-    memory, own = policy.act(memory, env, model, state, obs)
+    memory, own = policy.act(params, memory, env, model, state, obs)
     key, sub = jax.random.split(key)
     chosen, noise = jnp.where(jax.random.uniform(sub) < expert_prob, label, own), 0.0
   nxt, key, executed = fly_step(env, model, state, key, chosen, noise, plan=label)
@@ -68,23 +68,24 @@ def init_memories(env: Env, models, states, policy=None):
   """The per-world memories a recording starts from: () for the expert."""
   if policy is None:
     return ()
-  return jax.vmap(lambda m, s: policy.init(env, m, s), in_axes=(env.model_in_axes(), 0))(
-      models, states)
+  return jax.vmap(lambda m, s: policy.init(policy.params, env, m, s),
+                  in_axes=(env.model_in_axes(), 0))(models, states)
 
 
 def make_chunk_fn(env: Env, camera: Camera, num_steps: int, policy=None,
                   expert_prob: float = 0.0):
-  """jit(models, states, memories, keys) -> (states, memories, keys, frames with leading
-  (W, num_steps)): recorded steps, the expert flying (the dataset) or `policy` (DAgger; any
-  object with the `init` and `act` of `jaxnav.rollout.policies.Policy`)."""
+  """(models, states, memories, keys) -> (states, memories, keys, frames with leading
+  (W, num_steps)): recorded steps, the expert flying (the dataset) or `policy` (DAgger; a
+  `jaxnav.rollout.policies.Policy`, whose params the jitted program takes as an argument)."""
 
-  def one_world(model, state, memory, key):
+  def one_world(params, model, state, memory, key):
     (state, memory, key), frames = jax.lax.scan(
-        functools.partial(_control_step, env, camera, model, policy, expert_prob),
+        functools.partial(_control_step, env, camera, model, policy, params, expert_prob),
         (state, memory, key), None, length=num_steps)
     return state, memory, key, frames
 
-  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0, 0)))
+  chunk = jax.jit(jax.vmap(one_world, in_axes=(None, env.model_in_axes(), 0, 0, 0)))
+  return functools.partial(chunk, () if policy is None else policy.params)
 
 
 def replay(env: Env, camera: Camera, seed: int, episode: int, executed: jnp.ndarray):

@@ -12,6 +12,7 @@ in the same batch as in one process, so the flights are the same.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import pathlib
@@ -33,8 +34,8 @@ from jaxnav.sim.env import Env
 
 
 def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
-  """jit(models, states, keys, noise_prob) -> per-step outcomes (W, num_steps) of flights
-  without stored frames.
+  """(models, states, keys, noise_prob) -> per-step outcomes (W, num_steps) of flights
+  without stored frames: one jitted program, which takes the policy's params as an argument.
 
   `policy` flies every world (the expert by default; `jaxnav.rollout.policies` has the
   rules and a trained model), with `noise_prob` of its actions replaced by random others (an
@@ -43,11 +44,11 @@ def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
   count the in-view geoms they dropped (`overflow`, (W, num_steps, 4); zeros for the expert).
   """
 
-  def one_world(model, state, key, noise_prob):
+  def one_world(params, model, state, key, noise_prob):
     def body(carry, _):
       state, memory, key = carry
       obs = None if policy.camera is None else policy.camera.observe(model, state)
-      memory, chosen = policy.act(memory, env, model, state, obs)
+      memory, chosen = policy.act(params, memory, env, model, state, obs)
       nxt, key, action = recorder.fly_step(env, model, state, key, chosen, noise_prob)
       bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
       overflow = jnp.zeros(4, jnp.int32) if obs is None else obs.overflow
@@ -55,10 +56,11 @@ def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
                                       bird_collision=bird_hit, reached=nxt.reached,
                                       pos=nxt.data.qpos[:3], overflow=overflow)
 
-    start = (state, policy.init(env, model, state), key)
+    start = (state, policy.init(params, env, model, state), key)
     return jax.lax.scan(body, start, None, length=num_steps)[1]
 
-  return jax.jit(jax.vmap(one_world, in_axes=(env.model_in_axes(), 0, 0, None)))
+  flights = jax.jit(jax.vmap(one_world, in_axes=(None, env.model_in_axes(), 0, 0, None)))
+  return functools.partial(flights, policy.params)
 
 
 def _arrivals(reached: np.ndarray) -> np.ndarray:

@@ -1,15 +1,18 @@
 """What flies a drone: the policy interface, and the expert, the rule-based pilot and a trained
 model as policies.
 
-A policy is per world (flights vmap it): `init(env, model, state) -> carry`, then every
-control step `act(carry, env, model, state) -> (carry, action () int32)`. The carry holds
-whatever the policy remembers: nothing for the expert, the action flown last for the rules,
-the streaming state of the last T frames for a learned model.
+A policy is per world (flights vmap it): `init(params, env, model, state) -> carry`, then
+every control step `act(params, carry, env, model, state) -> (carry, action () int32)`. The
+carry holds whatever the policy remembers: nothing for the expert, the action flown last for
+the rules, the streaming state of the last T frames for a learned model. `params` are the
+arrays it reads (a network's parameters): the compiled flights take them as an argument
+rather than as constants, so one program flies every checkpoint of a model, and a DAgger
+round's flights find the program of the round before in the compile cache.
 """
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import flax
 import jax
@@ -24,19 +27,22 @@ from jaxnav.render.camera import Camera
 
 
 class Policy(NamedTuple):
-  """What flies a world: `init(env, model, state) -> carry`, then every control step
-  `act(carry, env, model, state, obs=None) -> (carry, action () int32)`, where obs is the
-  camera's observation of that state when the caller rendered it already (else the policy
-  renders what it needs). camera: what the policy sees with (None: it renders nothing)."""
+  """What flies a world: `init(params, env, model, state) -> carry`, then every control step
+  `act(params, carry, env, model, state, obs=None) -> (carry, action () int32)`, where obs is
+  the camera's observation of that state when the caller rendered it already (else the
+  policy renders what it needs). camera: what the policy sees with (None: it renders
+  nothing). params: the pytree of arrays the policy reads, handed to init and act by whoever
+  flies it (`()`: none)."""
   init: Callable
   act: Callable
   camera: Camera | None = None
+  params: Any = ()
 
 
 def stateless(fn) -> Policy:
   """A Policy from `fn(env, state) -> action`, which remembers nothing of its own."""
-  return Policy(init=lambda env, model, state: (),
-                act=lambda carry, env, model, state, obs=None: (carry, fn(env, state)))
+  return Policy(init=lambda params, env, model, state: (),
+                act=lambda params, carry, env, model, state, obs=None: (carry, fn(env, state)))
 
 
 EXPERT = stateless(expert.act)   # privileged: every obstacle and bird, its safety rollouts
@@ -56,12 +62,12 @@ def rules_policy(camera: Camera) -> Policy:
   renders the frame and flies the configured action nearest to the rules' command; its carry
   is the action flown last (-1 at first)."""
 
-  def act(flown, env, model, state, obs=None):
+  def act(params, flown, env, model, state, obs=None):
     obs = camera.observe(model, state) if obs is None else obs
     action = rules_action(env, obs, state, flown)
     return action, action
 
-  return Policy(init=lambda env, model, state: jnp.int32(-1), act=act, camera=camera)
+  return Policy(init=lambda params, env, model, state: jnp.int32(-1), act=act, camera=camera)
 
 
 @flax.struct.dataclass
@@ -88,12 +94,12 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
   step = streaming.make_step(model, "stream")
   spec = camera.spec
 
-  def init(env, mj_model, state):
+  def init(params, env, mj_model, state):
     return Memory(stream=streaming.init_state(model, params, "stream", seq_len, spec.height,
                                               spec.width, batch=1),
                   flown=jnp.int32(-1))
 
-  def act(memory, env, mj_model, state, obs=None):
+  def act(params, memory, env, mj_model, state, obs=None):
     obs = camera.observe(mj_model, state) if obs is None else obs
     frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
     stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
@@ -103,7 +109,7 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
     action = jnp.argmax(logits[0]).astype(jnp.int32)
     return Memory(stream=stream, flown=action), action
 
-  return Policy(init=init, act=act, camera=camera)
+  return Policy(init=init, act=act, camera=camera, params=params)
 
 
 def rules_prior(weight: float) -> Callable:

@@ -38,8 +38,8 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
   path dotted grey. Right: the depth frame the model saw and the action it flew next.
   """
   cfg = env.cfg
-  frames = jax.device_get(jax.jit(lambda a: recorder.replay(env, camera, cfg.seed, episode, a))(
-      jnp.asarray(actions, jnp.int32)))
+  replay = jax.jit(lambda e, a: recorder.replay(env, camera, cfg.seed, e, a))  # any episode
+  frames = jax.device_get(replay(jnp.int32(episode), jnp.asarray(actions, jnp.int32)))
   scene = jax.tree.map(np.asarray, episodes.scene_sampler(env, cfg.seed)(jnp.int32(episode)))
   pos, birds, depth = frames["pos"], frames["birds"], frames["depth_mm"]
   hits = np.flatnonzero(np.asarray(collisions))
