@@ -14,10 +14,13 @@ from jaxnav.scene.geometry import Primitives
 from jaxnav import transforms as tf
 
 
-# Identical programs compiled by several tests (and CI reruns) come from this cache.
-jax.config.update("jax_compilation_cache_dir",
-                  os.environ.get("JAXNAV_TEST_CACHE", os.path.join(tempfile.gettempdir(), "jaxnav-jit-cache")))
+# Identical programs compiled by several tests (and CI reruns) come from this cache; the
+# commands the tests start use it too (JAXNAV_JIT_CACHE, `jaxnav.cli.compile_cache`), never
+# the user's own.
+CACHE = os.environ.get("JAXNAV_TEST_CACHE", os.path.join(tempfile.gettempdir(), "jaxnav-jit-cache"))
+jax.config.update("jax_compilation_cache_dir", CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+os.environ["JAXNAV_JIT_CACHE"] = CACHE
 
 
 WORKER_BYTES = 5 << 30    # a test process peaks at 3.7-4.3 GB (measured)
