@@ -1,6 +1,6 @@
 """The CPU default, the README's main job: 180 episodes x 195 steps (six times the paper's 5,850
 frames), a small CNN + ConvLSTM-32 on T = 2 frames, 6 epochs, then one DAgger round of 2
-epochs, in about 17 minutes on two cores from a fresh clone, install included.
+epochs, in about 15 minutes on two cores from a fresh clone, install included.
 
   python -m jaxnav.dagger --config=configs/default.py --workdir=runs/default
   python -m jaxnav.evaluate --workdir=runs/default/dagger/last --split=test
