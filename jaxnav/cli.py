@@ -83,16 +83,13 @@ def compile_cache_folder(environ=os.environ) -> str | None:
   return folder
 
 
-def compile_cache() -> str | None:
+def compile_cache() -> None:
   """Points JAX's persistent compilation cache at `compile_cache_folder()` unless a folder
-  is set already (JAX_COMPILATION_CACHE_DIR, or a test's); returns the folder in use."""
-  if not jax.config.jax_compilation_cache_dir:
-    folder = compile_cache_folder()
-    if folder is None:
-      return None
+  is set already (JAX_COMPILATION_CACHE_DIR, or a test's)."""
+  folder = None if jax.config.jax_compilation_cache_dir else compile_cache_folder()
+  if folder is not None:
     jax.config.update("jax_compilation_cache_dir", folder)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_S)
-  return jax.config.jax_compilation_cache_dir
 
 
 def define_config(default: str | None = None, required: bool = True):
