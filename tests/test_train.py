@@ -200,6 +200,21 @@ def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(ti
   report = evaluation.evaluate(workdir, "val", num_examples=1, progress=False)
   assert report["teacher"] == "rules"
   assert report["rules_baseline"] == {"accuracy": 1.0, "macro_f1": 1.0}   # it is the teacher
+  guarded = splits.load_splits(splits.with_dataset(tiny(teacher="guarded", epochs=1), man),
+                               tiny_dataset, man["action_names"], splits=("train",))["train"]
+  frames = dataset.load_split(tiny_dataset, "train")
+  by_rules = loaded["train"].true_labels
+  crash = frames["scores"][np.arange(by_rules.size), by_rules] < -cfg.expert.collision_penalty / 2
+  np.testing.assert_array_equal(guarded.true_labels, np.where(crash, frames["label"], by_rules))
+
+
+def test_the_guarded_teacher_keeps_the_rules_action_unless_the_expert_sees_it_collide():
+  """Scores of 3 frames x 3 actions: the rules' action scores -60 (a predicted collision under
+  a penalty of 50) only on frame 1, so only frame 1 takes the expert's label."""
+  scores = np.array([[0.0, -2.0, -60.0], [-60.0, 0.0, -2.0], [-2.0, -60.0, 0.0]])
+  by_rules, expert = np.array([1, 0, 0]), np.array([0, 1, 2])
+  np.testing.assert_array_equal(labels.guarded_labels(by_rules, expert, scores, 50.0), [1, 1, 0])
+  np.testing.assert_array_equal(labels.guarded_labels(by_rules, expert, scores, 200.0), by_rules)
 
 
 def test_mirror_swaps_sides_and_is_its_own_inverse():
@@ -504,9 +519,10 @@ def test_learning_over_the_rules_scores_the_policy_that_flies(tiny_dataset):
                                       perm, 1.0, {"rules": one})
   np.testing.assert_array_equal(np.argmax(mirrored["rules"], -1), perm[np.asarray(b["rules"])])
   bad = tiny_config()
-  bad.train.rules_prior, bad.train.teacher = 3.0, "rules"
-  with pytest.raises(jconfig.ConfigError, match="train.teacher"):
-    validate_all(bad)
+  for teacher in ("rules", "guarded"):
+    bad.train.rules_prior, bad.train.teacher = 3.0, teacher
+    with pytest.raises(jconfig.ConfigError, match="train.teacher"):
+      validate_all(bad)
   fed = tiny_config()
   fed.train.rules_prior, fed.model.prev_action_embed_dim = 3.0, 8
   with pytest.raises(jconfig.ConfigError, match="prev_action_embed_dim"):

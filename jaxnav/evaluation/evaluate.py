@@ -17,7 +17,7 @@ from jaxnav.training import checkpoint, fed_back, history, labels, metrics, spli
 def evaluate(workdir, split: str = "test", which: str = "best", num_examples: int = 4,
              progress: bool = True) -> dict:
   """Evaluates checkpoint `which` of workdir on `split` of DIR/dataset, against the labels of
-  the run's train.teacher (the stored expert's; or the rules' on each frame, uncorrupted).
+  the run's train.teacher (`labels.teacher_labels`, uncorrupted).
 
   Writes DIR/eval/<split>.json (accuracy, macro-F1, per-class P/R/F1, confusion, the
   errors at manoeuvre onsets, the copy-the-action-flown-last baseline, the rule-based pilot's
@@ -70,7 +70,7 @@ def evaluate(workdir, split: str = "test", which: str = "best", num_examples: in
   report["figures"] = [str(p) for p in figures]
   if progress:
     print(f"{split} split of {data_dir}, checkpoint '{which}' (epoch {meta.get('epoch')}), "
-          f"labels of the {cfg.train.teacher}:")
+          f"labels of train.teacher = {cfg.train.teacher}:")
     print(metrics.format_report(report))
     print(f"wrote {out / (split + '.json')} and {len(figures)} figures in {out}")
   return report

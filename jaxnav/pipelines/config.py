@@ -49,8 +49,8 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
     Field("fly_rounds", "all", '"all": every round flies fly_split; "last": only round 0 and the '
           'last (saves the flights in between; no round can be chosen or stopped by them)',
           Choice("all", "last")),
-    Field("teacher", "same", 'whose labels the rounds learn: "same" (train.teacher\'s), "expert" '
-          'or "rules"', Choice("same", *train_config.TEACHERS)),
+    Field("teacher", "same", 'whose labels the rounds learn: "same" (train.teacher\'s), or one of '
+          'train.teacher\'s choices', Choice("same", *train_config.TEACHERS)),
     Field("fly_split", "val", 'whose scenes score every round in closed loop ("tune": 200 '
           'scenes in no dataset to choose by; "unseen": 200 to report; "none": no flights); '
           'with "val" or "tune" the best round is the one that flew best', Choice(

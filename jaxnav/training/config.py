@@ -7,7 +7,7 @@ from jaxnav import schema
 from jaxnav.schema import POSITIVE, PROBABILITY, Bool, Choice, Field, Int, Num, Section
 from jaxnav.sim.config import action_names, action_table
 
-TEACHERS = ("expert", "rules")
+TEACHERS = ("expert", "rules", "guarded")
 
 
 def _check_inputs(cfg) -> list[str]:
@@ -34,9 +34,9 @@ def _check_inputs(cfg) -> list[str]:
   if t.score_temperature > 0 and t.label_noise > 0:
     errors.append("train.score_temperature > 0 learns the expert's scores, which "
                   "train.label_noise does not corrupt; set one of them to 0")
-  if t.rules_prior > 0 and t.teacher == "rules":
+  if t.rules_prior > 0 and t.teacher != "expert":
     errors.append(f"train.rules_prior = {t.rules_prior!r} learns over the rules' action, which "
-                  "train.teacher = \"rules\" makes the label itself; set one of them back")
+                  f"train.teacher = {t.teacher!r} makes the label itself; set one of them back")
   if t.rules_prior > 0 and cfg.model.prev_action_embed_dim:
     errors.append(f"train.rules_prior = {t.rules_prior!r}: the rules' action is taken with the "
                   "action flown before each stored frame, which a model fed its own predictions "
@@ -74,7 +74,9 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
     Field("sensor_noise", False, "training windows' depth as the `sensor` section's camera "
           "would report it, new noise every step (augmentation)", Bool()),
     Field("teacher", "expert", 'whose labels every split is learned and scored on: "expert" '
-          '(stored) or "rules" (the rule-based pilot on each stored frame)', Choice(*TEACHERS)),
+          '(stored), "rules" (the rule-based pilot on each stored frame) or "guarded" (the '
+          "rules' action unless the expert predicts it collides, then the expert's)",
+          Choice(*TEACHERS)),
     Field("rules_prior", 0.0, "> 0: learn over the rule-based pilot, as the model flies over "
           "it (dagger.rules_prior): the loss and the val scores see its log-probabilities plus "
           "this many nats on the rules' action of each window's last frame (0: the model alone)",

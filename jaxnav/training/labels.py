@@ -1,7 +1,8 @@
 """What a window is learned against: the teacher's labels, their statistics, and deliberate corruption.
 
-`train.teacher` picks the labels: the stored expert's, or the rule-based pilot's action on
-every stored frame (a teacher that sees only what the model sees). Class weights and log
+`train.teacher` picks the labels: the stored expert's, the rule-based pilot's action on
+every stored frame (a teacher that sees only what the model sees), or the rules guarded by
+the expert (the rules' action unless the expert predicts that it collides). Class weights and log
 priors balance the loss; `noisy_labels` corrupts a fraction on purpose (the label-noise
 sweep, and `target_motion`: the seed paper's labelling).
 """
@@ -79,3 +80,31 @@ def rules_labels(cfg, frames: dict, progress: bool = False) -> np.ndarray:
   a teacher that knows only what the model sees."""
   return rules.label_frames(Env(cfg), frames, windows.previous_actions(frames),
                                progress=progress)
+
+
+def guarded_labels(rules_: np.ndarray, expert: np.ndarray, scores: np.ndarray,
+                   collision_penalty: float) -> np.ndarray:
+  """(N,) int32 the labels of train.teacher = "guarded": the rules' action `rules_` on each
+  frame unless the expert's stored `scores` (N, A) predict that it collides (a score under
+  -collision_penalty / 2: the penalty outweighs any other term), then the expert's `expert`.
+
+  The rules teach what the frames and the victim vector explain; the expert corrects them
+  only where its privileged safety rollout sees their action crash."""
+  n = rules_.shape[0]
+  crashes = scores[np.arange(n), rules_] < -0.5 * collision_penalty
+  return np.where(crashes, expert, rules_).astype(np.int32)
+
+
+def teacher_labels(cfg, frames: dict, progress: bool = False) -> np.ndarray:
+  """(N,) int32 train.teacher's label of every frame of a split: "expert" the stored one,
+  "rules" `rules_labels`, "guarded" `guarded_labels`."""
+  teacher = cfg.train.teacher
+  if teacher == "expert":
+    return np.asarray(frames["label"], np.int32)
+  by_rules = rules_labels(cfg, frames, progress)
+  if teacher == "rules":
+    return by_rules
+  if teacher == "guarded":
+    return guarded_labels(by_rules, np.asarray(frames["label"]), np.asarray(frames["scores"]),
+                          cfg.expert.collision_penalty)
+  raise ValueError(f"unknown train.teacher {teacher!r}")

@@ -17,7 +17,7 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                 extra_train=(), mesh=None, progress: bool = False):
   """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train.
 
-  Every split's labels are train.teacher's: the stored expert's, or the rules' on each frame;
+  Every split's labels are train.teacher's (`labels.teacher_labels`);
   with train.rules_prior > 0 the rules' action on each frame is kept beside them (`rules`).
   extra_train: more recordings (DAgger rounds) whose train frames join the train split.
   mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
@@ -30,8 +30,8 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
       frames = dataset.concat_recordings(
           [frames] + [dataset.load_split(d, "train", mapped=True) for d in extra_train],
           cfg.data.num_episodes)
-    if cfg.train.teacher == "rules":
-      frames = dict(frames, label=labels.rules_labels(cfg, frames, progress))
+    if cfg.train.teacher != "expert":
+      frames = dict(frames, label=labels.teacher_labels(cfg, frames, progress))
     elif cfg.train.rules_prior > 0:
       frames = dict(frames, rules=labels.rules_labels(cfg, frames, progress))
     train_labels = None
