@@ -176,7 +176,8 @@ def test_label_noise_is_deterministic_and_targets_the_victim():
 
 @pytest.mark.slow
 def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(tiny_dataset,
-                                                                              tmp_path):
+                                                                              tmp_path,
+                                                                              monkeypatch):
   """train.teacher = "rules": the rule-based pilot's action on each stored frame (given the
   action flown into it) replaces the expert's label in training, validation and evaluation."""
   from jaxnav.expert import rules  # pylint: disable=import-outside-toplevel
@@ -206,6 +207,22 @@ def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(ti
   by_rules = loaded["train"].true_labels
   crash = frames["scores"][np.arange(by_rules.size), by_rules] < -cfg.expert.collision_penalty / 2
   np.testing.assert_array_equal(guarded.true_labels, np.where(crash, frames["label"], by_rules))
+
+  # the dataset's train split joined by a recording of it (as a DAgger round loads them):
+  # each part labelled alone, once per process, gives the labels of the whole
+  joined = splits.load_splits(cfg, tiny_dataset, man["action_names"], splits=("train",),
+                              extra_train=[tiny_dataset])["train"]
+  both = dataset.concat_recordings([frames, frames], cfg.data.num_episodes)
+  np.testing.assert_array_equal(joined.true_labels, rules.label_frames(
+      Env(cfg), both, windows.previous_actions(both), batch=16))
+  monkeypatch.setattr(labels, "rules_labels", lambda *a, **k: pytest.fail("labelled again"))
+  again = splits.load_splits(cfg, tiny_dataset, man["action_names"], splits=("train",),
+                             extra_train=[tiny_dataset])["train"]
+  np.testing.assert_array_equal(again.true_labels, joined.true_labels)
+  other = splits.with_dataset(tiny(teacher="rules", epochs=1), man)
+  other.expert.backoff_m += 0.5                           # the rules read it: labelled again
+  with pytest.raises(pytest.fail.Exception, match="labelled again"):
+    splits.load_splits(other, tiny_dataset, man["action_names"], splits=("train",))
 
 
 def test_the_guarded_teacher_keeps_the_rules_action_unless_the_expert_sees_it_collide():

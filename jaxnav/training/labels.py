@@ -95,13 +95,13 @@ def guarded_labels(rules_: np.ndarray, expert: np.ndarray, scores: np.ndarray,
   return np.where(crashes, expert, rules_).astype(np.int32)
 
 
-def teacher_labels(cfg, frames: dict, progress: bool = False) -> np.ndarray:
+def teacher_labels(cfg, frames: dict, by_rules: np.ndarray | None) -> np.ndarray:
   """(N,) int32 train.teacher's label of every frame of a split: "expert" the stored one,
-  "rules" `rules_labels`, "guarded" `guarded_labels`."""
+  "rules" the rules' `by_rules` (`rules_labels` of the same frames), "guarded"
+  `guarded_labels` of those and the stored expert's."""
   teacher = cfg.train.teacher
   if teacher == "expert":
     return np.asarray(frames["label"], np.int32)
-  by_rules = rules_labels(cfg, frames, progress)
   if teacher == "rules":
     return by_rules
   if teacher == "guarded":

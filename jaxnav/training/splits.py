@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pathlib
 
 import ml_collections
@@ -25,15 +26,17 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
   """
   out = {}
   for name in splits:
-    frames = dataset.load_split(data_dir, name, mapped=True)   # depth read when needed
-    if name == "train" and extra_train:
-      frames = dataset.concat_recordings(
-          [frames] + [dataset.load_split(d, "train", mapped=True) for d in extra_train],
-          cfg.data.num_episodes)
-    if cfg.train.teacher != "expert":
-      frames = dict(frames, label=labels.teacher_labels(cfg, frames, progress))
-    elif cfg.train.rules_prior > 0:
-      frames = dict(frames, rules=labels.rules_labels(cfg, frames, progress))
+    sources = [data_dir] + (list(extra_train) if name == "train" else [])
+    parts = [dataset.load_split(d, name if i == 0 else "train", mapped=True)   # depth read
+             for i, d in enumerate(sources)]                                  # when needed
+    frames = parts[0] if len(parts) == 1 else dataset.concat_recordings(parts, cfg.data.num_episodes)
+    if cfg.train.teacher != "expert" or cfg.train.rules_prior > 0:
+      # no episode spans two parts, so labelling each alone gives the labels of the whole
+      by_rules = np.concatenate([stored_rules_labels(cfg, d, name if i == 0 else "train", part,
+                                                     progress)
+                                 for i, (d, part) in enumerate(zip(sources, parts))])
+      frames = (dict(frames, label=labels.teacher_labels(cfg, frames, by_rules))
+                if cfg.train.teacher != "expert" else dict(frames, rules=by_rules))
     train_labels = None
     if name == "train" and noisy_train:
       train_labels = labels.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
@@ -44,6 +47,24 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                               put=lambda x: parallel.replicate(x, mesh),
                               prefetch=cfg.train.prefetch_batches)
   return out
+
+
+_RULES_LABELS: dict = {}   # stored_rules_labels' memo; small: one int32 per frame
+
+
+def stored_rules_labels(cfg, data_dir, split: str, frames: dict, progress: bool = False) -> np.ndarray:
+  """`labels.rules_labels` of the frames of `split` stored in data_dir (a dataset or a DAgger
+  recording), computed once per process: a DAgger round loads the dataset's splits and every
+  earlier recording again. The memo's key is the folder, the split, its shards' sha256s and
+  every config section but the ones the rules never read (train, dagger, model), so a
+  changed file or another camera, scene or expert labels again."""
+  shards = tuple(s["sha256"] for s in dataset.manifest(data_dir)["shards"] if s["split"] == split)
+  rest = {k: v for k, v in cfg.to_dict().items() if k not in ("train", "dagger", "model")}
+  key = (str(pathlib.Path(data_dir).resolve()), split, shards,
+         json.dumps(rest, sort_keys=True, default=str))
+  if key not in _RULES_LABELS:
+    _RULES_LABELS[key] = labels.rules_labels(cfg, frames, progress)
+  return _RULES_LABELS[key]
 
 
 def prepare_dataset(cfg, workdir, progress: bool = True) -> pathlib.Path:
