@@ -33,16 +33,21 @@ def sample(split, count: int, seed: int) -> np.ndarray:
   return split.ends[rng.choice(len(split.ends), size=min(count, len(split.ends)), replace=False)]
 
 
-def features(model, params, cfg, split, ends: np.ndarray):
-  """(N, 64) head features, (N, 4) depth minima (m) and (N, A) bool the expert's collision
-  predictions of the windows that end at `ends`."""
+def head_features(model, params):
+  """jit(batch) -> (B, 64) the model's head features (the ReLU of `head_fc`) of a batch of
+  windows."""
   @jax.jit
   def head(batch):
     inputs = step_.model_inputs(model, batch)
     _, state = model.apply({"params": params}, *inputs, method="unrolled",
                            capture_intermediates=True)
     return jax.nn.relu(state["intermediates"]["head_fc"]["__call__"][0])
+  return head
 
+
+def features(head, cfg, split, ends: np.ndarray):
+  """(N, 64) head features (`head`, of `head_features`), (N, 4) depth minima (m) and (N, A)
+  bool the expert's collision predictions of the windows that end at `ends`."""
   heads, minima, crash = [], [], []
   for i in range(0, len(ends), BATCH):
     idx = ends[i:i + BATCH]
@@ -88,8 +93,9 @@ def main():
   data_dir = pathlib.Path(a.workdir) / "dataset"
   names = dataset.manifest(data_dir)["action_names"]
   loaded = splits.load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train=False)
-  train = features(model, params, cfg, loaded["train"], sample(loaded["train"], a.train_windows, 0))
-  val = features(model, params, cfg, loaded["val"], sample(loaded["val"], a.val_windows, 1))
+  head = head_features(model, params)   # one program for both splits
+  train = features(head, cfg, loaded["train"], sample(loaded["train"], a.train_windows, 0))
+  val = features(head, cfg, loaded["val"], sample(loaded["val"], a.val_windows, 1))
   report = {"workdir": a.workdir, "val_windows": len(val[2]),
             "val_collision_share": dict(zip(names, val[2].mean(0).round(4).tolist())), "auc": {}}
   for label, cols in (("depth minima", (1,)), ("head features", (0,)), ("both", (0, 1))):

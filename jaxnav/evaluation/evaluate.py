@@ -10,7 +10,7 @@ from jaxnav.data import dataset
 from jaxnav.files import locks_workdir, writable_folder, write_json
 from jaxnav.data.shards import write_npz
 from jaxnav.evaluation import plots
-from jaxnav.training import checkpoint, fed_back, history, labels, metrics, splits, step, windows
+from jaxnav.training import checkpoint, fed_back, history, metrics, splits, step, windows
 
 
 @locks_workdir("workdir", create=False)     # no other command writes DIR meanwhile
@@ -80,14 +80,10 @@ def rules_scores(cfg, data_dir, split: str, s: windows.Split, y: np.ndarray, k: 
                  progress: bool = False) -> dict:
   """Accuracy and macro-F1 of the rule-based pilot on the windows' last frames: what the
   expert's rules make of the depth frame, the victim vector and the action flown last.
-  With train.teacher = "rules" those are the split's labels already, and with
-  train.rules_prior > 0 the split keeps them beside the labels: not labelled again."""
-  if cfg.train.teacher == "rules":
-    rules = s.true_labels
-  elif "rules" in s.data:
-    rules = np.asarray(s.data["rules"])
-  else:
-    rules = labels.rules_labels(cfg, dataset.load_split(data_dir, split, mapped=True), progress)
+  Where loading the split labelled it with the rules already (train.teacher = "rules" or
+  "guarded", train.rules_prior > 0), `splits.stored_rules_labels` has them: not labelled again."""
+  rules = splits.stored_rules_labels(cfg, data_dir, split,
+                                     dataset.load_split(data_dir, split, mapped=True), progress)
   return metrics.scores(y, rules[s.ends], k)
 
 

@@ -26,15 +26,13 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
   """
   out = {}
   for name in splits:
-    sources = [data_dir] + (list(extra_train) if name == "train" else [])
-    parts = [dataset.load_split(d, name if i == 0 else "train", mapped=True)   # depth read
-             for i, d in enumerate(sources)]                                  # when needed
+    sources = [(data_dir, name)] + ([(d, "train") for d in extra_train] if name == "train" else [])
+    parts = [dataset.load_split(d, part, mapped=True) for d, part in sources]  # depth: lazily
     frames = parts[0] if len(parts) == 1 else dataset.concat_recordings(parts, cfg.data.num_episodes)
     if cfg.train.teacher != "expert" or cfg.train.rules_prior > 0:
       # no episode spans two parts, so labelling each alone gives the labels of the whole
-      by_rules = np.concatenate([stored_rules_labels(cfg, d, name if i == 0 else "train", part,
-                                                     progress)
-                                 for i, (d, part) in enumerate(zip(sources, parts))])
+      by_rules = np.concatenate([stored_rules_labels(cfg, d, part, frames_, progress)
+                                 for (d, part), frames_ in zip(sources, parts)])
       frames = (dict(frames, label=labels.teacher_labels(cfg, frames, by_rules))
                 if cfg.train.teacher != "expert" else dict(frames, rules=by_rules))
     train_labels = None
