@@ -83,3 +83,9 @@ def test_fly_rates_over_seeds_are_mean_and_standard_error():
   assert [r["pilot"] for r in over] == ["model", "model+rules", "rules", "expert"]
   assert over[1]["reached_first"] == 0.875 and over[1]["reached_first_se"] == 0.125
   assert over[1]["reached_first_each"] == [0.75, 1.0]
+  named = lambda *n: dict(crash_actions={p: dict(left=k, forward=1) for p, k in n})
+  crashes = fly.crash_actions([named(("model", 2), ("rules", 3), ("expert", 0)),
+                               named(("model", 1), ("rules", 3), ("expert", 0))])
+  assert crashes == [dict(pilot="model", runs=2, left=3, forward=2),
+                     dict(pilot="rules", runs=1, left=3, forward=1),
+                     dict(pilot="expert", runs=1, left=0, forward=1)]

@@ -146,3 +146,16 @@ def test_benchmark_failures_name_the_episodes():
   bird = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0], [0, 0, 0]], bool)
   out = bench.failures(dict(reached=reached, collision=collision, bird_collision=bird), [7, 9, 11, 13])
   assert out == dict(timeout=[9], bird_collision=[11], scenery_collision=[13])
+
+
+def test_scenery_collisions_are_counted_by_the_action_flown_into_them():
+  from jaxnav.rollout import flights as bench
+  collision = np.array([[0, 0, 1], [0, 1, 1], [0, 1, 0], [0, 0, 0], [1, 0, 0]], bool)
+  bird = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0], [0, 0, 0], [0, 0, 0]], bool)
+  action = np.array([[2, 2, 4], [2, 0, 1], [3, 4, 4], [4, 4, 4], [4, 1, 1]], np.int32)
+  reached = np.zeros_like(collision)
+  counts = bench.crash_actions(dict(reached=reached, collision=collision, bird_collision=bird,
+                                    action=action), ["a", "b", "c", "d", "e"])
+  # episode 1 counts the step it first hit (action 0), the bird (episode 2) and the
+  # collision-free episode 3 count nothing
+  assert counts == dict(a=1, b=0, c=0, d=0, e=2)

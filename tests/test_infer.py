@@ -462,6 +462,8 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
     named = written["failures"][row["pilot"]]
     for kind, episodes in named.items():
       assert set(episodes) <= set(ids) and len(episodes) == round(row[kind] * len(ids))
+    crashes = written["crash_actions"][row["pilot"]]   # by the action flown into them
+    assert sum(crashes.values()) == round(row["scenery_collision"] * len(ids))
 
   flown = report["flights"]["model"]["action"][0]                   # (steps,)
   env = Env(cfg)

@@ -11,7 +11,8 @@ run's `dagger.rules_prior`, or --rules_prior) each model also flies over the rul
 of the model over the rules) as the mean and standard error over the runs (with every run's
 value), and the rules' and the expert's: reached a victim before any collision, success (a
 victim and no collision), scenery and bird collisions, timeouts, the time to the first
-victim, and the model's flown steps per second (compile excluded). Writes
+victim, and the model's flown steps per second (compile excluded); a second table counts
+each pilot's scenery collisions by the action flown into them. Writes
 fly_<split>.{json,md,png} to --out.
 """
 
@@ -83,6 +84,18 @@ def aggregate(reports: list[dict]) -> list[dict]:
   return rows
 
 
+def crash_actions(reports: list[dict]) -> list[dict]:
+  """One row per pilot: its scenery collisions by the action flown into them, summed over
+  the runs for the model (and the model over the rules), as flown once for the rules and
+  the expert."""
+  rows = []
+  for pilot in LEARNED:
+    each = [rep["crash_actions"].get(pilot) for rep in reports]
+    if all(each):
+      rows.append(dict(pilot=pilot, runs=len(each), **{a: sum(c[a] for c in each) for a in each[0]}))
+  return rows + [dict(pilot=p, runs=1, **reports[0]["crash_actions"][p]) for p in ("rules", "expert")]
+
+
 def plot(path: pathlib.Path, rows: list[dict], title: str) -> pathlib.Path:
   fig, ax = plt.subplots(figsize=(8, 3.8))
   x = np.arange(len(RATES))
@@ -124,15 +137,20 @@ def run():
            f"{', '.join(map(str, workdirs))}")
   print(f"device: {device_name()}; {title}")
   print_table([{k: v for k, v in r.items() if k != "reached_first_each"} for r in rows])
+  crashes = crash_actions(reports)
+  print("scenery collisions by the action flown into them (summed over the runs):")
+  print_table(crashes)
   out = pathlib.Path(_OUT.value)
   extra = dict(split=split, workdirs=[str(w) for w in workdirs], which=_WHICH.value,
-               episode_ids=reports[0]["episode_ids"],
+               episode_ids=reports[0]["episode_ids"], crash_actions=crashes,
                per_run=[{"workdir": str(w), "rows": r["rows"], "steps_per_s": r["model_steps_per_s"]}
                         for w, r in zip(workdirs, reports)])
   path = write_results(out, f"fly_{split}", rows, extra)
   keys = list(dict.fromkeys(k for r in rows for k in r))
   atomic_write(out / f"fly_{split}.md", ("\n".join(
-      [f"# Closed loop: {title}", "", *markdown_table(rows, keys)]) + "\n").encode())
+      [f"# Closed loop: {title}", "", *markdown_table(rows, keys), "",
+       "## Scenery collisions by the action flown into them (summed over the runs)", "",
+       *markdown_table(crashes, list(crashes[0]))]) + "\n").encode())
   png = plot(out / f"fly_{split}.png", rows, title)
   print(f"results: {path}, {out / f'fly_{split}.md'} and {png}")
   return json.loads(path.read_text())

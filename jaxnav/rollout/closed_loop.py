@@ -43,7 +43,9 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   reference_flights: {'rules', 'expert'} from the `flights` of an earlier call on a run with
   the same data config, split and episodes (a sweep's runs sharing a dataset, DAgger's
   rounds): those flights depend on nothing else, so they are reused instead of flown again.
-  Returns the report written to DIR/fly/<split>.json (rows: model, rules, expert), plus
+  Returns the report written to DIR/fly/<split>.json (rows: model, rules, expert; each
+  pilot's failures by episode id, and its scenery collisions by the action flown into them
+  (`flights.crash_actions`)), plus
   `flights`: {'model', 'rules', 'expert'} dicts of per-step arrays (episodes, steps)
   (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<split>.mp4, one episode flown
   by the model beside the expert (`jaxnav.rollout.video`): the first the model failed and the
@@ -97,11 +99,15 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
                 failures={k: flights.failures(f, ids)
-                          for k, f in (*learned.items(), *refs.items())})
+                          for k, f in (*learned.items(), *refs.items())},
+                crash_actions={k: flights.crash_actions(f, env.action_names)
+                               for k, f in (*learned.items(), *refs.items())})
   if video:
     report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{split}.mp4"))
   path = write_results(out, split, rows, report)
   if progress:
+    print("scenery collisions by the action flown into them:")
+    print_table([dict(pilot=k, **v) for k, v in report["crash_actions"].items()])
     print(f"wrote {path} and {out / (split + '.png')}" + (f" and {report['video']}" if video else ""))
   return dict(rows=rows, flights=dict(learned, **refs), **report)
 

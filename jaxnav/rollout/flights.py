@@ -92,6 +92,17 @@ def failures(flights: dict[str, np.ndarray], ids) -> dict[str, list[int]]:
   return {kind: ids[o[kind]].tolist() for kind in ("timeout", "bird_collision", "scenery_collision")}
 
 
+def crash_actions(flights: dict[str, np.ndarray], names) -> dict[str, int]:
+  """The scenery collisions counted by the action flown into them (the action of the step of
+  the first collision), one count per action name in `names`: which way the pilot was
+  moving when it hit something (a strafe or a backward step moves where a forward camera
+  does not look)."""
+  o = outcomes(flights)
+  first = flights["collision"].argmax(1)
+  flown = flights["action"][np.arange(first.size), first][o["scenery_collision"]]
+  return {str(n): int(c) for n, c in zip(names, np.bincount(flown, minlength=len(names)))}
+
+
 def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
         policy: Policy = EXPERT, desc: str = "expert flights", clock: dict | None = None):
   """Flights of every episode at every noise level: one dict of (episodes, steps) arrays per
