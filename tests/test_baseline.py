@@ -88,6 +88,27 @@ def test_blocked_ahead_backs_off_detours_or_turns(view):
   assert chosen(view, far_wall, -5.0) == "right"
 
 
+def test_tubes_find_the_nearest_point_inside_each_against_numpy(view):
+  """`rules.tubes` against a per-tube NumPy loop in float64, on points kept 1 mm or more off
+  every tube's surface (where float32 and float64 may round either way)."""
+  env = view[0]
+  radius = env.cfg.expert.free_margin_m + env.cfg.sim.collision_radius_m
+  lateral = np.array([0.0, 0.25, -0.25, 0.5, -1.0, 0.0, 0.0])
+  heights = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5, -0.75])
+  pts = np.random.default_rng(0).uniform([-1.0, -2.0, -1.5], [7.0, 2.0, 1.5], (4000, 3))
+  d = np.sqrt((pts[None, :, 1] - lateral[:, None]) ** 2 + (pts[None, :, 2] - heights[:, None]) ** 2)
+  pts = pts[np.all(np.abs(d - radius) > 1e-3, axis=0)]
+  seen = np.arange(len(pts)) % 5 != 0                                # some pixels without a return
+  want = np.full(len(lateral), np.inf)
+  for k, (y0, z0) in enumerate(zip(lateral, heights)):
+    for (x, y, z), ok in zip(pts, seen):
+      if ok and 0.0 < x < 5.0 and (y - y0) ** 2 + (z - z0) ** 2 < radius ** 2:
+        want[k] = min(want[k], x)
+  got = rules.tubes(env, jnp.asarray(pts, jnp.float32), jnp.asarray(seen), lateral, heights, 5.0)
+  np.testing.assert_allclose(np.asarray(got), want, rtol=1e-6)
+  assert np.isfinite(want).sum() >= 5                                # the tubes find points
+
+
 def fly_rules(view):
   """The rules' flights of episodes 0 and 1 (`jaxnav.fly`'s flight function, their own frames)."""
   env, camera = view[0], view[5]
