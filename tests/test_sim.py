@@ -87,6 +87,36 @@ def test_clearance_closed_forms():
   np.testing.assert_allclose(collision.obstacle_clearance(p, jnp.array([[5.0, 5, 1.25]])), [1.25])
 
 
+def test_clearance_of_rotated_primitives_against_numpy():
+  """Each primitive's signed distance, rotated and offset, against the same formulas in
+  NumPy float64 with whole (N, M, 3) arrays."""
+  rng = np.random.default_rng(0)
+  m = 5
+  q, _ = np.linalg.qr(rng.normal(size=(m, 3, 3)))                    # (M, 3, 3) rotations
+  pos = rng.uniform(-3, 3, (m, 3))
+  radii = rng.uniform(0.3, 1.5, (m, 3))
+  half = rng.uniform(0.1, 2.0, m)
+  pts = rng.uniform(-5, 5, (200, 3))
+  w = pts[:, None] - pos[None]                                        # (N, M, 3)
+  local = np.einsum("nmk,mkj->nmj", w, q)
+  axis = q[:, :, 2]
+  s = np.clip(np.sum(w * axis[None], -1), -half[None], half[None])
+  capsule = np.linalg.norm(w - s[..., None] * axis[None], axis=-1) - radii[None, :, 0]
+  qb = np.abs(local) - radii[None]
+  box = np.linalg.norm(np.maximum(qb, 0), axis=-1) + np.minimum(qb.max(-1), 0)
+  k0 = np.linalg.norm(local / radii[None], axis=-1)
+  k1 = np.linalg.norm(local / radii[None] ** 2, axis=-1)
+  ellipsoid = np.where(k0 < 1, (k0 - 1) * radii.min(-1)[None], k0 * (k0 - 1) / np.maximum(k1, 1e-9))
+  sphere = np.linalg.norm(w, axis=-1) - radii[None, :, 0]
+  f = lambda x: jnp.asarray(x, jnp.float32)
+  got = dict(sphere=collision.sphere_distance(f(pts), f(pos), f(radii[:, 0])),
+             capsule=collision.capsule_distance(f(pts), f(pos), f(q), f(radii[:, 0]), f(half)),
+             box=collision.box_distance(f(pts), f(pos), f(q), f(radii)),
+             ellipsoid=collision.ellipsoid_distance(f(pts), f(pos), f(q), f(radii)))
+  for name, want in dict(sphere=sphere, capsule=capsule, box=box, ellipsoid=ellipsoid).items():
+    np.testing.assert_allclose(np.asarray(got[name]), want.min(-1), atol=2e-5, err_msg=name)
+
+
 def test_nearest_keeps_the_closest():
   pos = jnp.array([[10.0, 0, 0], [1.0, 0, 0], [5.0, 0, 0], [2.0, 0, 0]])
   p = _prims(sphere_pos=pos, sphere_radius=jnp.array([0.1, 0.1, 4.5, 0.1]))

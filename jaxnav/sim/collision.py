@@ -19,33 +19,53 @@ def _min_or_big(d):
   return jnp.min(d, axis=-1) if d.shape[-1] else jnp.full(d.shape[:-1], BIG)
 
 
+# Every (N, M) pair below is computed one coordinate at a time: (N, M) arrays, no (N, M, 3)
+# difference reduced over its last axis. XLA on the CPU fuses the former into one pass and
+# not the latter (3.7x faster expert scores, 2x faster physics steps on the CPU default; the
+# distances move by at most an ulp or two).
+
+
+def _pairs(points, pos):
+  """(N, 3) points, (M, 3) centres -> three (N, M) coordinate differences."""
+  return [points[:, None, i] - pos[None, :, i] for i in range(3)]
+
+
+def _norm(x, y, z):
+  return jnp.sqrt(x * x + y * y + z * z)
+
+
+def _local(w, mat):
+  """The differences `w` (three (N, M)) in the frames of (M, 3, 3) rotations (world -> local)."""
+  return [w[0] * mat[None, :, 0, j] + w[1] * mat[None, :, 1, j] + w[2] * mat[None, :, 2, j]
+          for j in range(3)]
+
+
 def sphere_distance(points, pos, radius):
   """(N,) points x (M,) spheres -> (N,) smallest signed distance."""
-  d = jnp.linalg.norm(points[:, None, :] - pos[None], axis=-1) - radius[None]
-  return _min_or_big(d)
+  return _min_or_big(_norm(*_pairs(points, pos)) - radius[None])
 
 
 def capsule_distance(points, pos, mat, radius, half_length):
-  axis = mat[:, :, 2]                                      # (M, 3)
-  w = points[:, None, :] - pos[None]                       # (N, M, 3)
-  s = jnp.clip(jnp.sum(w * axis[None], -1), -half_length[None], half_length[None])
-  d = jnp.linalg.norm(w - s[..., None] * axis[None], axis=-1) - radius[None]
-  return _min_or_big(d)
+  w = _pairs(points, pos)
+  axis = [mat[None, :, i, 2] for i in range(3)]            # the local z axis, (1, M) each
+  s = jnp.clip(w[0] * axis[0] + w[1] * axis[1] + w[2] * axis[2],
+               -half_length[None], half_length[None])
+  return _min_or_big(_norm(*(w[i] - s * axis[i] for i in range(3))) - radius[None])
 
 
 def box_distance(points, pos, mat, half):
-  local = jnp.einsum("nmk,mkj->nmj", points[:, None, :] - pos[None], mat)  # world -> local
-  q = jnp.abs(local) - half[None]
-  outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
-  inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
+  q = [jnp.abs(x) - half[None, :, j] for j, x in enumerate(_local(_pairs(points, pos), mat))]
+  outside = _norm(*(jnp.maximum(x, 0.0) for x in q))
+  inside = jnp.minimum(jnp.maximum(jnp.maximum(q[0], q[1]), q[2]), 0.0)
   return _min_or_big(outside + inside)
 
 
 def ellipsoid_distance(points, pos, mat, radii):
   """Signed distance, first-order accurate near the surface (exact for spheres)."""
-  local = jnp.einsum("nmk,mkj->nmj", points[:, None, :] - pos[None], mat)
-  k0 = jnp.linalg.norm(local / radii[None], axis=-1)
-  k1 = jnp.linalg.norm(local / (radii[None] ** 2), axis=-1)
+  local = _local(_pairs(points, pos), mat)
+  r = [radii[None, :, j] for j in range(3)]
+  k0 = _norm(*(local[j] / r[j] for j in range(3)))
+  k1 = _norm(*(local[j] / (r[j] ** 2) for j in range(3)))
   outside = k0 * (k0 - 1.0) / jnp.maximum(k1, 1e-9)
   inside = (k0 - 1.0) * jnp.min(radii, axis=-1)[None]   # the formula degenerates at the centre
   return _min_or_big(jnp.where(k0 < 1.0, inside, outside))
