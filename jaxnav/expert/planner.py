@@ -75,9 +75,7 @@ def bird_clearance(env: Env, birds, points: jnp.ndarray, times: jnp.ndarray) -> 
     return jnp.full(points.shape[:-1], jnp.inf)
   future = B.predict(birds, times.reshape(-1), env.cfg.expert.bird_prediction == "turning")
   future = future.reshape(times.shape + birds.pos.shape)                       # (*times, B, 3)
-  # one coordinate at a time, as `collision` does: XLA on the CPU fuses it
-  d = [points[..., None, i] - future[..., i] for i in range(3)]                # (*times, B)
-  gap = jnp.min(jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) - birds.radius, axis=-1)
+  gap = jnp.min(collision.distance(points[..., None, :], future) - birds.radius, axis=-1)
   return gap - env.cfg.expert.bird_margin_m - env.cfg.sim.collision_radius_m
 
 

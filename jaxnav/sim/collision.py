@@ -34,6 +34,12 @@ def _norm(x, y, z):
   return jnp.sqrt(x * x + y * y + z * z)
 
 
+def distance(a, b):
+  """|a - b| over the last axis (3), a and b broadcast against each other: one coordinate at
+  a time, as every distance here."""
+  return _norm(*(a[..., i] - b[..., i] for i in range(3)))
+
+
 def _local(w, mat):
   """The differences `w` (three (N, M)) in the frames of (M, 3, 3) rotations (world -> local)."""
   return [w[0] * mat[None, :, 0, j] + w[1] * mat[None, :, 1, j] + w[2] * mat[None, :, 2, j]
@@ -42,7 +48,7 @@ def _local(w, mat):
 
 def sphere_distance(points, pos, radius):
   """(N,) points x (M,) spheres -> (N,) smallest signed distance."""
-  return _min_or_big(_norm(*_pairs(points, pos)) - radius[None])
+  return _min_or_big(distance(points[:, None], pos[None]) - radius[None])
 
 
 def capsule_distance(points, pos, mat, radius, half_length):
