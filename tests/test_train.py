@@ -17,6 +17,8 @@ from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.data import dataset
 from jaxnav.errors import CheckpointError, TrainingDiverged
+from jaxnav.render import memory
+from jaxnav.render.camera import spec_of
 from jaxnav.sim.config import action_names, action_table
 from jaxnav.training import augment, checkpoint, history, labels, losses, loop, splits, windows
 from jaxnav.training import state as tstate
@@ -307,7 +309,7 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   assert logits.shape == (s.num_windows, cfg.model.num_actions)
   # the unrolled ConvLSTM used for training is DroneActionNet.__call__
   batch = windows.gather(s.data, idx, cfg.train.seq_len)
-  depth, victim, prev, _ = step_.model_inputs(model, batch)
+  depth, victim, prev, _, _ = step_.model_inputs(model, batch)
   assert (np.asarray(prev) >= 0).any()
   ref = jax.jit(model.apply)({"params": state.params}, depth, victim, prev)
   np.testing.assert_allclose(np.asarray(ref), logits[:16], atol=1e-5)
@@ -544,3 +546,41 @@ def test_learning_over_the_rules_scores_the_policy_that_flies(tiny_dataset):
   fed.train.rules_prior, fed.model.prev_action_embed_dim = 3.0, 8
   with pytest.raises(jconfig.ConfigError, match="prev_action_embed_dim"):
     validate_all(fed)
+
+
+def test_a_model_that_remembers_learns_from_the_clearance_its_flight_would_have(tiny_dataset):
+  cfg = tiny_config()
+  cfg.model.memory_frames = 4
+  cfg.model.num_actions = len(dataset.manifest(tiny_dataset)["action_names"])
+  cfg.model.depth_max_m = cfg.camera.max_range_m
+  frames = dataset.load_split(tiny_dataset, "train")
+  got = splits.load_splits(cfg, tiny_dataset, action_names(cfg.sim), splits=("train",),
+                           noisy_train=False)["train"]
+  clear = memory.clearance_of_frames(models.memory_spec(cfg.model), spec_of(cfg.camera), frames)
+  np.testing.assert_array_equal(np.asarray(got.data["clearance"]), clear)
+  assert np.any(clear < cfg.model.memory_range_m)         # the scenery beside the drone shows
+  model = models.build_model(cfg.model)
+  tx = tstate.make_optimizer(3e-3)
+  state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
+  perm = augment.mirror_permutation(action_table(cfg.sim), action_names(cfg.sim))
+  step = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len, mirror=perm,
+                                                           mirror_prob=0.5))
+  idx = jnp.asarray(got.ends[:16])
+  losses_ = []
+  for _ in range(15):
+    state, out = step(state, got.data, idx)
+    losses_.append(float(out["loss"]))
+  assert np.all(np.isfinite(losses_)) and losses_[-1] < losses_[0], losses_
+  logits = step_.make_predict(model, cfg.train.seq_len)(state.params, got.data, idx)
+  batch = windows.gather(got.data, idx, cfg.train.seq_len)
+  depth, victim, prev, odo, clearance = step_.model_inputs(model, batch)
+  apply = jax.jit(lambda c: model.apply({"params": state.params}, depth, victim, prev, odo,
+                                        clearance=c))
+  np.testing.assert_allclose(np.asarray(apply(clearance)), np.asarray(logits), atol=1e-5)
+  assert not np.allclose(np.asarray(apply(jnp.zeros_like(clearance))), np.asarray(logits))
+  # mirrored, the clearance to the left is the clearance to the right
+  *_, mirrored = augment.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, odo,
+                                      batch["label"], perm, 1.0, None, clearance)
+  np.testing.assert_array_equal(np.asarray(mirrored)[:, [0, 3, 2, 1]], np.asarray(clearance))
+  with pytest.raises(ValueError, match="clearance"):
+    model.apply({"params": state.params}, depth, victim, prev, odo)

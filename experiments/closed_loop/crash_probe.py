@@ -38,8 +38,8 @@ def head_features(model, params):
   windows."""
   @jax.jit
   def head(batch):
-    inputs = step_.model_inputs(model, batch)
-    _, state = model.apply({"params": params}, *inputs, method="unrolled",
+    *inputs, clearance = step_.model_inputs(model, batch)
+    _, state = model.apply({"params": params}, *inputs, clearance=clearance, method="unrolled",
                            capture_intermediates=True)
     return jax.nn.relu(state["intermediates"]["head_fc"]["__call__"][0])
   return head

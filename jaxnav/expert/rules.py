@@ -13,6 +13,8 @@ expert's success a depth camera can explain with rules, and how much the model l
 It reuses the expert's thresholds (`expert.turn_enter_deg`, `tube_length_m`,
 `free_margin_m`, `backoff_m`, `gap_search_m`, ...), so the two differ in what they know,
 not in how they are tuned, and its memory is the action it flew last (the hysteresis bands).
+Flown beside a model that remembers the frames it saw (`render.memory`), it remembers them
+too, and neither backs nor strafes into the scenery they show.
 """
 
 from __future__ import annotations
@@ -56,11 +58,16 @@ def tubes(env, pts, seen, lateral: np.ndarray, heights: np.ndarray, length: floa
   return jnp.min(jnp.where(inside, pts[None, :, 0], jnp.inf), axis=1)
 
 
-def command(env, obs, pos, quat, prev: jnp.ndarray) -> jnp.ndarray:
+def command(env, obs, pos, quat, prev: jnp.ndarray, clear: jnp.ndarray | None = None) -> jnp.ndarray:
   """(4,) the command the rules want from the frame `obs` (an `Observation`: depth, victim
   vector, camera pose) seen from pose (pos, quat): vx, vy, vz (m/s), yaw rate (rad/s).
 
-  prev: (4,) the command of the action flown last (zeros at first)."""
+  prev: (4,) the command of the action flown last (zeros at first). clear: None, or (4,) how
+  far the remembered points leave the drone free forward, left, backward and right
+  (`render.memory.clearance`): the rules then neither back off nor detour sideways into
+  scenery nearer than `expert.backoff_m` (the tube ahead stays the frame's: with the
+  memory's points ahead too they backed off more often, into what they had never seen,
+  and flew worse on the tune scenes)."""
   ecfg = env.cfg.expert
   vmax = pilot.limits(np.asarray(env.actions))
   victim = obs.victim
@@ -88,6 +95,9 @@ def command(env, obs, pos, quat, prev: jnp.ndarray) -> jnp.ndarray:
   groups = np.repeat(np.arange(4), [n, n, m, m])                             # left, right, up, down
   # nearest open offset per direction (inf: none), in seconds at that direction's top speed
   dist = jnp.stack([jnp.min(jnp.where(gap_open & (groups == g), offset, jnp.inf)) for g in range(4)])
+  if clear is not None:   # left, right: no detour into scenery the camera no longer sees
+    dist = jnp.where(jnp.asarray([clear[1], clear[3], np.inf, np.inf]) < ecfg.backoff_m,
+                     jnp.inf, dist)
   cost = dist / vmax[[1, 1, 2, 2]] + 1e-3 * jnp.where(bearing >= 0, jnp.array([0., 1, 1, 1]),
                                                       jnp.array([1., 0, 1, 1]))
   detour_cmd = jnp.zeros((4, 4)).at[jnp.arange(4), jnp.array([1, 1, 2, 2])].set(
@@ -96,8 +106,9 @@ def command(env, obs, pos, quat, prev: jnp.ndarray) -> jnp.ndarray:
   flown = jnp.all(jnp.sign(prev) == jnp.sign(detour_cmd), axis=1) & jnp.isfinite(dist)
   cost = jnp.where(flown, -1.0, cost)
   zero = jnp.zeros(4)
+  back_open = True if clear is None else clear[2] >= ecfg.backoff_m
   cruise = jnp.select(
-      [free, blocked_at < ecfg.backoff_m, jnp.any(jnp.isfinite(cost))],
+      [free, (blocked_at < ecfg.backoff_m) & back_open, jnp.any(jnp.isfinite(cost))],
       [zero.at[0].set(vmax[0]), zero.at[0].set(-vmax[0]), detour_cmd[jnp.argmin(cost)]],
       zero.at[3].set(jnp.where(bearing >= 0, 1.0, -1.0) * vmax[3]))           # boxed in: turn
   climb = zero.at[2].set(jnp.sign(height_error) * vmax[2])

@@ -80,6 +80,11 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
   (`jaxnav.infer.frames.read_frames`).
   """
   model, params, cfg, names = checkpoint.load_model(workdir, which)
+  if model.spec.memory_frames:
+    raise FramesError(
+        f"the model of '{workdir}' remembers what it saw (model.memory_frames = "
+        f"{model.spec.memory_frames}): its memory needs the camera's pose at every frame, which a "
+        "frames folder does not hold; fly it with `python -m jaxnav.fly` instead")
   if model.spec.odometry_embed_dim and odometry_csv is None:
     raise FramesError(
         f"the model of '{workdir}' takes the drone's odometry (model.odometry_embed_dim="

@@ -27,6 +27,16 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
     Field("prev_action_embed_dim", 0, "embedding of the action flown last (0: not an input)", Int(0)),
     Field("odometry_embed_dim", 0, "embedding of the drone's velocity and turn rate (0: not an "
           "input)", Int(0)),
+    Field("memory_frames", 0, "remember the returns of this many frames (the current one "
+          "included) as world points carried by the drone's pose, and embed how far it can fly "
+          "level in each of memory_directions headings (render/memory.py; 0: not an input)", Int(0)),
+    Field("memory_block", 4, "each block x block pixels of a frame adds its nearest return", Int(1)),
+    Field("memory_directions", 4, "headings of the remembered clearance, from straight ahead "
+          "counterclockwise (a multiple of 4: forward, left, backward, right, ...)", Int(4)),
+    Field("memory_radius_m", 0.75, "radius of the tube each heading tests (the rules' tube: the "
+          "drone's collision radius and the expert's free margin)", POSITIVE),
+    Field("memory_range_m", 5.0, "clearance is reported up to this, and divided by it", POSITIVE),
+    Field("memory_embed_dim", 16, "embedding of the remembered clearance", Int(1)),
     Field("head_hidden", 128, "hidden units of the action head", Int(1)),
     Field("dropout", 0.1, "on the fused vector and the head's hidden layer, in training only",
           Num(0, 1, open_hi=True)),

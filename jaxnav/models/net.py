@@ -14,9 +14,11 @@ import ml_collections
 import numpy as np
 
 from jaxnav import schema
+from jaxnav.errors import ConfigError
 from jaxnav.models import backbones
 from jaxnav.models import convlstm
 from jaxnav.models.config import MODEL, ModelSpec
+from jaxnav.render import memory
 
 ODOMETRY_DIM = 6    # vx, vy, vz (m/s), wx, wy, wz (rad/s) in the heading frame
 DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
@@ -25,6 +27,18 @@ DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
 def check_model_config(model_cfg) -> None:
   """Raises ConfigError naming every bad field of a `model` section (ConfigDict or dict)."""
   schema.validate(ml_collections.ConfigDict({'model': dict(model_cfg)}), (MODEL,))
+  if dict(model_cfg).get('memory_directions', 4) % 4:
+    raise ConfigError(f"model.memory_directions = {model_cfg['memory_directions']}: must be a "
+                      "multiple of 4 (forward, left, backward and right among them)")
+
+
+def memory_spec(spec) -> memory.MemorySpec | None:
+  """How a model of `spec` (a `ModelSpec`) remembers what it saw; None: it does not."""
+  if not spec.memory_frames:
+    return None
+  return memory.MemorySpec(frames=spec.memory_frames, block=spec.memory_block,
+                           directions=spec.memory_directions, radius_m=spec.memory_radius_m,
+                           range_m=spec.memory_range_m)
 
 
 class DroneActionNet(nn.Module):
@@ -55,6 +69,11 @@ class DroneActionNet(nn.Module):
   recorded flight and in the policy's own. Used when `odometry_embed_dim > 0`; measured, it
   makes the model worse than the action input does: at rest at the start, it hovers
   (experiments/results.md, "What the model is told").
+
+  clearance (B, D) float32 is how far the drone could fly level in each of D headings before
+  it meets a point of the frames it saw (`render.memory`; forward, left, backward, right,
+  ...): what lies beside and behind it, outside the camera's view. Used when
+  `memory_frames > 0`.
   """
 
   spec: ModelSpec = ModelSpec()
@@ -77,6 +96,8 @@ class DroneActionNet(nn.Module):
                                         dtype=cdtype)                   # row 0: none
     if s.odometry_embed_dim:
       self.odometry_embed = nn.Dense(s.odometry_embed_dim, dtype=cdtype)
+    if s.memory_frames:
+      self.memory_embed = nn.Dense(s.memory_embed_dim, dtype=cdtype)
     self.head_fc = nn.Dense(s.head_hidden, dtype=cdtype)
     self.head_out = nn.Dense(s.num_actions, dtype=cdtype)
     self.drop = nn.Dropout(s.dropout)
@@ -101,9 +122,10 @@ class DroneActionNet(nn.Module):
     return self.convlstm.step(carry, features_t)
 
   def readout(self, h_last: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
-              odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
+              odometry: jax.Array | None = None, train: bool = False,
+              clearance: jax.Array | None = None) -> jax.Array:
     """Last hidden state (B, h, w, F) + victim (B, T, 4) or (B, 4) metres + prev_action (B,)
-    + odometry (B, 6) -> logits (B, K)."""
+    + odometry (B, 6) + clearance (B, D) -> logits (B, K)."""
     pooled = jnp.mean(h_last, axis=(1, 2))
     s = self.spec
     emb = self.victim_embed(self.victim_input(victim) / s.victim_scale_m)
@@ -118,6 +140,12 @@ class DroneActionNet(nn.Module):
         raise ValueError('this model takes the drone\'s odometry (model.odometry_embed_dim > 0): '
                          'pass odometry (B, 6)')
       parts.append(self.odometry_embed(odometry.astype(jnp.float32) / s.odometry_scale)
+                   .astype(emb.dtype))
+    if s.memory_frames:
+      if clearance is None:
+        raise ValueError('this model remembers what it saw (model.memory_frames > 0): pass '
+                         f'clearance (B, {s.memory_directions}) (render.memory.clearance)')
+      parts.append(self.memory_embed(clearance.astype(jnp.float32) / s.memory_range_m)
                    .astype(emb.dtype))
     x = jnp.concatenate(parts, axis=-1)
     x = self.drop(x, deterministic=not train)
@@ -140,14 +168,16 @@ class DroneActionNet(nn.Module):
                            axis=-1)
 
   def classify(self, features: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
-               odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
+               odometry: jax.Array | None = None, train: bool = False,
+               clearance: jax.Array | None = None) -> jax.Array:
     """Cached features (B, T, h, w, C) + victim (B, T, 4) or (B, 4) + prev_action (B,) +
     odometry (B, 6) -> logits (B, K) float32."""
     _, hs = self.convlstm(features)
-    return self.readout(hs[:, -1], victim, prev_action, odometry, train)
+    return self.readout(hs[:, -1], victim, prev_action, odometry, train, clearance)
 
   def __call__(self, depth: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
-               odometry: jax.Array | None = None, train: bool = False) -> jax.Array:
+               odometry: jax.Array | None = None, train: bool = False,
+               clearance: jax.Array | None = None) -> jax.Array:
     """Depth (B, T, H, W, 1) in [0, 1] + victim (B, T, 4) or (B, 4) + prev_action (B,) +
     odometry (B, 6) -> logits (B, K) float32.
 
@@ -156,9 +186,10 @@ class DroneActionNet(nn.Module):
     b, t = depth.shape[:2]
     feats = self.encode(depth.reshape((b * t,) + depth.shape[2:]))
     feats = feats.reshape((b, t) + feats.shape[1:])
-    return self.classify(feats, victim, prev_action, odometry, train)
+    return self.classify(feats, victim, prev_action, odometry, train, clearance)
 
-  def unrolled(self, depth, victim, prev_action=None, odometry=None, train: bool = False):
+  def unrolled(self, depth, victim, prev_action=None, odometry=None, train: bool = False,
+               clearance=None):
     """`__call__` with the ConvLSTM steps unrolled in Python (same params, same math): the
     training and evaluation forward pass (`model.apply(..., method="unrolled")`).
 
@@ -171,7 +202,7 @@ class DroneActionNet(nn.Module):
     carry = self.initial_carry(feats[:, 0])
     for i in range(t):
       carry, h = self.lstm_step(carry, feats[:, i])
-    return self.readout(h, victim, prev_action, odometry, train)
+    return self.readout(h, victim, prev_action, odometry, train, clearance)
 
 
 def with_coordinates(frames: jax.Array) -> jax.Array:

@@ -95,21 +95,24 @@ def ordered_victims(state: StreamState) -> jax.Array:
   return _in_time_order(state.victims, state.count)
 
 
-def _step(model, mode, params, state, frame, victim, prev_action=None, odometry=None):
+def _step(model, mode, params, state, frame, victim, prev_action=None, odometry=None,
+          clearance=None):
   variables = {'params': params}
   single = frame.ndim == 3
   if single:
     frame, victim = frame[None], victim[None]
     prev_action = None if prev_action is None else jnp.reshape(prev_action, (1,))
     odometry = None if odometry is None else odometry[None]
+    clearance = None if clearance is None else clearance[None]
   if mode == 'stream':
     feat = model.apply(variables, frame, method=model.encode)           # (B, h, w, C)
     state = _push(state, feat, victim)
     logits = model.apply(variables, ordered(state), ordered_victims(state), prev_action,
-                         odometry, method=model.classify)
+                         odometry, clearance=clearance, method=model.classify)
   else:
     state = _push(state, frame, victim)
-    logits = model.apply(variables, ordered(state), ordered_victims(state), prev_action, odometry)
+    logits = model.apply(variables, ordered(state), ordered_victims(state), prev_action, odometry,
+                         clearance=clearance)
   return state, (logits[0] if single else logits)
 
 
@@ -124,7 +127,8 @@ def make_step(model, mode: str = 'stream'):
     step: frame (H, W, 1) or (B, H, W, 1) normalised depth in [0, 1] (`normalize_depth`),
     victim (4,) or (B, 4) metres, optional prev_action () or (B,) int32 (the action flown
     since the last frame; -1 or None: unknown), odometry (6,) or (B, 6) (needed by a model
-    with `odometry_embed_dim > 0`) -> logits (K,) or (B, K) float32. Not jitted: wrap it in
+    with `odometry_embed_dim > 0`), clearance (D,) or (B, D) (needed by a model with
+    `memory_frames > 0`) -> logits (K,) or (B, K) float32. Not jitted: wrap it in
     `jax.jit` (`donate_argnums=1` to reuse the buffer). Without a batch dim the state must
     have been made with batch=1.
   """
@@ -134,26 +138,29 @@ def make_step(model, mode: str = 'stream'):
 
 
 def run_sequence(step, params, state: StreamState, frames: jax.Array, victims: jax.Array,
-                 prev_actions: jax.Array | None = None, odometry: jax.Array | None = None):
+                 prev_actions: jax.Array | None = None, odometry: jax.Array | None = None,
+                 clearance: jax.Array | None = None):
   """Scans `step` over frames (N, B, H, W, 1) / victims (N, B, 4): (state, logits (N, B, K)).
 
   prev_actions (N, B) int32: the action flown before each frame. None: the policy flies
   what it predicts, so each frame gets the argmax of the previous frame's logits (-1 first),
-  as in closed loop. odometry (N, B, 6): the drone's at each frame (None: not given).
+  as in closed loop. odometry (N, B, 6), clearance (N, B, D): the drone's at each frame (None:
+  not given).
   """
   if prev_actions is not None:
     def given(s, xs):
-      frame, victim, prev, odo = xs
-      return step(params, s, frame, victim, prev, odo)
-    return jax.lax.scan(given, state, (frames, victims, prev_actions, odometry))
+      frame, victim, prev, odo, clear = xs
+      return step(params, s, frame, victim, prev, odo, clear)
+    return jax.lax.scan(given, state, (frames, victims, prev_actions, odometry, clearance))
 
   def fed_back(carry, xs):
     s, prev = carry
-    frame, victim, odo = xs
-    s, logits = step(params, s, frame, victim, prev, odo)
+    frame, victim, odo, clear = xs
+    s, logits = step(params, s, frame, victim, prev, odo, clear)
     return (s, jnp.argmax(logits, -1).astype(jnp.int32)), logits
   start = jnp.full(victims.shape[1:2], -1, jnp.int32)
-  (state, _), logits = jax.lax.scan(fed_back, (state, start), (frames, victims, odometry))
+  (state, _), logits = jax.lax.scan(fed_back, (state, start),
+                                    (frames, victims, odometry, clearance))
   return state, logits
 
 
@@ -164,24 +171,26 @@ def make_stream_fn(model, seq_len: int):
   depth01 (N, B, H, W) normalised depth in [0, 1]; victims (N, B, 4) metres; prev_actions
   (N, B) int32, the action flown before each frame (-1: unknown). None: every stream is fed
   its own previous prediction, as a policy that flies what it predicts would be. odometry
-  (N, B, 6) or None (only a model with `odometry_embed_dim > 0` needs it).
+  (N, B, 6) or None (only a model with `odometry_embed_dim > 0` needs it); clearance (N, B, D)
+  or None (only a model with `memory_frames > 0` needs it).
   """
   step = make_step(model, 'stream')
 
   @jax.jit
-  def run(params, depth01, victims, prev_actions=None, odometry=None):
+  def run(params, depth01, victims, prev_actions=None, odometry=None, clearance=None):
     n, b, h, w = depth01.shape
     state = init_state(model, params, 'stream', seq_len, h, w, batch=b)
     return run_sequence(step, params, state, depth01[..., None], victims, prev_actions,
-                        odometry)[1]
+                        odometry, clearance)[1]
 
   return run
 
 
 def stream_logits(model, params, seq_len: int, depth01, victims, prev_actions=None,
-                  odometry=None) -> jax.Array:
+                  odometry=None, clearance=None) -> jax.Array:
   """`make_stream_fn` applied once (see there for the arguments)."""
   prev = None if prev_actions is None else jnp.asarray(prev_actions, jnp.int32)
   odo = None if odometry is None else jnp.asarray(odometry, jnp.float32)
+  clear = None if clearance is None else jnp.asarray(clearance, jnp.float32)
   return make_stream_fn(model, seq_len)(params, jnp.asarray(depth01, jnp.float32),
-                                        jnp.asarray(victims, jnp.float32), prev, odo)
+                                        jnp.asarray(victims, jnp.float32), prev, odo, clear)

@@ -13,7 +13,7 @@ import pathlib
 import ml_collections
 import numpy as np
 
-from jaxnav import distributed
+from jaxnav import distributed, models
 from jaxnav.data.episodes import episode_ids
 from jaxnav.files import locks_workdir, writable_folder
 from jaxnav.render.camera import Camera
@@ -37,7 +37,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
         video: bool = False, sensor: str | None = None,
         rules_prior: float | None = None) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
-  expert's rules on the depth frame alone) and the expert over the split's episodes
+  expert's rules on the depth frame alone, and on the frames it remembers where the model
+  remembers them, `model.memory_frames`) and the expert over the split's episodes
   (`episode_ids`).
 
   reference_flights: {'rules', 'expert'} from the `flights` of an earlier call on a run with
@@ -74,9 +75,11 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   refs = dict(reference_flights or {})
   cache = flights.FlightCache(pathlib.Path(workdir) / "dataset" / "flights",
                               flights.cache_key(cfg, ids, camera))
-  if "rules" not in refs:
-    refs["rules"] = cache.get("rules", lambda: flights.fly(
-        env, ids, [0.0], worlds, progress, policy=policies.rules_policy(camera),
+  if "rules" not in refs:   # the rules remember what they saw as the model does, if it does
+    remember = models.memory_spec(model.spec)
+    name = "rules" if remember is None else "rules-memory-" + "-".join(f"{v:g}" for v in remember)
+    refs["rules"] = cache.get(name, lambda: flights.fly(
+        env, ids, [0.0], worlds, progress, policy=policies.rules_policy(camera, remember),
         desc="rule-based flights")[0])
   if "expert" not in refs:
     refs["expert"] = cache.get("expert", lambda: flights.fly(

@@ -22,7 +22,7 @@ import numpy as np
 from jaxnav import expert, models
 from jaxnav.expert import pilot, rules
 from jaxnav.models import streaming
-from jaxnav.render import raycast
+from jaxnav.render import memory, raycast
 from jaxnav.render.camera import Camera
 
 
@@ -48,76 +48,105 @@ def stateless(fn) -> Policy:
 EXPERT = stateless(expert.act)   # privileged: every obstacle and bird, its safety rollouts
 
 
-def rules_action(env, obs, state, flown) -> jax.Array:
+def rules_action(env, obs, state, flown, clear=None) -> jax.Array:
   """() int32 the configured action nearest to the rules' command on `obs` (the frame seen
-  from `state`), given the action flown last `flown` (-1: none)."""
+  from `state`), given the action flown last `flown` (-1: none) and, where the pilot
+  remembers, the clearance forward, left, backward and right (`rules.command`)."""
   table = np.asarray(env.actions)
   prev = jnp.where(flown >= 0, jnp.asarray(table)[jnp.maximum(flown, 0)], jnp.zeros(4))
   return pilot.nearest_action(table, rules.command(env, obs, state.data.qpos[:3],
-                                                   state.data.qpos[3:7], prev))
+                                                   state.data.qpos[3:7], prev, clear))
 
 
-def rules_policy(camera: Camera) -> Policy:
+def remembered(spec: memory.MemorySpec | None, camera: Camera, points, obs, state):
+  """(points', clearance) of one more frame `obs` seen from `state` (`render.memory.observe`)
+  in the millimetres a dataset stores, so a flight and `memory.clearance_of_frames` of its
+  recording agree; spec None: (points, None), a pilot that remembers nothing but what it flew."""
+  if spec is None:
+    return points, None
+  depth_m = raycast.mm_to_depth(raycast.depth_to_mm(obs.depth_m))
+  return memory.observe(spec, camera.spec, points, depth_m, obs.cam_pos, obs.cam_mat,
+                        state.data.qpos[:3], state.data.qpos[3:7])
+
+
+def rules_policy(camera: Camera, remember: memory.MemorySpec | None = None) -> Policy:
   """The rule-based pilot (`jaxnav.expert.rules`) flying what `camera` sees: each step it
   renders the frame and flies the configured action nearest to the rules' command; its carry
-  is the action flown last (-1 at first)."""
+  is the action flown last (-1 at first) and, given `remember`, the points of the frames it
+  saw (`render.memory`), whose clearance keeps it from backing or strafing into them."""
 
-  def act(params, flown, env, model, state, obs=None):
+  def init(params, env, model, state):
+    return jnp.int32(-1), None if remember is None else memory.start(remember, camera.spec)
+
+  def act(params, carry, env, model, state, obs=None):
+    flown, points = carry
     obs = camera.observe(model, state) if obs is None else obs
-    action = rules_action(env, obs, state, flown)
-    return action, action
+    points, clear = remembered(remember, camera, points, obs, state)
+    action = rules_action(env, obs, state, flown,
+                          None if clear is None else clear[remember.rules_view()])
+    return (action, points), action
 
-  return Policy(init=lambda params, env, model, state: jnp.int32(-1), act=act, camera=camera)
+  return Policy(init=init, act=act, camera=camera)
 
 
 @flax.struct.dataclass
 class Memory:
   stream: streaming.StreamState   # batch 1: the cached features of the last T frames
   flown: jax.Array                # () int32, the action predicted (and flown) last; -1 at first
+  points: Any = None              # render.memory.PointMemory of a model that remembers
 
 
 def learned_policy(model, params, seq_len: int, camera: Camera,
                    prior: Callable | None = None) -> Policy:
   """A trained `DroneActionNet` with `params` flying what `camera` sees: the argmax of its
-  logits, or, given `prior(env, state, obs, flown) -> (A,)`, of its log-probabilities plus
-  that prior (a bonus per action from the frame `obs` of `state` and the action flown last
-  `flown`, -1 at first; e.g. `rules_prior`).
+  logits, or, given `prior(env, state, obs, flown, clear) -> (A,)`, of its log-probabilities
+  plus that prior (a bonus per action from the frame `obs` of `state`, the action flown last
+  `flown`, -1 at first, and the remembered clearance forward, left, backward and right, None
+  for a model without memory; e.g. `rules_prior`).
 
   The policy sees exactly what the dataset stores, computed the same way: the depth frame as
   uint16 millimetres through the model's input contract, the victim vector, the drone's
   odometry (`Env.odometry`) and the action it flew last (its own previous prediction: nobody
   else flies this drone). Its memory is the streaming state of `jaxnav.models.streaming`, so
-  the first T-1 steps use a window padded with the first frame, as `predict` does. Flights
+  the first T-1 steps use a window padded with the first frame, as `predict` does. A model
+  with `memory_frames > 0` also carries the points of the frames it saw (`render.memory`).
+  Flights
   with executed-action noise replace the action after the policy chose it, and the policy
   still remembers its own choice; fly it with noise 0 to score it.
   """
   step = streaming.make_step(model, "stream")
   spec = camera.spec
+  remember = models.memory_spec(model.spec)
 
   def init(params, env, mj_model, state):
     return Memory(stream=streaming.init_state(model, params, "stream", seq_len, spec.height,
                                               spec.width, batch=1),
-                  flown=jnp.int32(-1))
+                  flown=jnp.int32(-1),
+                  points=None if remember is None else memory.start(remember, spec))
 
-  def act(params, memory, env, mj_model, state, obs=None):
+  def act(params, carry, env, mj_model, state, obs=None):
     obs = camera.observe(mj_model, state) if obs is None else obs
     frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
-    stream, logits = step(params, memory.stream, frame[None, :, :, None], obs.victim[None],
-                          memory.flown[None], env.odometry(state)[None])
+    points, clear = remembered(remember, camera, carry.points, obs, state)
+    stream, logits = step(params, carry.stream, frame[None, :, :, None], obs.victim[None],
+                          carry.flown[None], env.odometry(state)[None],
+                          None if clear is None else clear[None])
     if prior is not None:
-      logits = models.over_prior(logits, prior(env, state, obs, memory.flown)[None])
+      four = None if clear is None else clear[remember.rules_view()]
+      logits = models.over_prior(logits, prior(env, state, obs, carry.flown, four)[None])
     action = jnp.argmax(logits[0]).astype(jnp.int32)
-    return Memory(stream=stream, flown=action), action
+    return Memory(stream=stream, flown=action, points=points), action
 
   return Policy(init=init, act=act, camera=camera, params=params)
 
 
 def rules_prior(weight: float) -> Callable:
   """A `prior` for `learned_policy`: `weight` added to the log-probability of the rules'
-  action on the same frame, so the model flies the rules' choice unless it prefers another
-  by more than `weight` nats (0: the model alone; large: the rules alone)."""
+  action on the same frame (and the model's remembered clearance, where it has one), so the
+  model flies the rules' choice unless it prefers another by more than `weight` nats (0: the
+  model alone; large: the rules alone)."""
 
-  def prior(env, state, obs, flown):
-    return weight * jax.nn.one_hot(rules_action(env, obs, state, flown), len(env.actions))
+  def prior(env, state, obs, flown, clear=None):
+    return weight * jax.nn.one_hot(rules_action(env, obs, state, flown, clear), len(env.actions))
 
   return prior

@@ -6,17 +6,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav.render import memory
+
 
 # y -> -y: velocity (vx, -vy, vz); angular velocity, a pseudovector, (-wx, wy, -wz)
 MIRROR_ODOMETRY = (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
 
 
 def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: float,
-                 per_action=None):
+                 per_action=None, clearance=None):
   """Each window, with probability prob, as seen in the left-right mirror world: frames
   flipped, the victim's dy negated, odometry mirrored, actions (label and the one flown
   last) mirrored by perm. per_action: a dict of (B, K) arrays with a value for each action
-  (the teacher's scores, the bonus of the rules' action), mirrored too and returned sixth."""
+  (the teacher's scores, the bonus of the rules' action), mirrored too and returned sixth.
+  clearance: (B, D) the remembered clearance per heading (`render.memory`), its headings
+  mirrored, returned seventh (the sixth is then {} where per_action is None)."""
   flip = jax.random.uniform(key, label.shape) < prob
   perm = jnp.asarray(perm)
   depth = jnp.where(flip[:, None, None, None, None], depth[:, :, :, ::-1], depth)
@@ -25,9 +29,13 @@ def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: f
   prev_action = jnp.where(flip & (prev_action >= 0), perm[jnp.maximum(prev_action, 0)], prev_action)
   odometry = jnp.where(flip[:, None], odometry * jnp.array(MIRROR_ODOMETRY), odometry)
   out = depth, victim, prev_action, odometry, jnp.where(flip, perm[label], label)
-  if per_action is None:
+  if per_action is None and clearance is None:
     return out
-  return out + ({k: jnp.where(flip[:, None], v[:, perm], v) for k, v in per_action.items()},)
+  out += ({k: jnp.where(flip[:, None], v[:, perm], v) for k, v in (per_action or {}).items()},)
+  if clearance is None:
+    return out
+  heading = memory.mirror_directions(clearance.shape[-1])
+  return out + (jnp.where(flip[:, None], clearance[:, heading], clearance),)
 
 
 def mirror_permutation(action_table: np.ndarray, names: list[str]) -> np.ndarray:

@@ -24,8 +24,11 @@ class EpisodeStreams:
     episodes, first, col = np.unique(s.episode, return_index=True, return_inverse=True)
     row = np.arange(len(col)) - first[col]
     self.steps, self.width = int(row.max()) + 1, min(len(episodes), episodes_per_call)
-    # the depth frames stay where the split keeps them; victims and odometry are a few floats
+    # the depth frames stay where the split keeps them; victims, odometry and the remembered
+    # clearance are a few floats
     self.fields = (s.host_depth, np.asarray(s.data["victim"]), np.asarray(s.data["odometry"]))
+    if "clearance" in s.data:
+      self.fields += (np.asarray(s.data["clearance"]),)
     ends = np.asarray(s.ends)
     self.num_windows = len(ends)
     self.blocks = []                  # (frames, their rows and columns, windows, rows, cols)
@@ -54,9 +57,10 @@ class EpisodeStreams:
     """
     out = None
     for sel, frame_rows, frame_cols, here, rows, cols in self.blocks:
-      depth, victims, odo = parallel.replicate(self._laid_out(sel, frame_rows, frame_cols), mesh)
+      depth, victims, odo, *clear = parallel.replicate(self._laid_out(sel, frame_rows, frame_cols),
+                                                       mesh)
       logits = np.asarray(stream_fn(params, model.depth01(jnp.asarray(depth)),
-                                    victims, None, odo))
+                                    victims, None, odo, *clear))
       if out is None:
         out = np.zeros((self.num_windows, logits.shape[-1]), np.float32)
       out[here] = logits[rows, cols]

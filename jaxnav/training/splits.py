@@ -8,7 +8,10 @@ import pathlib
 import ml_collections
 import numpy as np
 
+from jaxnav import models
 from jaxnav.data import dataset
+from jaxnav.render import memory
+from jaxnav.render.camera import spec_of
 from jaxnav.data.generate import generate
 from jaxnav.sim import config as sim_config
 from jaxnav.training import labels, parallel, windows
@@ -41,9 +44,12 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                                     cfg.train.label_noise, cfg.train.label_noise_mode,
                                     cfg.train.seed)
     on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
+    remember = models.memory_spec(cfg.model)
+    clearance = None if remember is None else memory.clearance_of_frames(
+        remember, spec_of(cfg.camera), frames)
     out[name] = windows.Split(frames, cfg.train.seq_len, labels=train_labels, on_device=on_device,
                               put=lambda x: parallel.replicate(x, mesh),
-                              prefetch=cfg.train.prefetch_batches)
+                              prefetch=cfg.train.prefetch_batches, clearance=clearance)
   return out
 
 

@@ -47,7 +47,15 @@ def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: 
   depth = jnp.zeros((1, seq_len, height, width, 1), jnp.float32)
   victim = jnp.zeros((1, seq_len, 4), jnp.float32)
   odometry = jnp.zeros((1, models.ODOMETRY_DIM), jnp.float32)
-  return jax.jit(lambda k: model.init(k, depth, victim, odometry=odometry))(key)["params"]
+  clearance = _clearance(model, jnp.zeros)
+  return jax.jit(lambda k: model.init(k, depth, victim, odometry=odometry,
+                                      clearance=clearance))(key)["params"]
+
+
+def _clearance(model, make):
+  """The remembered clearance of one sample, made by make(shape, dtype); None where the
+  model remembers nothing."""
+  return make((1, model.spec.memory_directions), jnp.float32) if model.spec.memory_frames else None
 
 
 def create_train_state(model, tx, seq_len: int, height: int, width: int, seed: int) -> TrainState:
@@ -62,5 +70,6 @@ def abstract_params(model, seq_len: int, height: int, width: int):
   depth = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), jnp.float32)
   victim = jax.ShapeDtypeStruct((1, seq_len, 4), jnp.float32)
   odometry = jax.ShapeDtypeStruct((1, models.ODOMETRY_DIM), jnp.float32)
-  return jax.eval_shape(lambda k, d, v, o: model.init(k, d, v, odometry=o),
-                        make_key(0), depth, victim, odometry)["params"]
+  clearance = _clearance(model, jax.ShapeDtypeStruct)
+  return jax.eval_shape(lambda k, d, v, o, c: model.init(k, d, v, odometry=o, clearance=c),
+                        make_key(0), depth, victim, odometry, clearance)["params"]

@@ -74,9 +74,10 @@ class StepConfig:
 
 def model_inputs(model, batch):
   """A batch's raw inputs through the model's input contract: uint16 depth (B, T, H, W) mm ->
-  float (B, T, H, W, 1) in [0, 1]; victim, prev_action and odometry as is."""
+  float (B, T, H, W, 1) in [0, 1]; victim, prev_action, odometry and the remembered clearance
+  (None where the split has none) as is."""
   return (model.depth01(batch["depth_mm"])[..., None], batch["victim"], batch["prev_action"],
-          batch["odometry"])
+          batch["odometry"], batch.get("clearance"))
 
 
 def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
@@ -94,7 +95,7 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
   if sensor is not None:
     batch = dict(batch, depth_mm=noise.corrupt_mm(jax.random.fold_in(hide_key, 2),
                                                   batch["depth_mm"], sensor, max_range_m))
-  depth, victim, prev_action, odometry = model_inputs(model, batch)
+  depth, victim, prev_action, odometry, clearance = model_inputs(model, batch)
   label = batch["label"]
   changes = None
   if change_weight != 1.0:   # before the flown action is hidden; mirroring keeps (in)equality
@@ -110,13 +111,14 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
   if mirror is not None and mirror_prob > 0:
     mirrored = augment.mirror_batch(
         jax.random.fold_in(hide_key, 1), depth, victim, prev_action, odometry, label, mirror,
-        mirror_prob, per_action)
+        mirror_prob, per_action, clearance)
     (depth, victim, prev_action, odometry, label), per_action = mirrored[:5], mirrored[5]
+    clearance = mirrored[6] if clearance is not None else None
   scores = per_action.get("scores")
 
   def loss_fn(params):
     logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=True,
-                         rngs={"dropout": dropout_key}, method="unrolled")
+                         clearance=clearance, rngs={"dropout": dropout_key}, method="unrolled")
     if rules_prior:   # what the model flies over the rules (`models.over_prior`)
       logits = models.over_prior(logits, rules_prior * per_action["rules"])
     fitted = logits if logit_prior is None else logits + logit_prior
@@ -179,9 +181,9 @@ def make_predict(model, seq_len: int, indexed: bool = True, mesh=None, rules_pri
   """
 
   def logits_of(params, batch):
-    depth, victim, prev_action, odometry = model_inputs(model, batch)
+    depth, victim, prev_action, odometry, clearance = model_inputs(model, batch)
     logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=False,
-                         method="unrolled")
+                         clearance=clearance, method="unrolled")
     if not rules_prior:
       return logits
     return models.over_prior(logits, rules_prior * jax.nn.one_hot(batch["rules"], logits.shape[-1]))

@@ -29,9 +29,12 @@ class Split:
   """One split: depth/victim/labels of every frame, window ends, on the device or the host."""
 
   def __init__(self, frames: dict[str, np.ndarray], seq_len: int, labels: np.ndarray | None = None,
-               on_device: bool = True, put=jax.device_put, prefetch: int = 4):
+               on_device: bool = True, put=jax.device_put, prefetch: int = 4,
+               clearance: np.ndarray | None = None):
     """put: places each on-device array (`parallel.replicate` puts it on every device).
-    prefetch: off the device, batches gathered ahead of the step (`iter_batch_args`)."""
+    prefetch: off the device, batches gathered ahead of the step (`iter_batch_args`).
+    clearance: (N, D) the remembered clearance at every frame, for a model that remembers
+    (`render.memory.clearance_of_frames`)."""
     self.seq_len = seq_len
     self.prefetch = prefetch
     self.ends = dataset.window_ends(frames["episode"], frames["step"], seq_len).astype(np.int32)
@@ -51,6 +54,8 @@ class Split:
       self.data["scores"] = xp(np.asarray(frames["scores"], np.float32))
     if "rules" in frames:     # the rules' action on every frame (train.rules_prior)
       self.data["rules"] = xp(np.asarray(frames["rules"], np.int32))
+    if clearance is not None:
+      self.data["clearance"] = xp(np.asarray(clearance, np.float32))
     self.host_depth = depth
 
   @property
@@ -104,15 +109,15 @@ def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
   """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16 and victim (B, T, 4) of the
   window's frames [i-T+1 .. i], and prev_action (B,), odometry (B, 6) and label (B,) of frame
-  i (and its scores (B, K) and rules (B,) where the split has them).
+  i (and its scores (B, K), rules (B,) and clearance (B, D) where the split has them).
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
   xp = jnp if isinstance(data["depth_mm"], jax.Array) else np    # traced: a jax.Array too
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
   return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][frames],
-              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules")
-                 if k in data})
+              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules",
+                                           "clearance") if k in data})
 
 
 def split_bytes(frames: dict[str, np.ndarray]) -> int:
