@@ -13,15 +13,17 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
+from jaxnav import models
 from jaxnav.data import dataset, episodes, recorder
 from jaxnav.errors import CheckpointError, ConfigError, DataError
 from jaxnav.files import LOCK_FILE, sha256
 from jaxnav.pipelines import dagger
 from jaxnav.pipelines.config import validate as validate_all
-from jaxnav.render.camera import Camera
+from jaxnav.render import memory
+from jaxnav.render.camera import Camera, spec_of
 from jaxnav.rollout import flights, policies
 from jaxnav.sim.env import Env
-from jaxnav.training import checkpoint, loop
+from jaxnav.training import checkpoint, loop, splits
 
 pytestmark = pytest.mark.slow   # whole runs and subprocesses: `pytest -m "not slow"` skips them
 
@@ -267,3 +269,23 @@ def test_fresh_rounds_stop_when_the_val_flights_stop_improving(dagger_run, tmp_p
     np.testing.assert_array_equal(frames["label"], np.argmax(frames["scores"], -1))
   movie = (tmp_path / "dagger" / "last" / "fly" / "val.mp4")
   assert movie.is_file() and movie.stat().st_size > 1000
+
+
+def test_a_model_that_remembers_records_and_flies_beside_rules_that_remember(tmp_path, tiny_dataset):
+  cfg = _config()
+  cfg.model.memory_frames = 4
+  (tmp_path / "dataset").symlink_to(tiny_dataset, target_is_directory=True)
+  rows = dagger.run(cfg, tmp_path, progress=False)
+  assert [r["round"] for r in rows] == [0, 1] and rows[1]["recorded_frames"] > 0
+  # a round trains on the clearance of its recording's frames, each episode replayed alone
+  data = dagger.round_dir(tmp_path, 1) / "data"
+  recording = dataset.load_split(data, "train")
+  clear = memory.clearance_of_frames(models.memory_spec(cfg.model), spec_of(cfg.camera), recording)
+  cfg.model.num_actions = len(dataset.manifest(tiny_dataset)["action_names"])
+  train = splits.load_splits(cfg, tiny_dataset, dataset.manifest(tiny_dataset)["action_names"],
+                             splits=("train",), noisy_train=False, extra_train=[data])["train"]
+  np.testing.assert_array_equal(np.asarray(train.data["clearance"])[-len(clear):], clear)
+  assert np.any(clear < cfg.model.memory_range_m)
+  # the rules of its flights remembered as it did (their own cached flights)
+  cached = sorted(p.name for p in (tiny_dataset / "flights").glob("rules-memory-4-4-4-0.75-5-*.npz"))
+  assert cached, sorted(p.name for p in (tiny_dataset / "flights").iterdir())
