@@ -289,3 +289,5 @@ def test_a_model_that_remembers_records_and_flies_beside_rules_that_remember(tmp
   # the rules of its flights remembered as it did (their own cached flights)
   cached = sorted(p.name for p in (tiny_dataset / "flights").glob("rules-memory-4-4-4-0.75-5-*.npz"))
   assert cached, sorted(p.name for p in (tiny_dataset / "flights").iterdir())
+  report = json.loads((tmp_path / "fly" / f"{cfg.dagger.fly_split}.json").read_text())
+  assert report["memory"]["frames"] == 4 and report["memory"]["directions"] == 4

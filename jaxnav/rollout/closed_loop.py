@@ -45,8 +45,9 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   the same data config, split and episodes (a sweep's runs sharing a dataset, DAgger's
   rounds): those flights depend on nothing else, so they are reused instead of flown again.
   Returns the report written to DIR/fly/<split>.json (rows: model, rules, expert; each
-  pilot's failures by episode id, and its scenery collisions by the action flown into them
-  (`flights.crash_actions`)), plus
+  pilot's failures by episode id, its scenery collisions by the action flown into them
+  (`flights.crash_actions`), and `memory`: how the model and the rules remembered, or None),
+  plus
   `flights`: {'model', 'rules', 'expert'} dicts of per-step arrays (episodes, steps)
   (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<split>.mp4, one episode flown
   by the model beside the expert (`jaxnav.rollout.video`): the first the model failed and the
@@ -75,8 +76,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   refs = dict(reference_flights or {})
   cache = flights.FlightCache(pathlib.Path(workdir) / "dataset" / "flights",
                               flights.cache_key(cfg, ids, camera))
+  remember = models.memory_spec(model.spec)
   if "rules" not in refs:   # the rules remember what they saw as the model does, if it does
-    remember = models.memory_spec(model.spec)
     name = "rules" if remember is None else "rules-memory-" + "-".join(f"{v:g}" for v in remember)
     refs["rules"] = cache.get(name, lambda: flights.fly(
         env, ids, [0.0], worlds, progress, policy=policies.rules_policy(camera, remember),
@@ -90,7 +91,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   if progress:
     print(f"device: {device_name()}; {ids.size} '{split}' episodes of {workdir}, checkpoint "
           f"'{which}', no action noise ({seconds:.0f} s of model flights, "
-          f"{clock['steps_per_s']:.0f} flown steps/s)")
+          f"{clock['steps_per_s']:.0f} flown steps/s)"
+          + ("" if remember is None else f"; the model and the rules remember {remember.frames} frames"))
     print_table(rows)
   out = pathlib.Path(workdir) / "fly"
   out.mkdir(parents=True, exist_ok=True)
@@ -99,6 +101,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                caption=" flown by the model (dotted grey: the expert's)")
   report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
                 sensor=sensor or "none", rules_prior=float(weight),
+                memory=None if remember is None else remember._asdict(),
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
                 failures={k: flights.failures(f, ids)
