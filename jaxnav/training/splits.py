@@ -10,9 +10,9 @@ import numpy as np
 
 from jaxnav import models
 from jaxnav.data import dataset
+from jaxnav.data.generate import generate
 from jaxnav.render import memory
 from jaxnav.render.camera import spec_of
-from jaxnav.data.generate import generate
 from jaxnav.sim import config as sim_config
 from jaxnav.training import labels, parallel, windows
 
@@ -44,31 +44,48 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                                     cfg.train.label_noise, cfg.train.label_noise_mode,
                                     cfg.train.seed)
     on_device = windows.split_bytes(frames) <= cfg.train.device_data_max_mb * 2**20
-    remember = models.memory_spec(cfg.model)
-    clearance = None if remember is None else memory.clearance_of_frames(
-        remember, spec_of(cfg.camera), frames)
+    clearance = None
+    if cfg.model.memory_frames:   # replayed per part too: each episode's memory starts empty
+      clearance = np.concatenate([stored_clearance(cfg, d, part, frames_)
+                                  for (d, part), frames_ in zip(sources, parts)])
     out[name] = windows.Split(frames, cfg.train.seq_len, labels=train_labels, on_device=on_device,
                               put=lambda x: parallel.replicate(x, mesh),
                               prefetch=cfg.train.prefetch_batches, clearance=clearance)
   return out
 
 
-_RULES_LABELS: dict = {}   # stored_rules_labels' memo; small: one int32 per frame
+_STORED: dict = {}   # per stored split, what `_per_stored_split` computed; small: a few numbers per frame
+
+
+def _per_stored_split(what: str, data_dir, split: str, settings: dict, compute) -> np.ndarray:
+  """compute() of the frames of `split` stored in data_dir (a dataset or a DAgger recording),
+  once per process: a DAgger round loads the dataset's splits and every earlier recording
+  again. The memo's key is `what`, the folder, the split, its shards' sha256s and the
+  `settings` the result depends on, so a changed file or setting computes it again."""
+  shards = tuple(s["sha256"] for s in dataset.manifest(data_dir)["shards"] if s["split"] == split)
+  key = (what, str(pathlib.Path(data_dir).resolve()), split, shards,
+         json.dumps(settings, sort_keys=True, default=str))
+  if key not in _STORED:
+    _STORED[key] = compute()
+  return _STORED[key]
 
 
 def stored_rules_labels(cfg, data_dir, split: str, frames: dict, progress: bool = False) -> np.ndarray:
-  """`labels.rules_labels` of the frames of `split` stored in data_dir (a dataset or a DAgger
-  recording), computed once per process: a DAgger round loads the dataset's splits and every
-  earlier recording again. The memo's key is the folder, the split, its shards' sha256s and
-  every config section but the ones the rules never read (train, dagger, model), so a
-  changed file or another camera, scene or expert labels again."""
-  shards = tuple(s["sha256"] for s in dataset.manifest(data_dir)["shards"] if s["split"] == split)
+  """`labels.rules_labels` of a stored split's frames, once per process (`_per_stored_split`),
+  again when any config section the rules read changes (all but train, dagger, model)."""
   rest = {k: v for k, v in cfg.to_dict().items() if k not in ("train", "dagger", "model")}
-  key = (str(pathlib.Path(data_dir).resolve()), split, shards,
-         json.dumps(rest, sort_keys=True, default=str))
-  if key not in _RULES_LABELS:
-    _RULES_LABELS[key] = labels.rules_labels(cfg, frames, progress)
-  return _RULES_LABELS[key]
+  return _per_stored_split("rules", data_dir, split, rest,
+                           lambda: labels.rules_labels(cfg, frames, progress))
+
+
+def stored_clearance(cfg, data_dir, split: str, frames: dict) -> np.ndarray:
+  """(N, D) the remembered clearance (`render.memory.clearance_of_frames`) of a stored split's
+  frames for the model of cfg (`model.memory_frames > 0`), once per process
+  (`_per_stored_split`), again for another memory or camera."""
+  remember = models.memory_spec(cfg.model)
+  return _per_stored_split(
+      "clearance", data_dir, split, dict(memory=remember._asdict(), camera=cfg.camera.to_dict()),
+      lambda: memory.clearance_of_frames(remember, spec_of(cfg.camera), frames))
 
 
 def prepare_dataset(cfg, workdir, progress: bool = True) -> pathlib.Path:
