@@ -66,6 +66,37 @@ def test_with_coordinates():
     models.build_model(dict(schema.defaults((models.MODEL,)).model, coord_channels=1))
 
 
+def test_pool_readouts_against_numpy():
+  h = np.random.default_rng(0).normal(size=(2, 3, 4, 5)).astype(np.float32)   # (B, h, w, F)
+  mean = np.asarray(models.pool(jnp.asarray(h), 'mean'))
+  np.testing.assert_allclose(mean, h.mean(axis=(1, 2)), rtol=1e-6)
+  profiles = np.asarray(models.pool(jnp.asarray(h), 'profiles'))
+  want = [np.concatenate([h[b].mean(0).ravel(), h[b].mean(1).ravel()]) for b in range(2)]
+  np.testing.assert_allclose(profiles, np.stack(want), rtol=1e-6)          # (B, (w + h) F)
+  np.testing.assert_array_equal(np.asarray(models.pool(jnp.asarray(h), 'flatten')), h.reshape(2, -1))
+  # a map and its mirror image: the mean cannot tell them apart, the spatial readouts can
+  mirror = jnp.asarray(h[:, :, ::-1])
+  np.testing.assert_allclose(np.asarray(models.pool(mirror, 'mean')), mean, rtol=1e-6)
+  for readout in ('profiles', 'flatten'):
+    assert not np.allclose(np.asarray(models.pool(mirror, readout)),
+                           np.asarray(models.pool(jnp.asarray(h), readout)))
+
+
+@pytest.mark.parametrize('readout', ['profiles', 'flatten'])
+def test_spatial_readout_model(readout):
+  """A model with a spatial readout builds, runs, and its head sees the larger vector."""
+  cfg = tiny_config(readout=readout)
+  model = models.build_model(cfg)
+  depth, victim = random_inputs(0, 2, 2, hw=32)
+  params = model.init(key(0), depth, victim)
+  logits = model.apply(params, depth, victim)
+  assert logits.shape == (2, cfg.num_actions) and np.isfinite(np.asarray(logits)).all()
+  h, w, f = 4, 4, cfg.convlstm_features                  # 32x32 at stride 8
+  cells = (h + w) * f if readout == 'profiles' else h * w * f
+  kernel = params['params']['head_fc']['kernel']
+  assert kernel.shape == (cells + cfg.victim_embed_dim, cfg.head_hidden)
+
+
 def test_count_params():
   assert models.count_params({'a': jnp.zeros((2, 3)), 'b': [jnp.zeros(4)]}) == 10
 
@@ -82,6 +113,7 @@ def test_count_params():
     ('head_hidden', 0),
     ('num_actions', 0),
     ('dropout', 1.0),
+    ('readout', 'max'),
 ])
 def test_config_validation(field, value):
   cfg = schema.defaults((models.MODEL,)).model

@@ -10,6 +10,7 @@ from jaxnav.models.net import (
     memory_spec,
     normalize_depth,
     over_prior,
+    pool,
     with_coordinates,
 )
 
@@ -24,5 +25,6 @@ __all__ = [
     'memory_spec',
     'normalize_depth',
     'over_prior',
+    'pool',
     'with_coordinates',
 ]

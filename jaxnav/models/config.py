@@ -6,6 +6,7 @@ BACKBONES = ("small_cnn", "mobilenet_v3_small")
 NORMS = ("group", "none")
 DTYPES = ("float32", "bfloat16")
 FEATURE_STRIDES = (8, 16)
+READOUTS = ("mean", "profiles", "flatten")
 
 MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM -> head), and "
                 "how it reads its inputs", (
@@ -37,6 +38,10 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
           "drone's collision radius and the expert's free margin)", POSITIVE),
     Field("memory_range_m", 5.0, "clearance is reported up to this, and divided by it", POSITIVE),
     Field("memory_embed_dim", 16, "embedding of the remembered clearance", Int(1)),
+    Field("readout", "mean", 'how the last hidden state (h, w, F) reaches the head: "mean" over '
+          'the map (the paper\'s; where a feature is, only the borders tell); "profiles": its '
+          'means over the rows and over the columns, side by side (where across and where up); '
+          '"flatten": every cell', Choice(*READOUTS)),
     Field("head_hidden", 128, "hidden units of the action head", Int(1)),
     Field("dropout", 0.1, "on the fused vector and the head's hidden layer, in training only",
           Num(0, 1, open_hi=True)),

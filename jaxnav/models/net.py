@@ -126,8 +126,8 @@ class DroneActionNet(nn.Module):
               clearance: jax.Array | None = None) -> jax.Array:
     """Last hidden state (B, h, w, F) + victim (B, T, 4) or (B, 4) metres + prev_action (B,)
     + odometry (B, 6) + clearance (B, D) -> logits (B, K)."""
-    pooled = jnp.mean(h_last, axis=(1, 2))
     s = self.spec
+    pooled = pool(h_last, s.readout)
     emb = self.victim_embed(self.victim_input(victim) / s.victim_scale_m)
     parts = [pooled.astype(emb.dtype), emb]
     if s.prev_action_embed_dim:
@@ -203,6 +203,22 @@ class DroneActionNet(nn.Module):
     for i in range(t):
       carry, h = self.lstm_step(carry, feats[:, i])
     return self.readout(h, victim, prev_action, odometry, train, clearance)
+
+
+def pool(h: jax.Array, readout: str) -> jax.Array:
+  """The hidden state (B, h, w, F) as the head's (B, D) input (`model.readout`): "mean" over
+  the map (D = F); "profiles", the means over the rows and over the columns side by side
+  (D = (w + h) F: across, which columns hold a near return; up, which rows); "flatten", every
+  cell (D = h w F)."""
+  if readout == 'mean':
+    return jnp.mean(h, axis=(1, 2))
+  if readout == 'profiles':
+    b = h.shape[0]
+    return jnp.concatenate([jnp.mean(h, axis=1).reshape(b, -1), jnp.mean(h, axis=2).reshape(b, -1)],
+                           axis=-1)
+  if readout == 'flatten':
+    return h.reshape(h.shape[0], -1)
+  raise ValueError(f'unknown model.readout {readout!r}')
 
 
 def with_coordinates(frames: jax.Array) -> jax.Array:
