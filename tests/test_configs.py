@@ -37,7 +37,8 @@ def test_paper_config_matches_the_paper():
 @pytest.mark.parametrize("name,count", [("ablation", 4), ("seq_len", 4), ("label_noise", 7),
                                         ("paper_recipe", 3), ("coords", 2), ("onsets", 2),
                                         ("memory", 2), ("capacity", 2),
-                                        ("history", 7), ("inputs", 4), ("teacher", 4)])
+                                        ("history", 7), ("inputs", 4), ("teacher", 4),
+                                        ("readout", 3)])
 def test_sweep_files_apply_to_every_config(name, count):
   runs = sweep.load_sweep(CONFIGS / "sweeps" / f"{name}.py")
   assert len(runs) == count
