@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 4
+CONFIG_VERSION = 5
 VERSION_KEY = "config_version"
 
 
@@ -71,8 +71,18 @@ def _migrate_3(saved: dict) -> dict:
   return saved
 
 
+def _migrate_4(saved: dict) -> dict:
+  """4 -> 5: the drone can carry a ring of range cameras, and a model read it (none before)."""
+  if isinstance(saved.get("camera"), dict):
+    saved["camera"].setdefault("ring_pixels", 0)
+    saved["camera"].setdefault("ring_range_m", 5.0)
+  if isinstance(saved.get("model"), dict):
+    saved["model"].setdefault("ring", False)
+  return saved
+
+
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
-                                                 3: _migrate_3}
+                                                 3: _migrate_3, 4: _migrate_4}
 
 
 # ------------------------------------------------------------------------ checks

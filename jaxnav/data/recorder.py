@@ -21,7 +21,8 @@ from jaxnav.sim.env import Env, EnvState
 
 def record(env: Env, camera: Camera, model, state: EnvState, obs=None) -> tuple[dict, jnp.ndarray]:
   """The stored fields of the current frame (before the action; the expert's score of every
-  action among them), and the expert's label. obs: the camera's observation of this state
+  action among them; the ring's clearance `ring` where the camera has one), and the
+  expert's label. obs: the camera's observation of this state
   where it was rendered already."""
   obs = camera.observe(model, state) if obs is None else obs
   scores = expert.scores(env, state)
@@ -32,6 +33,8 @@ def record(env: Env, camera: Camera, model, state: EnvState, obs=None) -> tuple[
       cam_pos=obs.cam_pos, cam_mat=obs.cam_mat.reshape(9), birds=state.birds.pos,
       victim_index=state.victim_index, alive=state.alive, step=state.step,
       scores=scores.astype(jnp.float32), render_overflow=obs.overflow)
+  if obs.ring is not None:   # the ring's clearance: what the frame cannot give back later
+    frame["ring"] = obs.ring.astype(jnp.float32)
   return frame, expert.label(scores)
 
 

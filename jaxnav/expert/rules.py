@@ -121,24 +121,27 @@ def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
   """(N,) int32 the rules' action on every stored frame (a dataset split's fields: depth_mm,
   victim, cam_pos, cam_mat, pos, quat; mapped ones are read a batch at a time), given the
   action flown before each (-1: none): the windowed score of the rules in `jaxnav.evaluate`,
-  and the labels of `train.teacher = "rules"`."""
+  and the labels of `train.teacher = "rules"`. Frames recorded with a ring of range cameras
+  (`ring`) give the rules its clearance, as in flight."""
   table = np.asarray(env.actions)
   prev = np.where(flown_last[:, None] >= 0, table[np.maximum(flown_last, 0)], 0.0).astype(np.float32)
 
   @jax.jit
-  def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev):
-    def one(d, v, cp, cm, p, q, pr):
+  def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, *ring):
+    def one(d, v, cp, cm, p, q, pr, *clear):
       obs = Observation(raycast.mm_to_depth(d), v, cp, cm.reshape(3, 3), jnp.zeros(4, jnp.int32))
-      return pilot.nearest_action(table, command(env, obs, p, q, pr))
-    return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev)
+      return pilot.nearest_action(table, command(env, obs, p, q, pr, *clear))
+    return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, *ring)
 
-  keys = ("depth_mm", "victim", "cam_pos", "cam_mat", "pos", "quat")
+  keys = ("depth_mm", "victim", "cam_pos", "cam_mat", "pos", "quat") + (
+      ("ring",) if "ring" in frames else ())
   n = len(flown_last)
   out = np.zeros(n, np.int32)
   starts = range(0, n, batch)
   for i in tqdm(starts, desc="the rules label the frames", unit="batch", leave=False,
                 disable=not progress):   # padded to whole batches: one compiled program
     idx = np.minimum(np.arange(i, i + batch), n - 1)
-    got = act(*(np.asarray(frames[k][idx]) for k in keys), prev[idx])
+    fields = [np.asarray(frames[k][idx]) for k in keys]
+    got = act(*fields[:6], prev[idx], *fields[6:])
     out[i:i + batch] = np.asarray(got)[:min(batch, n - i)]
   return out

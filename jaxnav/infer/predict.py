@@ -85,6 +85,11 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
         f"the model of '{workdir}' remembers what it saw (model.memory_frames = "
         f"{model.spec.memory_frames}): its memory needs the camera's pose at every frame, which a "
         "frames folder does not hold; fly it with `python -m jaxnav.fly` instead")
+  if model.spec.ring:
+    raise FramesError(
+        f"the model of '{workdir}' reads the clearance of the drone's ring of range cameras "
+        "(model.ring, recorded with camera.ring_pixels > 0), which a frames folder does not "
+        "hold; fly it with `python -m jaxnav.fly` instead")
   if model.spec.odometry_embed_dim and odometry_csv is None:
     raise FramesError(
         f"the model of '{workdir}' takes the drone's odometry (model.odometry_embed_dim="

@@ -36,8 +36,13 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
           "counterclockwise (a multiple of 4: forward, left, backward, right, ...)", Int(4)),
     Field("memory_radius_m", 0.75, "radius of the tube each heading tests (the rules' tube: the "
           "drone's collision radius and the expert's free margin)", POSITIVE),
-    Field("memory_range_m", 5.0, "clearance is reported up to this, and divided by it", POSITIVE),
-    Field("memory_embed_dim", 16, "embedding of the remembered clearance", Int(1)),
+    Field("memory_range_m", 5.0, "clearance is reported up to this, and divided by it (the "
+          "ring's too)", POSITIVE),
+    Field("memory_embed_dim", 16, "embedding of the clearance (remembered, the ring's, or the "
+          "nearer of the two each way)", Int(1)),
+    Field("ring", False, "embed the clearance of the drone's ring of range cameras "
+          "(render/ring.py): set from the dataset, whose camera.ring_pixels > 0 records it",
+          Bool(), derived=True),
     Field("readout", "mean", 'how the last hidden state (h, w, F) reaches the head: "mean" over '
           'the map (the paper\'s; where a feature is, only the borders tell); "profiles": its '
           'means over the rows and over the columns, side by side (where across and where up); '

@@ -18,7 +18,7 @@ from jaxnav.errors import ConfigError
 from jaxnav.models import backbones
 from jaxnav.models import convlstm
 from jaxnav.models.config import MODEL, ModelSpec
-from jaxnav.render import memory
+from jaxnav.render import memory, ring
 
 ODOMETRY_DIM = 6    # vx, vy, vz (m/s), wx, wy, wz (rad/s) in the heading frame
 DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
@@ -30,6 +30,15 @@ def check_model_config(model_cfg) -> None:
   if dict(model_cfg).get('memory_directions', 4) % 4:
     raise ConfigError(f"model.memory_directions = {model_cfg['memory_directions']}: must be a "
                       "multiple of 4 (forward, left, backward and right among them)")
+
+
+def clearance_directions(spec) -> int:
+  """The headings of the clearance a model of `spec` (a `ModelSpec` or a `model` section)
+  embeds: the memory's (`memory_directions`) where it remembers, else the ring's four where
+  it reads a ring, else 0 (no clearance input)."""
+  if spec.memory_frames:
+    return int(spec.memory_directions)
+  return ring.DIRECTIONS if spec.ring else 0
 
 
 def memory_spec(spec) -> memory.MemorySpec | None:
@@ -73,7 +82,9 @@ class DroneActionNet(nn.Module):
   clearance (B, D) float32 is how far the drone could fly level in each of D headings before
   it meets a point of the frames it saw (`render.memory`; forward, left, backward, right,
   ...): what lies beside and behind it, outside the camera's view. Used when
-  `memory_frames > 0`.
+  `memory_frames > 0`; with `ring`, the ring of range cameras' clearance forward, left,
+  backward and right (`render.ring`), where the model also remembers the nearer of the
+  two in those four headings (`rollout.policies.clearance`).
   """
 
   spec: ModelSpec = ModelSpec()
@@ -96,7 +107,7 @@ class DroneActionNet(nn.Module):
                                         dtype=cdtype)                   # row 0: none
     if s.odometry_embed_dim:
       self.odometry_embed = nn.Dense(s.odometry_embed_dim, dtype=cdtype)
-    if s.memory_frames:
+    if clearance_directions(s):
       self.memory_embed = nn.Dense(s.memory_embed_dim, dtype=cdtype)
     self.head_fc = nn.Dense(s.head_hidden, dtype=cdtype)
     self.head_out = nn.Dense(s.num_actions, dtype=cdtype)
@@ -141,10 +152,11 @@ class DroneActionNet(nn.Module):
                          'pass odometry (B, 6)')
       parts.append(self.odometry_embed(odometry.astype(jnp.float32) / s.odometry_scale)
                    .astype(emb.dtype))
-    if s.memory_frames:
+    if clearance_directions(s):
       if clearance is None:
-        raise ValueError('this model remembers what it saw (model.memory_frames > 0): pass '
-                         f'clearance (B, {s.memory_directions}) (render.memory.clearance)')
+        raise ValueError('this model reads the clearance around the drone (model.memory_frames '
+                         f'> 0 or model.ring): pass clearance (B, {clearance_directions(s)}) '
+                         '(render.memory.clearance, render.ring.observe)')
       parts.append(self.memory_embed(clearance.astype(jnp.float32) / s.memory_range_m)
                    .astype(emb.dtype))
     x = jnp.concatenate(parts, axis=-1)

@@ -12,7 +12,7 @@ import numpy as np
 from jaxnav import distributed
 from jaxnav.errors import DataError
 from jaxnav.numerics import full_precision
-from jaxnav.render import noise, raycast
+from jaxnav.render import noise, raycast, ring
 from jaxnav.scene.geometry import GeomGroups
 
 
@@ -26,6 +26,8 @@ class Observation(NamedTuple):
   cam_mat: jnp.ndarray        # (3, 3) camera-to-world
   overflow: jnp.ndarray       # (4,) int32 in-view geoms the frame dropped, per type
                               # (sphere, ellipsoid, capsule, box): camera.candidates too small
+  ring: jnp.ndarray | None = None   # (4,) the ring's clearance forward, left, backward, right
+                                    # (m; render/ring.py), or None: no ring
 
 
 def spec_of(camera_cfg) -> raycast.CameraSpec:
@@ -37,7 +39,9 @@ def spec_of(camera_cfg) -> raycast.CameraSpec:
 
 class Camera:
   """The `depth` camera of an `Env`'s drone: its spec and the geoms it renders (the ground,
-  the obstacles, the birds and the victim). Built once on the host; `observe` is pure.
+  the obstacles, the birds and the victim), and the ring of range cameras around it where
+  `camera.ring_pixels > 0` (`ring`: its `RingSpec`, else None). Built once on the host;
+  `observe` is pure.
 
   sensor: a `sensor` config section whose model corrupts every frame (render/noise.py; its
   noise is a function of the state, so flights stay reproducible); None: the ideal depth."""
@@ -45,13 +49,16 @@ class Camera:
   def __init__(self, env, sensor=None):
     self.env = env
     self.spec = spec_of(env.cfg.camera)
+    self.ring = ring.spec_of(env.cfg.camera, env.cfg.sim.collision_radius_m + env.cfg.expert.free_margin_m)
     self.sensor = sensor if sensor is not None and sensor.model != "none" else None
     ids = np.concatenate([[env.ground_geom], env.obstacle_geoms, env.bird_geoms, [env.victim_geom]])
     self.groups = GeomGroups.from_model(env.mj_model, ids)
 
   @full_precision
   def observe(self, model, state) -> Observation:
-    """What the drone senses in this state: the depth frame, the victim vector, the camera pose."""
+    """What the drone senses in this state: the depth frame, the victim vector, the camera
+    pose, and the ring's clearance where it has one (its views' dropped geoms count in
+    `overflow`, the most of any view per type)."""
     data = state.data
     prims = self.groups.gather(data.geom_xpos, data.geom_xmat, model.geom_size)
     cam_pos = data.cam_xpos[self.env.camera_id]
@@ -61,7 +68,11 @@ class Camera:
     if self.sensor is not None:
       key = jax.random.fold_in(jax.random.fold_in(state.key, state.step), NOISE_STREAM)
       depth = noise.corrupt(key, depth, self.sensor, self.spec.max_range_m)
-    return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat, overflow)
+    clear = None
+    if self.ring is not None:
+      clear, dropped = ring.observe(self.ring, prims, cam_pos, cam_mat, data.qpos[:3], data.qpos[3:7])
+      overflow = jnp.maximum(overflow, dropped)
+    return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat, overflow, clear)
 
 
 MAX_OVERFLOW_SHARE = 0.01   # frames that may drop in-view geometry before a recording fails

@@ -38,7 +38,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
         rules_prior: float | None = None) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone, and on the frames it remembers where the model
-  remembers them, `model.memory_frames`) and the expert over the split's episodes
+  remembers them, `model.memory_frames`, and the ring's clearance where the run's camera has
+  a ring of range cameras) and the expert over the split's episodes
   (`episode_ids`).
 
   reference_flights: {'rules', 'expert'} from the `flights` of an earlier call on a run with
@@ -46,7 +47,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   rounds): those flights depend on nothing else, so they are reused instead of flown again.
   Returns the report written to DIR/fly/<split>.json (rows: model, rules, expert; each
   pilot's failures by episode id, its scenery collisions by the action flown into them
-  (`flights.crash_actions`), and `memory`: how the model and the rules remembered, or None),
+  (`flights.crash_actions`), `memory`: how the model and the rules remembered, or None, and
+  `ring`: the ring of range cameras both read (`camera.ring_pixels`), or None),
   plus
   `flights`: {'model', 'rules', 'expert'} dicts of per-step arrays (episodes, steps)
   (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<split>.mp4, one episode flown
@@ -92,7 +94,9 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
     print(f"device: {device_name()}; {ids.size} '{split}' episodes of {workdir}, checkpoint "
           f"'{which}', no action noise ({seconds:.0f} s of model flights, "
           f"{clock['steps_per_s']:.0f} flown steps/s)"
-          + ("" if remember is None else f"; the model and the rules remember {remember.frames} frames"))
+          + ("" if remember is None else f"; the model and the rules remember {remember.frames} frames")
+          + ("" if camera.ring is None else f"; both read a ring of {camera.ring.view.width} px "
+             "range cameras"))
     print_table(rows)
   out = pathlib.Path(workdir) / "fly"
   out.mkdir(parents=True, exist_ok=True)
@@ -102,6 +106,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
                 sensor=sensor or "none", rules_prior=float(weight),
                 memory=None if remember is None else remember._asdict(),
+                ring=None if camera.ring is None else dict(pixels=camera.ring.view.width,
+                                                           range_m=camera.ring.range_m),
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
                 failures={k: flights.failures(f, ids)

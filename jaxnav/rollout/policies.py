@@ -22,7 +22,7 @@ import numpy as np
 from jaxnav import expert, models
 from jaxnav.expert import pilot, rules
 from jaxnav.models import streaming
-from jaxnav.render import memory, raycast
+from jaxnav.render import memory, raycast, ring
 from jaxnav.render.camera import Camera
 
 
@@ -58,22 +58,32 @@ def rules_action(env, obs, state, flown, clear=None) -> jax.Array:
                                                    state.data.qpos[3:7], prev, clear))
 
 
-def remembered(spec: memory.MemorySpec | None, camera: Camera, points, obs, state):
-  """(points', clearance) of one more frame `obs` seen from `state` (`render.memory.observe`)
-  in the millimetres a dataset stores, so a flight and `memory.clearance_of_frames` of its
-  recording agree; spec None: (points, None), a pilot that remembers nothing but what it flew."""
-  if spec is None:
-    return points, None
-  depth_m = raycast.mm_to_depth(raycast.depth_to_mm(obs.depth_m))
-  return memory.observe(spec, camera.spec, points, depth_m, obs.cam_pos, obs.cam_mat,
-                        state.data.qpos[:3], state.data.qpos[3:7])
+def clearance(spec: memory.MemorySpec | None, camera: Camera, points, obs, state):
+  """(points', clearance) of one more frame `obs` seen from `state`: the memory's
+  (`render.memory.observe`, of the millimetres a dataset stores, so a flight and
+  `memory.clearance_of_frames` of its recording agree) and the ring's (`obs.ring`), the
+  nearer of the two in the ring's headings (`render.ring.nearer`). spec None: the points
+  unchanged and the ring's clearance alone; no ring either: (points, None), a pilot that
+  knows nothing beside the frame but what it flew."""
+  remembered = None
+  if spec is not None:
+    depth_m = raycast.mm_to_depth(raycast.depth_to_mm(obs.depth_m))
+    points, remembered = memory.observe(spec, camera.spec, points, depth_m, obs.cam_pos,
+                                        obs.cam_mat, state.data.qpos[:3], state.data.qpos[3:7])
+  return points, ring.nearer(remembered, obs.ring)
+
+
+def cardinal(spec: memory.MemorySpec | None, clear):
+  """The clearance forward, left, backward and right among `clear`'s headings (None: None)."""
+  return None if clear is None or spec is None else clear[spec.rules_view()]
 
 
 def rules_policy(camera: Camera, remember: memory.MemorySpec | None = None) -> Policy:
   """The rule-based pilot (`jaxnav.expert.rules`) flying what `camera` sees: each step it
   renders the frame and flies the configured action nearest to the rules' command; its carry
   is the action flown last (-1 at first) and, given `remember`, the points of the frames it
-  saw (`render.memory`), whose clearance keeps it from backing or strafing into them."""
+  saw (`render.memory`), whose clearance keeps it from backing or strafing into them, as
+  the clearance of the camera's ring of range cameras does where it has one."""
 
   def init(params, env, model, state):
     return jnp.int32(-1), None if remember is None else memory.start(remember, camera.spec)
@@ -81,9 +91,9 @@ def rules_policy(camera: Camera, remember: memory.MemorySpec | None = None) -> P
   def act(params, carry, env, model, state, obs=None):
     flown, points = carry
     obs = camera.observe(model, state) if obs is None else obs
-    points, clear = remembered(remember, camera, points, obs, state)
-    action = rules_action(env, obs, state, flown,
-                          None if clear is None else clear[remember.rules_view()])
+    points, clear = clearance(remember, camera, points, obs, state)
+    four = clear if remember is None else cardinal(remember, clear)
+    action = rules_action(env, obs, state, flown, four)
     return (action, points), action
 
   return Policy(init=init, act=act, camera=camera)
@@ -101,18 +111,18 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
   """A trained `DroneActionNet` with `params` flying what `camera` sees: the argmax of its
   logits, or, given `prior(env, state, obs, flown, clear) -> (A,)`, of its log-probabilities
   plus that prior (a bonus per action from the frame `obs` of `state`, the action flown last
-  `flown`, -1 at first, and the remembered clearance forward, left, backward and right, None
-  for a model without memory; e.g. `rules_prior`).
+  `flown`, -1 at first, and the clearance forward, left, backward and right, remembered or
+  the ring's, None for a pilot with neither; e.g. `rules_prior`).
 
   The policy sees exactly what the dataset stores, computed the same way: the depth frame as
   uint16 millimetres through the model's input contract, the victim vector, the drone's
   odometry (`Env.odometry`) and the action it flew last (its own previous prediction: nobody
   else flies this drone). Its memory is the streaming state of `jaxnav.models.streaming`, so
   the first T-1 steps use a window padded with the first frame, as `predict` does. A model
-  with `memory_frames > 0` also carries the points of the frames it saw (`render.memory`).
-  Flights
-  with executed-action noise replace the action after the policy chose it, and the policy
-  still remembers its own choice; fly it with noise 0 to score it.
+  with `memory_frames > 0` also carries the points of the frames it saw (`render.memory`);
+  one with `ring` reads the clearance of the camera's ring of range cameras (`clearance`).
+  Flights with executed-action noise replace the action after the policy chose it, and the
+  policy still remembers its own choice; fly it with noise 0 to score it.
   """
   step = streaming.make_step(model, "stream")
   spec = camera.spec
@@ -127,12 +137,12 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
   def act(params, carry, env, mj_model, state, obs=None):
     obs = camera.observe(mj_model, state) if obs is None else obs
     frame = model.depth01(raycast.depth_to_mm(obs.depth_m))
-    points, clear = remembered(remember, camera, carry.points, obs, state)
+    points, clear = clearance(remember, camera, carry.points, obs, state)
     stream, logits = step(params, carry.stream, frame[None, :, :, None], obs.victim[None],
                           carry.flown[None], env.odometry(state)[None],
                           None if clear is None else clear[None])
     if prior is not None:
-      four = None if clear is None else clear[remember.rules_view()]
+      four = clear if remember is None else cardinal(remember, clear)
       logits = models.over_prior(logits, prior(env, state, obs, carry.flown, four)[None])
     action = jnp.argmax(logits[0]).astype(jnp.int32)
     return Memory(stream=stream, flown=action, points=points), action

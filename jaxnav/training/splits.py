@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 import pathlib
 
+import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
 from jaxnav import models
 from jaxnav.data import dataset
 from jaxnav.data.generate import generate
-from jaxnav.render import memory
+from jaxnav.errors import DataError
+from jaxnav.render import memory, ring
 from jaxnav.render.camera import spec_of
 from jaxnav.sim import config as sim_config
 from jaxnav.training import labels, parallel, windows
@@ -48,6 +50,12 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
     if cfg.model.memory_frames:   # replayed per part too: each episode's memory starts empty
       clearance = np.concatenate([stored_clearance(cfg, d, part, frames_)
                                   for (d, part), frames_ in zip(sources, parts)])
+    if cfg.model.ring:                                        # and the ring's
+      if "ring" not in frames:
+        raise DataError(f"the {name} frames of '{data_dir}' hold no ring clearance, but the model "
+                        "reads it (model.ring): a recording made without camera.ring_pixels")
+      clearance = np.asarray(ring.nearer(None if clearance is None else jnp.asarray(clearance),
+                                         jnp.asarray(np.asarray(frames["ring"], np.float32))))
     out[name] = windows.Split(frames, cfg.train.seq_len, labels=train_labels, on_device=on_device,
                               put=lambda x: parallel.replicate(x, mesh),
                               prefetch=cfg.train.prefetch_batches, clearance=clearance)
@@ -99,10 +107,12 @@ def prepare_dataset(cfg, workdir, progress: bool = True) -> pathlib.Path:
 
 def with_dataset(cfg, man: dict) -> ml_collections.ConfigDict:
   """A copy of cfg with the model's fields that the dataset fixes: its number of actions
-  (model.num_actions) and its depth range (model.depth_max_m = the camera's max_range_m)."""
+  (model.num_actions), its depth range (model.depth_max_m = the camera's max_range_m) and
+  whether it reads the ring's clearance (model.ring: the camera had a ring)."""
   cfg = ml_collections.ConfigDict(cfg.to_dict())
   cfg.model.num_actions = len(man["action_names"])
   cfg.model.depth_max_m = float(man["camera"]["max_range_m"])
+  cfg.model.ring = bool(man["camera"].get("ring_pixels", 0))
   return cfg
 
 

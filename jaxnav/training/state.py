@@ -53,9 +53,10 @@ def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: 
 
 
 def _clearance(model, make):
-  """The remembered clearance of one sample, made by make(shape, dtype); None where the
-  model remembers nothing."""
-  return make((1, model.spec.memory_directions), jnp.float32) if model.spec.memory_frames else None
+  """The clearance input of one sample, made by make(shape, dtype); None where the model
+  has none (`models.clearance_directions`)."""
+  directions = models.clearance_directions(model.spec)
+  return make((1, directions), jnp.float32) if directions else None
 
 
 def create_train_state(model, tx, seq_len: int, height: int, width: int, seed: int) -> TrainState:

@@ -1,0 +1,150 @@
+"""The drone's ring of range cameras (`render.ring`) against rays cast in NumPy, and a drone
+that records it, and a model and the rules that fly by it."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import spheres, tiny_config
+
+from jaxnav import models
+from jaxnav.data import dataset, episodes
+from jaxnav.data.generate import generate
+from jaxnav.errors import DataError, ExportError, FramesError
+from jaxnav.infer import export, predict
+from jaxnav.render import raycast, ring
+from jaxnav.render.camera import Camera
+from jaxnav.rollout import flights, policies
+from jaxnav.sim.env import Env
+from jaxnav.training import checkpoint, splits
+from jaxnav.training import state as tstate
+
+SPEC = ring.RingSpec(view=raycast.CameraSpec(width=16, height=16, fovy_deg=90.0, max_range_m=5.0,
+                                             candidates=(4, 1, 1, 1)),
+                     radius_m=0.75, range_m=5.0)
+
+
+def level_camera(yaw: float) -> np.ndarray:
+  """Camera-to-world rotation of a level camera looking along world yaw (MuJoCo: -z ahead, +y up)."""
+  ahead = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+  right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+  return np.stack([right, [0.0, 0.0, 1.0], -ahead], axis=1).astype(np.float32)
+
+
+def numpy_ring(centres, radius, pos, yaw, cam_mat):
+  """The ring's clearance of spheres above the ground z = 0, cast ray by ray in float64."""
+  rays = raycast.ray_directions(SPEC.view).astype(np.float64)            # camera frame
+  out = np.full(4, SPEC.range_m)
+  c, s = np.cos(yaw), np.sin(yaw)
+  for turn in ring.turns().astype(np.float64):
+    for ray in rays:
+      d = turn @ cam_mat @ ray
+      hits = [-pos[2] / d[2]] if d[2] < 0 else []                       # the ground
+      for centre in centres:
+        oc = pos - centre
+        b, q = oc @ d, oc @ oc - radius ** 2
+        if b * b - q >= 0 and -b - np.sqrt(b * b - q) > 0:
+          hits.append(-b - np.sqrt(b * b - q))
+      if not hits or min(hits) * -ray[2] > SPEC.view.max_range_m:        # z-depth beyond range
+        continue
+      rel = min(hits) * d
+      x, y = c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]
+      for k in range(4):
+        b_ = k * np.pi / 2
+        along, across = np.cos(b_) * x + np.sin(b_) * y, -np.sin(b_) * x + np.cos(b_) * y
+        if 0 < along < SPEC.range_m and across ** 2 + rel[2] ** 2 < SPEC.radius_m ** 2:
+          out[k] = min(out[k], along)
+  return out
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.6, -2.2])
+def test_the_ring_finds_the_nearest_surface_in_each_headings_tube(yaw):
+  # in the heading frame: a sphere 2 m behind, one 3 m to the left, one to the right but
+  # 1.5 m above the tube, nothing ahead; the drone yawed by `yaw` at (1, -2, 2)
+  pos = np.array([1.0, -2.0, 2.0], np.float32)
+  c, s = np.cos(yaw), np.sin(yaw)
+  heading = np.array([[-2.0, 0.0, 0.0], [0.0, 3.0, 0.0], [0.0, -2.5, 1.5]])
+  world = (pos + heading @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])).astype(np.float32)
+  quat = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], np.float32)
+  cam_mat = level_camera(yaw)
+  clear, dropped = jax.jit(lambda p: ring.observe(SPEC, p, pos, cam_mat, pos, quat))(
+      spheres(world, 0.3))
+  ref = numpy_ring(world.astype(np.float64), 0.3, pos.astype(np.float64), yaw, cam_mat.astype(np.float64))
+  np.testing.assert_allclose(np.asarray(clear), ref, atol=1e-4)
+  # ahead and right: nothing in the tube; left and behind: a little beyond the surfaces
+  # (2.7 m and 1.7 m), where the rays nearest the axis meet them
+  assert ref[0] == ref[3] == 5.0 and 2.7 < ref[1] < 2.9 and 1.7 < ref[2] < 1.8, ref
+  np.testing.assert_array_equal(np.asarray(dropped), 0)
+
+
+def test_the_views_look_forward_left_back_and_right_of_the_camera():
+  for yaw in (0.0, 1.0):
+    for k, mat in enumerate(ring.turns()):
+      look = -(mat @ level_camera(yaw))[:, 2]                           # a MuJoCo camera's -z
+      np.testing.assert_allclose(look, [np.cos(yaw + k * np.pi / 2), np.sin(yaw + k * np.pi / 2), 0],
+                                 atol=1e-6)
+
+
+def test_a_view_that_drops_geometry_says_so():
+  tight = SPEC._replace(view=raycast.CameraSpec(width=8, height=8, fovy_deg=90.0, max_range_m=5.0,
+                                                candidates=(1, 1, 1, 1)))
+  pos = np.zeros(3, np.float32) + [0, 0, 2]
+  quat = np.array([1, 0, 0, 0], np.float32)
+  behind = pos + np.array([[-2.0, 0.3, 0.0], [-2.5, -0.3, 0.0], [-3.0, 0.0, 0.5]])
+  _, dropped = ring.observe(tight, spheres(behind, 0.2), pos, level_camera(0.0), pos, quat)
+  assert int(dropped[0]) == 2                      # three spheres in the back view, one kept
+
+
+def test_a_memory_and_the_ring_give_the_nearer_clearance_each_way():
+  remembered = jnp.asarray([[1.0, 5.0, 2.0, 5.0, 0.5, 5.0, 4.0, 5.0]])
+  clear = jnp.asarray([[3.0, 1.0, 0.2, 2.0]])
+  np.testing.assert_array_equal(np.asarray(ring.nearer(remembered, clear)),
+                                np.float32([[1.0, 5.0, 1.0, 5.0, 0.2, 5.0, 2.0, 5.0]]))
+  np.testing.assert_array_equal(np.asarray(ring.nearer(remembered[:, ::2], clear)),
+                                np.float32([[1.0, 1.0, 0.2, 2.0]]))
+  assert ring.nearer(None, clear) is clear and ring.nearer(remembered, None) is remembered
+  assert ring.nearer(None, None) is None
+
+
+@pytest.mark.slow
+def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_path, tiny_dataset):
+  cfg = tiny_config()
+  cfg.camera.ring_pixels, cfg.camera.ring_range_m = 8, 4.0
+  man = generate(cfg, tmp_path / "dataset", progress=False)
+  assert man["camera"]["ring_pixels"] == 8
+  frames = dataset.load_split(tmp_path / "dataset", "train")
+  assert frames["ring"].shape == (frames["label"].shape[0], 4) and frames["ring"].dtype == np.float32
+  assert np.all((frames["ring"] > 0) & (frames["ring"] <= 4.0)) and np.any(frames["ring"] < 4.0)
+  # a flight sees the ring the recording stored: the first frame of a train episode again
+  env = Env(cfg)
+  camera = Camera(env)
+  _, mj_model, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(
+      jnp.int32(frames["episode"][0]))
+  assert frames["step"][0] == 0
+  np.testing.assert_allclose(np.asarray(jax.jit(camera.observe)(mj_model, state).ring),
+                             frames["ring"][0], atol=1e-5)
+  # the model reads it (set from the dataset), and trains on the clearance the frames stored
+  run_cfg = splits.with_dataset(cfg, man)
+  assert run_cfg.model.ring
+  train = splits.load_splits(run_cfg, tmp_path / "dataset", man["action_names"],
+                             splits=("train",), noisy_train=False)["train"]
+  np.testing.assert_array_equal(np.asarray(train.data["clearance"]), frames["ring"])
+  # ... and flies by it, over the rules that read it too
+  model = models.build_model(run_cfg.model)
+  params = tstate.init_params(model, cfg.train.seq_len, 32, 32, seed=0)
+  ids = np.unique(frames["episode"])[:3]
+  flown = flights.fly(env, ids, [0.0], 3, progress=False, policy=policies.learned_policy(
+      model, params, cfg.train.seq_len, camera, policies.rules_prior(4.0)))[0]
+  assert flown["action"].shape == (3, cfg.data.steps_per_episode)
+  # no frames folder or exported function holds the ring
+  checkpoint.write_run_files(tmp_path, run_cfg, man["action_names"])
+  ck = checkpoint.Checkpointer(tmp_path)
+  ck.save_best(params, dict(step=1, epoch=1))
+  ck.close()
+  with pytest.raises(FramesError, match="ring of range cameras"):
+    predict.predict_folder(tmp_path, tmp_path / "none", tmp_path / "out")
+  with pytest.raises(ExportError, match="ring of range cameras"):
+    export.export_workdir(tmp_path, tmp_path / "exported")
+  # a model that reads the ring refuses frames recorded without it
+  with pytest.raises(DataError, match="no ring clearance"):
+    splits.load_splits(run_cfg, tiny_dataset, man["action_names"], splits=("train",))
