@@ -74,8 +74,9 @@ def clearance(spec: memory.MemorySpec | None, camera: Camera, points, obs, state
 
 
 def cardinal(spec: memory.MemorySpec | None, clear):
-  """The clearance forward, left, backward and right among `clear`'s headings (None: None)."""
-  return None if clear is None or spec is None else clear[spec.rules_view()]
+  """The clearance forward, left, backward and right among the headings of `clearance`'s
+  `clear`: the memory's four of its `spec.directions`, or the ring's own (spec None)."""
+  return clear if clear is None or spec is None else clear[spec.rules_view()]
 
 
 def rules_policy(camera: Camera, remember: memory.MemorySpec | None = None) -> Policy:
@@ -92,7 +93,7 @@ def rules_policy(camera: Camera, remember: memory.MemorySpec | None = None) -> P
     flown, points = carry
     obs = camera.observe(model, state) if obs is None else obs
     points, clear = clearance(remember, camera, points, obs, state)
-    four = clear if remember is None else cardinal(remember, clear)
+    four = cardinal(remember, clear)
     action = rules_action(env, obs, state, flown, four)
     return (action, points), action
 
@@ -142,7 +143,7 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
                           carry.flown[None], env.odometry(state)[None],
                           None if clear is None else clear[None])
     if prior is not None:
-      four = clear if remember is None else cardinal(remember, clear)
+      four = cardinal(remember, clear)
       logits = models.over_prior(logits, prior(env, state, obs, carry.flown, four)[None])
     action = jnp.argmax(logits[0]).astype(jnp.int32)
     return Memory(stream=stream, flown=action, points=points), action
