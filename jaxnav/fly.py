@@ -36,6 +36,9 @@ _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly the model over 
                                   "pilot (row 'model+rules'): this many nats on the rules' action "
                                   "(0: not flown; default: the run's dagger.rules_prior).",
                                   lower_bound=0.0)
+_VETO = flags.DEFINE_boolean("veto", False, "Fly the model (alone and over the rules) with the "
+                             "rules' veto on its clearance: no level move toward scenery nearer "
+                             "than expert.backoff_m in its ring's or memory's clearance.")
 _VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<split>.mp4: one episode flown "
                               "by the model beside the expert (one it failed, if any).")
 
@@ -45,6 +48,7 @@ def main(argv):
   from jaxnav.rollout import closed_loop  # pylint: disable=import-outside-toplevel
   closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value,
                   video=_VIDEO.value, sensor=_SENSOR.value, rules_prior=_RULES_PRIOR.value,
+                  veto=_VETO.value,
                   progress=distributed.is_writer())
 
 

@@ -1,6 +1,8 @@
 """The drone's ring of range cameras (`render.ring`) against rays cast in NumPy, and a drone
 that records it, and a model and the rules that fly by it."""
 
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -106,6 +108,22 @@ def test_a_memory_and_the_ring_give_the_nearer_clearance_each_way():
   assert ring.nearer(None, None) is None
 
 
+def test_the_veto_keeps_a_pilot_from_moving_toward_near_scenery():
+  cfg = tiny_config()
+  env = types.SimpleNamespace(actions=np.float32([[0, 0, 0, 0], [3, 0, 0, 0], [-3, 0, 0, 0],
+                                                  [0, 3, 0, 0], [0, -3, 0, 0], [0, 0, 1, 0],
+                                                  [0, 0, 0, 1]]))   # all the veto reads
+  np.testing.assert_array_equal(policies.action_headings(env.actions), [-1, 0, 2, 1, 3, -1, -1])
+  veto = policies.clearance_veto(cfg.expert.backoff_m)
+  clear = jnp.asarray([5.0, 0.5, 1.1, 1.3])                      # left and behind: too near
+  got = np.asarray(veto(env, None, None, jnp.int32(-1), clear))
+  np.testing.assert_array_equal(got, [0, 0, -policies.VETO_NATS, -policies.VETO_NATS, 0, 0, 0])
+  np.testing.assert_array_equal(np.asarray(veto(env, None, None, jnp.int32(-1), None)), 0)
+  both = policies.summed(veto, None, lambda env, state, obs, flown, clear=None: jnp.ones(7))
+  np.testing.assert_array_equal(np.asarray(both(env, None, None, jnp.int32(-1), clear)), got + 1)
+  assert policies.summed(None, None) is None
+
+
 @pytest.mark.slow
 def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_path, tiny_dataset):
   cfg = tiny_config()
@@ -133,8 +151,9 @@ def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_pa
   model = models.build_model(run_cfg.model)
   params = tstate.init_params(model, cfg.train.seq_len, 32, 32, seed=0)
   ids = np.unique(frames["episode"])[:3]
+  guard = policies.clearance_veto(cfg.expert.backoff_m)
   flown = flights.fly(env, ids, [0.0], 3, progress=False, policy=policies.learned_policy(
-      model, params, cfg.train.seq_len, camera, policies.rules_prior(4.0)))[0]
+      model, params, cfg.train.seq_len, camera, policies.summed(policies.rules_prior(4.0), guard)))[0]
   assert flown["action"].shape == (3, cfg.data.steps_per_episode)
   # no frames folder or exported function holds the ring
   checkpoint.write_run_files(tmp_path, run_cfg, man["action_names"])

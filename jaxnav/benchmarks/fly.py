@@ -43,6 +43,9 @@ _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly each model over
                                   "pilot with this many nats on the rules' action (0: not "
                                   "flown; default: each run's dagger.rules_prior).",
                                   lower_bound=0.0)
+_VETO = flags.DEFINE_boolean("veto", False, "Fly each model (alone and over the rules) with the "
+                             "rules' veto on its clearance: no level move toward scenery nearer "
+                             "than expert.backoff_m in its ring's or memory's clearance.")
 
 LEARNED = ("model", "model+rules")   # rows flown by each run's model (`closed_loop.fly`)
 COLOURS = {"model": "tab:blue", "model+rules": "tab:cyan", "rules": "tab:orange",
@@ -129,7 +132,7 @@ def run():
   reports, theirs = [], None
   for wd in workdirs:
     report = closed_loop.fly(wd, split, _WHICH.value, _EPISODES.value, reference_flights=theirs,
-                             rules_prior=_RULES_PRIOR.value)
+                             rules_prior=_RULES_PRIOR.value, veto=_VETO.value)
     theirs = {k: report["flights"][k] for k in ("rules", "expert")}
     reports.append(report)
   rows = aggregate(reports)

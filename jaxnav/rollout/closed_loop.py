@@ -35,7 +35,7 @@ def sensor_config(cfg, sensor: str | None):
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None,
         video: bool = False, sensor: str | None = None,
-        rules_prior: float | None = None) -> dict:
+        rules_prior: float | None = None, veto: bool = False) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone, and on the frames it remembers where the model
   remembers them, `model.memory_frames`, and the ring's clearance where the run's camera has
@@ -57,7 +57,9 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   every frame as that depth sensor would report it (the run's `sensor` section; the expert is
   privileged and unaffected); None or "none": the ideal depth. rules_prior: > 0 also flies
   the model over the rule-based pilot (`policies.rules_prior`), as the row "model+rules";
-  None: the run's `dagger.rules_prior`.
+  None: the run's `dagger.rules_prior`. veto: the model's rows (alone and over the rules)
+  fly with the rules' veto on its clearance (`policies.clearance_veto` at `expert.backoff_m`:
+  no level move toward scenery nearer than that, where the model has a ring or a memory).
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
   writable_folder(pathlib.Path(workdir) / "fly")   # before any flight, not after them
@@ -66,9 +68,10 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   env = Env(cfg)
   camera = Camera(env, sensor_config(cfg, sensor))
   weight = cfg.dagger.rules_prior if rules_prior is None else rules_prior
-  priors = {"model": None}          # the model alone, and over the rules where asked
+  guard = policies.clearance_veto(cfg.expert.backoff_m) if veto else None
+  priors = {"model": guard}         # the model alone, and over the rules where asked
   if weight > 0:
-    priors["model+rules"] = policies.rules_prior(weight)
+    priors["model+rules"] = policies.summed(policies.rules_prior(weight), guard)
   clock = {}                        # the model alone's flights are the timed ones
   learned = {name: flights.fly(
       env, ids, [0.0], worlds, progress, desc=f"{name} flights",
@@ -96,7 +99,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
           f"{clock['steps_per_s']:.0f} flown steps/s)"
           + ("" if remember is None else f"; the model and the rules remember {remember.frames} frames")
           + ("" if camera.ring is None else f"; both read a ring of {camera.ring.view.width} px "
-             "range cameras"))
+             "range cameras")
+          + (f"; the model vetoed from scenery nearer than {cfg.expert.backoff_m:g} m" if veto else ""))
     print_table(rows)
   out = pathlib.Path(workdir) / "fly"
   out.mkdir(parents=True, exist_ok=True)
@@ -105,6 +109,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                caption=" flown by the model (dotted grey: the expert's)")
   report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
                 sensor=sensor or "none", rules_prior=float(weight),
+                veto_m=float(cfg.expert.backoff_m) if veto else None,
                 memory=None if remember is None else remember._asdict(),
                 ring=None if camera.ring is None else dict(pixels=camera.ring.view.width,
                                                            range_m=camera.ring.range_m),

@@ -161,3 +161,41 @@ def rules_prior(weight: float) -> Callable:
     return weight * jax.nn.one_hot(rules_action(env, obs, state, flown, clear), len(env.actions))
 
   return prior
+
+
+VETO_NATS = 1e3   # what a vetoed action loses: more than any model prefers it by
+
+
+def action_headings(table: np.ndarray) -> np.ndarray:
+  """(A,) int32 which of the headings forward, left, backward, right (0-3) each action of a
+  (A, 4) command table moves level toward; -1 for one without level motion (hover, climb,
+  yaw)."""
+  table = np.asarray(table, np.float64)
+  moving = np.hypot(table[:, 0], table[:, 1]) > 0
+  quarter = np.round(np.arctan2(table[:, 1], table[:, 0]) / (np.pi / 2)).astype(np.int64) % 4
+  return np.where(moving, quarter, -1).astype(np.int32)
+
+
+def clearance_veto(margin_m: float) -> Callable:
+  """A `prior` for `learned_policy`: `VETO_NATS` off every action that moves level toward
+  scenery nearer than `margin_m` in the pilot's clearance forward, left, backward and right
+  (the ring's, or a memory's): the veto the rules apply to their own steps back and sideways
+  detours (`expert.backoff_m`), applied to the model. Nothing for a pilot with no clearance."""
+
+  def prior(env, state, obs, flown, clear=None):
+    if clear is None:
+      return jnp.zeros(len(env.actions))
+    heading = action_headings(env.actions)
+    near = jnp.asarray(clear)[np.maximum(heading, 0)] < margin_m
+    return jnp.where(jnp.asarray(heading >= 0) & near, -VETO_NATS, 0.0)
+
+  return prior
+
+
+def summed(*priors) -> Callable | None:
+  """One `prior` adding the bonuses of `priors` (those None left out; all None: None)."""
+  given = [p for p in priors if p is not None]
+  if not given:
+    return None
+  return lambda env, state, obs, flown, clear=None: sum(p(env, state, obs, flown, clear)
+                                                        for p in given)
