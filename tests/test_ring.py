@@ -27,7 +27,8 @@ SPEC = ring.RingSpec(view=raycast.CameraSpec(width=16, height=16, fovy_deg=90.0,
 
 
 def level_camera(yaw: float) -> np.ndarray:
-  """Camera-to-world rotation of a level camera looking along world yaw (MuJoCo: -z ahead, +y up)."""
+  """Camera-to-world rotation of a level camera looking along world yaw (MuJoCo: -z ahead,
+  +y up)."""
   ahead = np.array([np.cos(yaw), np.sin(yaw), 0.0])
   right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
   return np.stack([right, [0.0, 0.0, 1.0], -ahead], axis=1).astype(np.float32)
@@ -71,7 +72,8 @@ def test_the_ring_finds_the_nearest_surface_in_each_headings_tube(yaw):
   cam_mat = level_camera(yaw)
   clear, dropped = jax.jit(lambda p: ring.observe(SPEC, p, pos, cam_mat, pos, quat))(
       spheres(world, 0.3))
-  ref = numpy_ring(world.astype(np.float64), 0.3, pos.astype(np.float64), yaw, cam_mat.astype(np.float64))
+  ref = numpy_ring(world.astype(np.float64), 0.3, pos.astype(np.float64), yaw,
+                   cam_mat.astype(np.float64))
   np.testing.assert_allclose(np.asarray(clear), ref, atol=1e-4)
   # ahead and right: nothing in the tube; left and behind: a little beyond the surfaces
   # (2.7 m and 1.7 m), where the rays nearest the axis meet them
@@ -83,8 +85,8 @@ def test_the_views_look_forward_left_back_and_right_of_the_camera():
   for yaw in (0.0, 1.0):
     for k, mat in enumerate(ring.turns()):
       look = -(mat @ level_camera(yaw))[:, 2]                           # a MuJoCo camera's -z
-      np.testing.assert_allclose(look, [np.cos(yaw + k * np.pi / 2), np.sin(yaw + k * np.pi / 2), 0],
-                                 atol=1e-6)
+      a = yaw + k * np.pi / 2
+      np.testing.assert_allclose(look, [np.cos(a), np.sin(a), 0], atol=1e-6)
 
 
 def test_a_view_that_drops_geometry_says_so():
@@ -131,7 +133,8 @@ def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_pa
   man = generate(cfg, tmp_path / "dataset", progress=False)
   assert man["camera"]["ring_pixels"] == 8
   frames = dataset.load_split(tmp_path / "dataset", "train")
-  assert frames["ring"].shape == (frames["label"].shape[0], 4) and frames["ring"].dtype == np.float32
+  assert frames["ring"].shape == (frames["label"].shape[0], 4)
+  assert frames["ring"].dtype == np.float32
   assert np.all((frames["ring"] > 0) & (frames["ring"] <= 4.0)) and np.any(frames["ring"] < 4.0)
   # a flight sees the ring the recording stored: the first frame of a train episode again
   env = Env(cfg)
@@ -152,8 +155,9 @@ def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_pa
   params = tstate.init_params(model, cfg.train.seq_len, 32, 32, seed=0)
   ids = np.unique(frames["episode"])[:3]
   guard = policies.clearance_veto(cfg.expert.backoff_m)
+  prior = policies.summed(policies.rules_prior(4.0), guard)
   flown = flights.fly(env, ids, [0.0], 3, progress=False, policy=policies.learned_policy(
-      model, params, cfg.train.seq_len, camera, policies.summed(policies.rules_prior(4.0), guard)))[0]
+      model, params, cfg.train.seq_len, camera, prior))[0]
   assert flown["action"].shape == (3, cfg.data.steps_per_episode)
   # no frames folder or exported function holds the ring
   checkpoint.write_run_files(tmp_path, run_cfg, man["action_names"])

@@ -49,7 +49,8 @@ class Camera:
   def __init__(self, env, sensor=None):
     self.env = env
     self.spec = spec_of(env.cfg.camera)
-    self.ring = ring.spec_of(env.cfg.camera, env.cfg.sim.collision_radius_m + env.cfg.expert.free_margin_m)
+    self.ring = ring.spec_of(env.cfg.camera,   # the rules' tube: the drone and its margin
+                             env.cfg.sim.collision_radius_m + env.cfg.expert.free_margin_m)
     self.sensor = sensor if sensor is not None and sensor.model != "none" else None
     ids = np.concatenate([[env.ground_geom], env.obstacle_geoms, env.bird_geoms, [env.victim_geom]])
     self.groups = GeomGroups.from_model(env.mj_model, ids)
@@ -70,7 +71,8 @@ class Camera:
       depth = noise.corrupt(key, depth, self.sensor, self.spec.max_range_m)
     clear = None
     if self.ring is not None:
-      clear, dropped = ring.observe(self.ring, prims, cam_pos, cam_mat, data.qpos[:3], data.qpos[3:7])
+      clear, dropped = ring.observe(self.ring, prims, cam_pos, cam_mat, data.qpos[:3],
+                                    data.qpos[3:7])
       overflow = jnp.maximum(overflow, dropped)
     return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat, overflow, clear)
 

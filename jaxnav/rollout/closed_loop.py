@@ -97,10 +97,12 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
     print(f"device: {device_name()}; {ids.size} '{split}' episodes of {workdir}, checkpoint "
           f"'{which}', no action noise ({seconds:.0f} s of model flights, "
           f"{clock['steps_per_s']:.0f} flown steps/s)"
-          + ("" if remember is None else f"; the model and the rules remember {remember.frames} frames")
-          + ("" if camera.ring is None else f"; both read a ring of {camera.ring.view.width} px "
-             "range cameras")
-          + (f"; the model vetoed from scenery nearer than {cfg.expert.backoff_m:g} m" if veto else ""))
+          + ("" if remember is None else
+             f"; the model and the rules remember {remember.frames} frames")
+          + ("" if camera.ring is None else
+             f"; both read a ring of {camera.ring.view.width} px range cameras")
+          + ("" if not veto else
+             f"; the model vetoed from scenery nearer than {cfg.expert.backoff_m:g} m"))
     print_table(rows)
   out = pathlib.Path(workdir) / "fly"
   out.mkdir(parents=True, exist_ok=True)
