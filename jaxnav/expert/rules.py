@@ -127,21 +127,20 @@ def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
   prev = np.where(flown_last[:, None] >= 0, table[np.maximum(flown_last, 0)], 0.0).astype(np.float32)
 
   @jax.jit
-  def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, *ring):
-    def one(d, v, cp, cm, p, q, pr, *clear):
+  def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, ring):
+    def one(d, v, cp, cm, p, q, pr, clear):
       obs = Observation(raycast.mm_to_depth(d), v, cp, cm.reshape(3, 3), jnp.zeros(4, jnp.int32))
-      return pilot.nearest_action(table, command(env, obs, p, q, pr, *clear))
-    return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, *ring)
+      return pilot.nearest_action(table, command(env, obs, p, q, pr, clear))
+    return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, ring)
 
-  keys = ("depth_mm", "victim", "cam_pos", "cam_mat", "pos", "quat") + (
-      ("ring",) if "ring" in frames else ())
+  keys = ("depth_mm", "victim", "cam_pos", "cam_mat", "pos", "quat")
   n = len(flown_last)
   out = np.zeros(n, np.int32)
   starts = range(0, n, batch)
   for i in tqdm(starts, desc="the rules label the frames", unit="batch", leave=False,
                 disable=not progress):   # padded to whole batches: one compiled program
     idx = np.minimum(np.arange(i, i + batch), n - 1)
-    fields = [np.asarray(frames[k][idx]) for k in keys]
-    got = act(*fields[:6], prev[idx], *fields[6:])
+    ring = np.asarray(frames["ring"][idx]) if "ring" in frames else None   # no ring: None
+    got = act(*(np.asarray(frames[k][idx]) for k in keys), prev[idx], ring)
     out[i:i + batch] = np.asarray(got)[:min(batch, n - i)]
   return out

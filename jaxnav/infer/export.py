@@ -89,16 +89,9 @@ def export_model(model, params, seq_len: int, height: int, width: int,
 
 def export_workdir(workdir, out, which: str = "best") -> pathlib.Path:
   model, params, cfg, names = checkpoint.load_model(workdir, which)
-  if model.spec.memory_frames:
-    raise ExportError(
-        f"the model of '{workdir}' remembers what it saw (model.memory_frames = "
-        f"{model.spec.memory_frames}): its memory needs the camera's pose at every frame, which "
-        "the exported functions do not take; fly it with `python -m jaxnav.fly` instead")
-  if model.spec.ring:
-    raise ExportError(
-        f"the model of '{workdir}' reads the clearance of the drone's ring of range cameras "
-        "(model.ring, recorded with camera.ring_pixels > 0), which the exported functions do "
-        "not take; fly it with `python -m jaxnav.fly` instead")
+  if models.flight_only(model.spec):
+    raise ExportError(f"the model of '{workdir}' {models.flight_only(model.spec)}, which the "
+                      "exported functions do not take; fly it with `python -m jaxnav.fly` instead")
   ex_s, ex_w, meta = export_model(model, params, cfg.train.seq_len, cfg.camera.height,
                                   cfg.camera.width)
   # > 0: the model flies over the rule-based pilot, its log-probabilities plus this many

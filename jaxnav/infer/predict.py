@@ -10,6 +10,7 @@ import cv2
 import jax
 import numpy as np
 
+from jaxnav import models
 from jaxnav.errors import FramesError
 from jaxnav.figures import plt, save_figure
 from jaxnav.files import check_free_folder, folder_written_whole, write_json
@@ -80,16 +81,9 @@ def predict_folder(workdir, frames_dir, out, victims_csv=None, labels_csv=None,
   (`jaxnav.infer.frames.read_frames`).
   """
   model, params, cfg, names = checkpoint.load_model(workdir, which)
-  if model.spec.memory_frames:
-    raise FramesError(
-        f"the model of '{workdir}' remembers what it saw (model.memory_frames = "
-        f"{model.spec.memory_frames}): its memory needs the camera's pose at every frame, which a "
-        "frames folder does not hold; fly it with `python -m jaxnav.fly` instead")
-  if model.spec.ring:
-    raise FramesError(
-        f"the model of '{workdir}' reads the clearance of the drone's ring of range cameras "
-        "(model.ring, recorded with camera.ring_pixels > 0), which a frames folder does not "
-        "hold; fly it with `python -m jaxnav.fly` instead")
+  if models.flight_only(model.spec):
+    raise FramesError(f"the model of '{workdir}' {models.flight_only(model.spec)}, which a "
+                      "frames folder does not hold; fly it with `python -m jaxnav.fly` instead")
   if model.spec.odometry_embed_dim and odometry_csv is None:
     raise FramesError(
         f"the model of '{workdir}' takes the drone's odometry (model.odometry_embed_dim="

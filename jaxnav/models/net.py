@@ -41,6 +41,19 @@ def clearance_directions(spec) -> int:
   return ring.DIRECTIONS if spec.ring else 0
 
 
+def flight_only(spec) -> str | None:
+  """Why a model of `spec` runs only in flight, where the simulator gives every frame's pose
+  and ring (the end of "the model of DIR ..."), or None: recorded frames are enough
+  (`infer.predict`, `infer.export` refuse it otherwise)."""
+  if spec.memory_frames:
+    return (f"remembers what it saw (model.memory_frames = {spec.memory_frames}): its memory "
+            "needs the camera's pose at every frame")
+  if spec.ring:
+    return ("reads the clearance of the drone's ring of range cameras (model.ring, recorded "
+            "with camera.ring_pixels > 0)")
+  return None
+
+
 def memory_spec(spec) -> memory.MemorySpec | None:
   """How a model of `spec` (a `ModelSpec`) remembers what it saw; None: it does not."""
   if not spec.memory_frames:
