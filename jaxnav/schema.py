@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 5
+CONFIG_VERSION = 6
 VERSION_KEY = "config_version"
 
 
@@ -81,8 +81,15 @@ def _migrate_4(saved: dict) -> dict:
   return saved
 
 
+def _migrate_5(saved: dict) -> dict:
+  """5 -> 6: the loss can add the expected cost under the expert's scores (none before)."""
+  if isinstance(saved.get("train"), dict):
+    saved["train"].setdefault("cost_weight", 0.0)
+  return saved
+
+
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
-                                                 3: _migrate_3, 4: _migrate_4}
+                                                 3: _migrate_3, 4: _migrate_4, 5: _migrate_5}
 
 
 # ------------------------------------------------------------------------ checks

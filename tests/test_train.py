@@ -548,6 +548,48 @@ def test_learning_over_the_rules_scores_the_policy_that_flies(tiny_dataset):
     validate_all(fed)
 
 
+def test_the_expected_cost_prices_the_flown_distribution_by_the_experts_scores(tiny_dataset):
+  """train.cost_weight: the loss adds sum_a p_a (max scores - scores_a) of the distribution
+  that flies (over the rules here), in NumPy closed form, with the class weights' mean."""
+  logits = np.array([[2.0, 0.0, -1.0], [0.0, 1.0, 0.5]], np.float32)
+  scores = np.array([[0.0, -1.0, -50.0], [-2.0, 0.0, -0.1]], np.float32)
+  p = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+  cost = (p * (scores.max(-1, keepdims=True) - scores)).sum(-1)
+  y, w = scores.argmax(-1), np.array([1.0, 3.0, 1.0], np.float32)
+  assert float(losses.expected_cost(logits, scores, y, None)) == pytest.approx(cost.mean(), rel=1e-5)
+  assert float(losses.expected_cost(logits, scores, y, jnp.asarray(w))) == pytest.approx(
+      (w[y] * cost).sum() / w[y].sum(), rel=1e-5)
+  # in the step: the cross-entropy of what flies over the rules, plus the weight times its cost
+  cfg = tiny_config()
+  cfg.model.dropout, cfg.model.prev_action_embed_dim = 0.0, 0     # the loss is then deterministic
+  frames = dataset.load_split(tiny_dataset, "train")
+  cfg.model.num_actions = int(frames["scores"].shape[1])
+  rules_ = labels.rules_labels(cfg, frames)
+  s = windows.Split(dict(frames, rules=rules_), cfg.train.seq_len)
+  model = models.build_model(cfg.model)
+  tx = tstate.make_optimizer(1e-3)
+  state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
+  idx = jnp.asarray(s.ends[:16])
+  over = np.asarray(step_.make_predict(model, cfg.train.seq_len, rules_prior=3.0)(
+      state.params, s.data, idx), np.float64)
+  q = over - over.max(-1, keepdims=True)
+  logp = q - np.log(np.exp(q).sum(-1, keepdims=True))
+  sc = np.asarray(frames["scores"], np.float64)[np.asarray(idx)]
+  ce = -logp[np.arange(len(idx)), s.labels[np.asarray(idx)]]
+  cost = (np.exp(logp) * (sc.max(-1, keepdims=True) - sc)).sum(-1)
+  assert cost.max() > 0
+  hp = step_.StepConfig(cfg.train.seq_len, rules_prior=3.0, cost_weight=2.0)
+  _, out = step_.make_train_step(model, tx, hp)(jax.tree.map(jnp.copy, state), s.data, idx)
+  assert float(out["loss"]) == pytest.approx(float(np.mean(ce + 2.0 * cost)), rel=1e-4)
+  cfg.train.cost_weight = 2.0
+  assert step_.StepConfig.of(cfg.train, s.labels, action_names(cfg.sim),
+                             action_table(cfg.sim)).cost_weight == 2.0
+  bad = tiny_config()
+  bad.train.cost_weight, bad.train.teacher = 1.0, "rules"
+  with pytest.raises(jconfig.ConfigError, match="train.cost_weight"):
+    validate_all(bad)
+
+
 def test_a_model_that_remembers_learns_from_the_clearance_its_flight_would_have(tiny_dataset):
   cfg = tiny_config()
   cfg.model.memory_frames = 4

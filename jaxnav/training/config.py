@@ -34,6 +34,9 @@ def _check_inputs(cfg) -> list[str]:
   if t.score_temperature > 0 and t.label_noise > 0:
     errors.append("train.score_temperature > 0 learns the expert's scores, which "
                   "train.label_noise does not corrupt; set one of them to 0")
+  if t.cost_weight > 0 and t.teacher != "expert":
+    errors.append(f"train.cost_weight = {t.cost_weight!r}: the costs are the expert's scores; "
+                  f"set train.teacher = \"expert\" (got {t.teacher!r}) or 0")
   if t.rules_prior > 0 and t.teacher != "expert":
     errors.append(f"train.rules_prior = {t.rules_prior!r} learns over the rules' action, which "
                   f"train.teacher = {t.teacher!r} makes the label itself; set one of them back")
@@ -84,6 +87,9 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
     Field("score_temperature", 0.0, "0: learn the expert's label; > 0: the softmax of its "
           "scores of every action at this temperature (equally good actions share the target)",
           Num(0)),
+    Field("cost_weight", 0.0, "> 0: the loss adds this times the expected cost of the flown "
+          "distribution under the expert's scores (their max minus each action's: about "
+          "expert.collision_penalty for an action predicted to crash)", Num(0)),
     Field("label_noise", 0.0, "fraction of training labels corrupted", PROBABILITY),
     Field("label_noise_mode", "random", '"random", or "target_motion" (the seed paper\'s '
           "labelling)", Choice("random", "target_motion")),

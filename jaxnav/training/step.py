@@ -35,6 +35,9 @@ class StepConfig:
     (the first frame of a manoeuvre, where the image has barely changed; 1 = plain).
   score_temperature: > 0: learn the softmax of the expert's scores at this temperature
     (stored beside each label) instead of the label alone.
+  cost_weight: > 0: the loss adds this times the expected cost of the flown distribution
+    under the expert's scores (`losses.expected_cost`), so actions predicted to crash are
+    pushed down by what they cost, not like any other action that is not the label.
   sensor: a `sensor` config section: every window's depth passes through its model
     (render/noise.py, new noise every step); None: the stored depth.
   rules_prior: > 0: the model learns over the rule-based pilot, as it flies with
@@ -49,6 +52,7 @@ class StepConfig:
   mirror_prob: float = 0.0
   change_weight: float = 1.0
   score_temperature: float = 0.0
+  cost_weight: float = 0.0
   sensor: object = None
   max_range_m: float = 12.0
   rules_prior: float = 0.0
@@ -67,7 +71,7 @@ class StepConfig:
         prev_action_dropout=float(t.prev_action_dropout),
         mirror=augment.mirror_permutation(table, names) if t.mirror_prob > 0 else None,
         mirror_prob=float(t.mirror_prob), change_weight=float(t.change_weight),
-        score_temperature=float(t.score_temperature),
+        score_temperature=float(t.score_temperature), cost_weight=float(t.cost_weight),
         sensor=sensor if t.sensor_noise else None, max_range_m=float(max_range_m),
         rules_prior=float(t.rules_prior))
 
@@ -83,7 +87,7 @@ def model_inputs(model, batch):
 def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
                logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0,
-               sensor=None, max_range_m: float = 12.0, rules_prior: float = 0.0):
+               cost_weight: float = 0.0, sensor=None, max_range_m: float = 12.0, rules_prior: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
   odometry (B,6), label (B,)[, scores (B,K)][, rules (B,)]} (the keyword arguments:
   `StepConfig`).
@@ -104,7 +108,7 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
     hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
     prev_action = jnp.where(hide, -1, prev_action)
   per_action = {}     # (B, K) a value per action, mirrored with the actions
-  if score_temperature > 0:
+  if score_temperature > 0 or cost_weight > 0:
     per_action["scores"] = batch["scores"]
   if rules_prior:
     per_action["rules"] = jax.nn.one_hot(batch["rules"], model.spec.num_actions)
@@ -122,11 +126,14 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
     if rules_prior:   # what the model flies over the rules (`models.over_prior`)
       logits = models.over_prior(logits, rules_prior * per_action["rules"])
     fitted = logits if logit_prior is None else logits + logit_prior
-    if scores is None:
-      return losses.weighted_cross_entropy(fitted, label, class_weights, changes), logits
-    targets = losses.score_targets(scores, score_temperature)
-    return (losses.weighted_soft_cross_entropy(fitted, targets, label, class_weights, changes),
-            logits)
+    if score_temperature > 0:
+      targets = losses.score_targets(scores, score_temperature)
+      loss = losses.weighted_soft_cross_entropy(fitted, targets, label, class_weights, changes)
+    else:
+      loss = losses.weighted_cross_entropy(fitted, label, class_weights, changes)
+    if cost_weight > 0:   # the cost of what flies: the logits without the loss-only prior
+      loss += cost_weight * losses.expected_cost(logits, scores, label, class_weights, changes)
+    return loss, logits
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
   updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -152,7 +159,8 @@ def make_train_step(model, tx, hp: StepConfig, indexed: bool = True, mesh=None):
                            mirror=None if hp.mirror is None else np.asarray(hp.mirror, np.int32),
                            mirror_prob=hp.mirror_prob, change_weight=hp.change_weight,
                            logit_prior=as_jnp(hp.logit_prior),
-                           score_temperature=hp.score_temperature, sensor=hp.sensor,
+                           score_temperature=hp.score_temperature,
+                           cost_weight=hp.cost_weight, sensor=hp.sensor,
                            max_range_m=hp.max_range_m, rules_prior=hp.rules_prior)
   seq_len = hp.seq_len
   if mesh is None:
