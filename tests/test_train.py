@@ -501,11 +501,10 @@ def test_soft_targets_are_the_experts_scores_at_a_temperature(tiny_dataset):
     validate_all(bad)
 
 
-def test_learning_over_the_rules_scores_the_policy_that_flies(tiny_dataset):
-  """train.rules_prior: the loss is the CE of what `policies.rules_prior` flies (NumPy closed
-  form), predictions score that policy, and the rules' action is mirrored with the frames."""
+def _a_model_beside_the_rules(tiny_dataset):
+  """A deterministic tiny model (no dropout) at its init, the train split with the rules' action
+  of every frame, and the ends of 16 windows."""
   cfg = tiny_config()
-  cfg.train.rules_prior = 3.0
   cfg.model.dropout, cfg.model.prev_action_embed_dim = 0.0, 0     # the loss is then deterministic
   frames = dataset.load_split(tiny_dataset, "train")
   cfg.model.num_actions = int(frames["scores"].shape[1])
@@ -515,6 +514,13 @@ def test_learning_over_the_rules_scores_the_policy_that_flies(tiny_dataset):
   tx = tstate.make_optimizer(1e-3)
   state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
   idx = jnp.asarray(s.ends[:16])
+  return cfg, frames, rules_, s, model, tx, state, idx
+
+
+def test_learning_over_the_rules_scores_the_policy_that_flies(tiny_dataset):
+  """train.rules_prior: the loss is the CE of what `policies.rules_prior` flies (NumPy closed
+  form), predictions score that policy, and the rules' action is mirrored with the frames."""
+  cfg, frames, rules_, s, model, tx, state, idx = _a_model_beside_the_rules(tiny_dataset)
   plain = np.asarray(step_.make_predict(model, cfg.train.seq_len)(state.params, s.data, idx))
   over = np.asarray(step_.make_predict(model, cfg.train.seq_len, rules_prior=3.0)(
       state.params, s.data, idx))
@@ -560,16 +566,7 @@ def test_the_expected_cost_prices_the_flown_distribution_by_the_experts_scores(t
   assert float(losses.expected_cost(logits, scores, y, jnp.asarray(w))) == pytest.approx(
       (w[y] * cost).sum() / w[y].sum(), rel=1e-5)
   # in the step: the cross-entropy of what flies over the rules, plus the weight times its cost
-  cfg = tiny_config()
-  cfg.model.dropout, cfg.model.prev_action_embed_dim = 0.0, 0     # the loss is then deterministic
-  frames = dataset.load_split(tiny_dataset, "train")
-  cfg.model.num_actions = int(frames["scores"].shape[1])
-  rules_ = labels.rules_labels(cfg, frames)
-  s = windows.Split(dict(frames, rules=rules_), cfg.train.seq_len)
-  model = models.build_model(cfg.model)
-  tx = tstate.make_optimizer(1e-3)
-  state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
-  idx = jnp.asarray(s.ends[:16])
+  cfg, frames, _, s, model, tx, state, idx = _a_model_beside_the_rules(tiny_dataset)
   over = np.asarray(step_.make_predict(model, cfg.train.seq_len, rules_prior=3.0)(
       state.params, s.data, idx), np.float64)
   q = over - over.max(-1, keepdims=True)
