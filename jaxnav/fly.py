@@ -12,9 +12,11 @@ config and seed), all without executed-action noise, for `data.steps_per_episode
 episode succeeds when the drone reaches a victim and never collides; `reached_first` counts
 a victim reached before any collision.
 
-Prints a table and writes DIR/fly/<split>.json, DIR/fly/<split>.png (outcomes of every pilot,
-and the model's paths over the expert's, seen from above) and DIR/fly/<split>.mp4 (one
-episode flown by the model beside the expert, with the depth frames it saw).
+Prints a table and writes DIR/fly/<name>.json, DIR/fly/<name>.png (outcomes of every pilot,
+and the model's paths over the expert's, seen from above) and DIR/fly/<name>.mp4 (one
+episode flown by the model beside the expert, with the depth frames it saw). <name> is the
+split where the run's own settings are flown, and says what differs otherwise (e.g.
+`tune-w1-veto`, `unseen-1000ep`, `test-stereo`), so no flight replaces another's report.
 """
 
 from absl import flags
@@ -39,7 +41,7 @@ _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly the model over 
 _VETO = flags.DEFINE_boolean("veto", False, "Fly the model (alone and over the rules) with the "
                              "rules' veto on its clearance: no level move toward scenery nearer "
                              "than expert.backoff_m in its ring's or memory's clearance.")
-_VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<split>.mp4: one episode flown "
+_VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<name>.mp4: one episode flown "
                               "by the model beside the expert (one it failed, if any).")
 
 

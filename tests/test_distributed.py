@@ -178,7 +178,7 @@ def test_two_processes_fly_the_single_process_flights(train_job):
   way for every pilot)."""
   wd, root = train_job["wd"], train_job["root"]
   shutil.rmtree(wd / "dataset" / "flights", ignore_errors=True)
-  report = wd / "fly" / "unseen.json"
+  report = wd / "fly" / f"unseen-{FLY_EPISODES}ep.json"   # fewer than the 200 of a report
   closed_loop.fly(wd, "unseen", episodes=FLY_EPISODES, progress=False)
   ref = json.loads(report.read_text())
   cached = sorted((wd / "dataset" / "flights").iterdir())

@@ -440,6 +440,21 @@ def odometry_workdir(tmp_path_factory):
   return wd, cfg, model, params
 
 
+def test_a_flight_with_other_settings_writes_its_own_report():
+  """DIR/fly/<name>: the split for the run's own flights; fewer episodes, another rules prior,
+  the veto or a sensor each add to the name, so no flight replaces another's report."""
+  from jaxnav.data.episodes import episode_ids
+  from jaxnav.rollout.closed_loop import report_name
+  cfg = tiny_config()
+  cfg.dagger.rules_prior = 4.0
+  val, unseen = episode_ids(cfg, "val"), episode_ids(cfg, "unseen")
+  assert report_name(cfg, "val", val, 4.0, False, "none") == "val"
+  assert report_name(cfg, "unseen", unseen, 4.0, False, None) == "unseen"
+  assert report_name(cfg, "unseen", episode_ids(cfg, "unseen", 1000), 4.0, False, None) == "unseen-1000ep"
+  assert report_name(cfg, "val", val[:1], 1.0, True, "tof") == "val-1ep-w1-veto-tof"
+  assert report_name(cfg, "val", val, 0.0, False, "stereo") == "val-w0-stereo"
+
+
 @pytest.mark.slow
 def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
   """Closed loop: every action flown is the argmax of the model on the frames, victim vectors

@@ -10,6 +10,7 @@ import pytest
 from conftest import init_world, tiny_config
 from jaxnav import config as jconfig
 from jaxnav import schema
+from jaxnav.files import read_json
 from jaxnav.render import noise
 
 
@@ -65,6 +66,9 @@ def test_a_noisy_training_run_and_noisy_flights_are_asked_for_by_config(tiny_dat
   clean = closed_loop.fly(wd, "val", progress=False)
   noisy = closed_loop.fly(wd, "val", progress=False, sensor="stereo")
   assert noisy["sensor"] == "stereo" and clean["sensor"] == "none"
+  for flown in (clean, noisy):          # each its own report: the stereo flight replaced none
+    assert read_json(wd / "fly" / f"{flown['name']}.json")["sensor"] == flown["sensor"]
+  assert noisy["name"] == "val-stereo" and clean["name"] == "val"
   assert noisy["flights"]["expert"]["action"].tolist() == clean["flights"]["expert"]["action"].tolist()
   # what the pilots saw: the run's sensor on the camera, a function of the state (reproducible)
   from jaxnav.render.camera import Camera

@@ -31,6 +31,23 @@ def sensor_config(cfg, sensor: str | None):
   return ml_collections.ConfigDict(dict(cfg.sensor.to_dict(), model=sensor))
 
 
+def report_name(cfg, split: str, ids: np.ndarray, weight: float, veto: bool,
+                sensor: str | None) -> str:
+  """The name of a flight report in DIR/fly: the split, then what was flown otherwise than the
+  run's own flights (fewer episodes, another rules prior, the veto, a sensor model), so that a
+  flight with other settings never replaces one made before. The run's own: the split alone."""
+  parts = [split]
+  if ids.size != episode_ids(cfg, split).size:
+    parts.append(f"{ids.size}ep")
+  if weight != cfg.dagger.rules_prior:
+    parts.append(f"w{weight:g}")
+  if veto:
+    parts.append("veto")
+  if sensor not in (None, "none"):
+    parts.append(sensor)
+  return "-".join(parts)
+
+
 @locks_workdir("workdir", create=False)     # no other command writes DIR meanwhile
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None,
@@ -45,13 +62,14 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   reference_flights: {'rules', 'expert'} from the `flights` of an earlier call on a run with
   the same data config, split and episodes (a sweep's runs sharing a dataset, DAgger's
   rounds): those flights depend on nothing else, so they are reused instead of flown again.
-  Returns the report written to DIR/fly/<split>.json (rows: model, rules, expert; each
+  Returns the report written to DIR/fly/<name>.json (`report_name`: <split> where flown as
+  the run's own flights, e.g. <split>-w1-veto otherwise; rows: model, rules, expert; each
   pilot's failures by episode id, its scenery collisions by the action flown into them
   (`flights.crash_actions`), `memory`: how the model and the rules remembered, or None, and
   `ring`: the ring of range cameras both read (`camera.ring_pixels`), or None),
   plus
   `flights`: {'model', 'rules', 'expert'} dicts of per-step arrays (episodes, steps)
-  (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<split>.mp4, one episode flown
+  (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<name>.mp4, one episode flown
   by the model beside the expert (`jaxnav.rollout.video`): the first the model failed and the
   expert did not, else the first. sensor: "stereo" or "tof": the model and the rules see
   every frame as that depth sensor would report it (the run's `sensor` section; the expert is
@@ -68,6 +86,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   env = Env(cfg)
   camera = Camera(env, sensor_config(cfg, sensor))
   weight = cfg.dagger.rules_prior if rules_prior is None else rules_prior
+  name = report_name(cfg, split, ids, weight, veto, sensor)
   guard = policies.clearance_veto(cfg.expert.backoff_m) if veto else None
   priors = {"model": guard}         # the model alone, and over the rules where asked
   if weight > 0:
@@ -106,10 +125,10 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
     print_table(rows)
   out = pathlib.Path(workdir) / "fly"
   out.mkdir(parents=True, exist_ok=True)
-  flights.plot(out / f"{split}.png", rows, [r["pilot"] for r in rows], ours,
+  flights.plot(out / f"{name}.png", rows, [r["pilot"] for r in rows], ours,
                f"closed loop, {split} split of {workdir} ({which})", under=refs["expert"],
                caption=" flown by the model (dotted grey: the expert's)")
-  report = dict(split=split, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
+  report = dict(split=split, name=name, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
                 sensor=sensor or "none", rules_prior=float(weight),
                 veto_m=float(cfg.expert.backoff_m) if veto else None,
                 memory=None if remember is None else remember._asdict(),
@@ -122,12 +141,12 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                 crash_actions={k: flights.crash_actions(f, env.action_names)
                                for k, f in (*learned.items(), *refs.items())})
   if video:
-    report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{split}.mp4"))
-  path = write_results(out, split, rows, report)
+    report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{name}.mp4"))
+  path = write_results(out, name, rows, report)
   if progress:
     print("scenery collisions by the action flown into them:")
     print_table([dict(pilot=k, **v) for k, v in report["crash_actions"].items()])
-    print(f"wrote {path} and {out / (split + '.png')}" + (f" and {report['video']}" if video else ""))
+    print(f"wrote {path} and {out / (name + '.png')}" + (f" and {report['video']}" if video else ""))
   return dict(rows=rows, flights=dict(learned, **refs), **report)
 
 
