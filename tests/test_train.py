@@ -585,6 +585,14 @@ def test_the_expected_cost_prices_the_flown_distribution_by_the_experts_scores(t
   bad.train.cost_weight, bad.train.teacher = 1.0, "rules"
   with pytest.raises(jconfig.ConfigError, match="train.cost_weight"):
     validate_all(bad)
+  noisy = tiny_config()
+  noisy.train.cost_weight, noisy.train.label_noise = 1.0, 0.2
+  with pytest.raises(jconfig.ConfigError, match="train.label_noise"):
+    validate_all(noisy)
+  rounds = tiny_config()
+  rounds.train.cost_weight, rounds.dagger.teacher = 1.0, "guarded"
+  with pytest.raises(jconfig.ConfigError, match="dagger.teacher"):
+    jconfig.validate(rounds)
 
 
 def test_a_model_that_remembers_learns_from_the_clearance_its_flight_would_have(tiny_dataset):

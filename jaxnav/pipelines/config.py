@@ -19,6 +19,15 @@ def _check_over_rules(cfg) -> list[str]:
   return []
 
 
+def _check_teacher(cfg) -> list[str]:
+  d, t = cfg.dagger, cfg.train
+  if t.cost_weight > 0 and d.teacher not in ("same", "expert"):
+    return [f"dagger.teacher = {d.teacher!r} labels the rounds, but train.cost_weight = "
+            f"{t.cost_weight!r} prices them by the expert's scores; set dagger.teacher = "
+            "\"expert\" or train.cost_weight = 0"]
+  return []
+
+
 def _check_patience(cfg) -> list[str]:
   d = cfg.dagger
   if d.patience and d.fly_rounds != "all":
@@ -64,7 +73,7 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
           "reaches, and its flights choose and stop the rounds", Bool()),
     Field("patience", 0, "stop after this many rounds in a row without a better flight over "
           'fly_split (0: fly every round; needs fly_split "val" or "tune")', Int(0)),
-), checks=(_check_patience, _check_over_rules))
+), checks=(_check_patience, _check_over_rules, _check_teacher))
 
 SECTIONS = train_config.SECTIONS + (DAGGER,)
 

@@ -86,7 +86,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   env = Env(cfg)
   camera = Camera(env, sensor_config(cfg, sensor))
   weight = cfg.dagger.rules_prior if rules_prior is None else rules_prior
-  name = report_name(cfg, split, ids, weight, veto, sensor)
+  stem = report_name(cfg, split, ids, weight, veto, sensor)
   guard = policies.clearance_veto(cfg.expert.backoff_m) if veto else None
   priors = {"model": guard}         # the model alone, and over the rules where asked
   if weight > 0:
@@ -125,10 +125,11 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
     print_table(rows)
   out = pathlib.Path(workdir) / "fly"
   out.mkdir(parents=True, exist_ok=True)
-  flights.plot(out / f"{name}.png", rows, [r["pilot"] for r in rows], ours,
+  flights.plot(out / f"{stem}.png", rows, [r["pilot"] for r in rows], ours,
                f"closed loop, {split} split of {workdir} ({which})", under=refs["expert"],
                caption=" flown by the model (dotted grey: the expert's)")
-  report = dict(split=split, name=name, which=which, step=int(checkpoint.load_meta(workdir, which)["step"]),
+  report = dict(split=split, name=stem, which=which,
+                step=int(checkpoint.load_meta(workdir, which)["step"]),
                 sensor=sensor or "none", rules_prior=float(weight),
                 veto_m=float(cfg.expert.backoff_m) if veto else None,
                 memory=None if remember is None else remember._asdict(),
@@ -141,12 +142,12 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                 crash_actions={k: flights.crash_actions(f, env.action_names)
                                for k, f in (*learned.items(), *refs.items())})
   if video:
-    report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{name}.mp4"))
-  path = write_results(out, name, rows, report)
+    report["video"] = str(write_video(env, camera, ids, ours, refs["expert"], out / f"{stem}.mp4"))
+  path = write_results(out, stem, rows, report)
   if progress:
     print("scenery collisions by the action flown into them:")
     print_table([dict(pilot=k, **v) for k, v in report["crash_actions"].items()])
-    print(f"wrote {path} and {out / (name + '.png')}" + (f" and {report['video']}" if video else ""))
+    print(f"wrote {path} and {out / (stem + '.png')}" + (f" and {report['video']}" if video else ""))
   return dict(rows=rows, flights=dict(learned, **refs), **report)
 
 

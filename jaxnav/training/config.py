@@ -37,6 +37,9 @@ def _check_inputs(cfg) -> list[str]:
   if t.cost_weight > 0 and t.teacher != "expert":
     errors.append(f"train.cost_weight = {t.cost_weight!r}: the costs are the expert's scores; "
                   f"set train.teacher = \"expert\" (got {t.teacher!r}) or 0")
+  if t.cost_weight > 0 and t.label_noise > 0:
+    errors.append("train.cost_weight > 0 prices actions by the expert's scores, which "
+                  "train.label_noise does not corrupt; set one of them to 0")
   if t.rules_prior > 0 and t.teacher != "expert":
     errors.append(f"train.rules_prior = {t.rules_prior!r} learns over the rules' action, which "
                   f"train.teacher = {t.teacher!r} makes the label itself; set one of them back")
