@@ -6,12 +6,16 @@ epochs, in about 15 minutes on two cores from a fresh clone, install included.
   python -m jaxnav.evaluate --workdir=runs/default/dagger/last --split=test
 
 Its shape and what it measures: experiments/results.md, "Current figures" and "Closed loop:
-does the learned pilot fly?" (DAgger on the CPU default). Two frames still let the ConvLSTM
-see motion (birds), and the time saved on longer windows buys scenes ("Training: what lifts
-the windowed score"). The model sees the frames and the victim vector only: an input that
-tells it what the drone is doing scores higher on windows and flies worse ("Inputs: what the
-model is told about its own motion"). Its flights also fly the model over the rules, which
-keeps the rules' action unless the model prefers another by more than 4 nats.
+does the learned pilot fly?". Two frames still let the ConvLSTM see motion (birds), and the
+time saved on longer windows buys scenes ("Training: what lifts the windowed score"). The
+drone carries a ring of four 8x8 range cameras besides its camera (forward, left, back,
+right), whose clearance the model and the rules both read; the model sees no other input
+than the frames, the victim vector and that clearance: an input that tells it what the
+drone is doing scores higher on windows and flies worse ("Inputs: what the model is told
+about its own motion"). Its loss adds the expected cost of its actions under the expert's
+scores, which prices a step into what the ring shows ("Closed loop", the expected cost under
+the expert's scores). Its flights also fly the model over the rules, which keeps the rules'
+action unless the model prefers another by more than 2 nats.
 """
 
 from jaxnav import config as jconfig
@@ -21,6 +25,9 @@ def get_config():
   c = jconfig.defaults()
   c.data.num_episodes = 180
   c.data.worlds_per_batch = 60
+  # Four 8x8 range views of 90 degrees: the rules with them halve their scenery collisions
+  # (results.md, "Closed loop", a ring of range cameras); 8 px does as well as 16.
+  c.camera.ring_pixels = 8
   c.model.backbone = "small_cnn"
   c.model.width = 0.5
   c.model.convlstm_features = 32
@@ -35,11 +42,15 @@ def get_config():
   # (results.md, "Training: what lifts the windowed score", loss, sequence length and birds).
   c.train.class_balance = "logit_adjust"
   c.train.logit_adjust_tau = 0.5
+  # The expected cost under the expert's scores, weighted 0.5 (of 0.1 and 0.5): alone the
+  # model crashes into the scenery a quarter as often as without it, and over the rules it
+  # flies best over the tune scenes ("Closed loop", the expected cost).
+  c.train.cost_weight = 0.5
   c.dagger.rounds = 1
   c.dagger.fly_split = "test"            # the main job reports the test scenes; no round is
                                          # chosen on them (each round trains on the last)
-  # Every flight also flies the model over the rule-based pilot ("model+rules"): 4 nats on the
-  # rules' action, the best of 1-10 over the tune scenes (results.md, "Closed loop", the model
-  # over the rules).
-  c.dagger.rules_prior = 4.0
+  # Every flight also flies the model over the rule-based pilot ("model+rules"): 2 nats on the
+  # rules' action, the best of 1-4 over the tune scenes (results.md, "Closed loop", the
+  # expected cost; without the ring and the cost 4, of 1-10: "the model over the rules").
+  c.dagger.rules_prior = 2.0
   return c
