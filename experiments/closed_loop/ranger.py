@@ -3,8 +3,8 @@
   python experiments/closed_loop/ranger.py [--pixels=8,16] [--episodes=200] [--split=tune]
                                            [--config=configs/default.py] [--out=runs/ranger]
 
-The rule-based pilot (`jaxnav.expert.rules`) flies the split's scenes from one config as
-the README's runs fly it (the forward depth camera alone), and again with a ring of range
+The rule-based pilot (`jaxnav.expert.rules`) flies the split's scenes from one config with
+the forward depth camera alone (`camera.ring_pixels = 0`), and again with a ring of range
 cameras (`camera.ring_pixels = N` for each N of --pixels: four N x N views of 90 degrees,
 `render/ring.py`), whose clearance keeps it from stepping back or detouring sideways into
 nearer scenery. No training: it asks whether the information is worth giving a model.
@@ -37,6 +37,7 @@ def main():
   parser.add_argument("--out", default="runs/ranger")
   args = parser.parse_args()
   cfg = jconfig.load_config_file(args.config)
+  cfg.camera.ring_pixels = 0        # the rules' baseline: the forward camera alone
   ids = episode_ids(cfg, args.split, args.episodes)
   worlds = min(cfg.data.worlds_per_batch, ids.size)
   env = Env(cfg)
