@@ -581,18 +581,13 @@ def test_the_expected_cost_prices_the_flown_distribution_by_the_experts_scores(t
   cfg.train.cost_weight = 2.0
   assert step_.StepConfig.of(cfg.train, s.labels, action_names(cfg.sim),
                              action_table(cfg.sim)).cost_weight == 2.0
-  bad = tiny_config()
-  bad.train.cost_weight, bad.train.teacher = 1.0, "rules"
-  with pytest.raises(jconfig.ConfigError, match="train.cost_weight"):
-    validate_all(bad)
-  noisy = tiny_config()
-  noisy.train.cost_weight, noisy.train.label_noise = 1.0, 0.2
-  with pytest.raises(jconfig.ConfigError, match="train.label_noise"):
-    validate_all(noisy)
-  rounds = tiny_config()
-  rounds.train.cost_weight, rounds.dagger.teacher = 1.0, "guarded"
-  with pytest.raises(jconfig.ConfigError, match="dagger.teacher"):
-    jconfig.validate(rounds)
+  for section, field, value, match in (("train", "teacher", "rules", "train.cost_weight"),
+                                       ("train", "label_noise", 0.2, "train.label_noise"),
+                                       ("dagger", "teacher", "guarded", "dagger.teacher")):
+    bad = tiny_config()           # without the expert's scores, or with its labels corrupted
+    bad.train.cost_weight, bad[section][field] = 1.0, value
+    with pytest.raises(jconfig.ConfigError, match=match):
+      jconfig.validate(bad)
 
 
 def test_a_model_that_remembers_learns_from_the_clearance_its_flight_would_have(tiny_dataset):

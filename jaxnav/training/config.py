@@ -28,18 +28,14 @@ def _check_inputs(cfg) -> list[str]:
   if cfg.model.victim_change and t.seq_len < 2:
     errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
                   f"between the window's last two frames), got train.seq_len = {t.seq_len}")
-  if t.score_temperature > 0 and t.teacher != "expert":
-    errors.append(f"train.score_temperature = {t.score_temperature!r}: the scores are the "
-                  f"expert's; set train.teacher = \"expert\" (got {t.teacher!r}) or 0")
-  if t.score_temperature > 0 and t.label_noise > 0:
-    errors.append("train.score_temperature > 0 learns the expert's scores, which "
-                  "train.label_noise does not corrupt; set one of them to 0")
-  if t.cost_weight > 0 and t.teacher != "expert":
-    errors.append(f"train.cost_weight = {t.cost_weight!r}: the costs are the expert's scores; "
-                  f"set train.teacher = \"expert\" (got {t.teacher!r}) or 0")
-  if t.cost_weight > 0 and t.label_noise > 0:
-    errors.append("train.cost_weight > 0 prices actions by the expert's scores, which "
-                  "train.label_noise does not corrupt; set one of them to 0")
+  for field, use in (("score_temperature", "learns"), ("cost_weight", "prices actions by")):
+    value = t[field]        # both read the expert's stored scores
+    if value > 0 and t.teacher != "expert":
+      errors.append(f"train.{field} = {value!r} {use} the expert's scores; set train.teacher = "
+                    f"\"expert\" (got {t.teacher!r}) or train.{field} = 0")
+    if value > 0 and t.label_noise > 0:
+      errors.append(f"train.{field} > 0 {use} the expert's scores, which train.label_noise "
+                    "does not corrupt; set one of them to 0")
   if t.rules_prior > 0 and t.teacher != "expert":
     errors.append(f"train.rules_prior = {t.rules_prior!r} learns over the rules' action, which "
                   f"train.teacher = {t.teacher!r} makes the label itself; set one of them back")
