@@ -87,7 +87,8 @@ def model_inputs(model, batch):
 def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
                logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0,
-               cost_weight: float = 0.0, sensor=None, max_range_m: float = 12.0, rules_prior: float = 0.0):
+               cost_weight: float = 0.0, sensor=None, max_range_m: float = 12.0,
+               rules_prior: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
   odometry (B,6), label (B,)[, scores (B,K)][, rules (B,)]} (the keyword arguments:
   `StepConfig`).
