@@ -495,10 +495,11 @@ def test_soft_targets_are_the_experts_scores_at_a_temperature(tiny_dataset):
   _, c = icy(jax.tree.map(jnp.copy, state), s.data, idx)
   assert float(c["loss"]) == pytest.approx(float(h["loss"]), rel=1e-4)
   assert float(w["loss"]) != pytest.approx(float(h["loss"]), rel=1e-3)
-  bad = tiny_config()
-  bad.train.score_temperature, bad.train.teacher = 0.5, "rules"
-  with pytest.raises(jconfig.ConfigError, match="train.score_temperature"):
-    validate_all(bad)
+  for section, match in (("train", "train.score_temperature"), ("dagger", "dagger.teacher")):
+    bad = tiny_config()        # refused before round 0, not when round 1 starts training
+    bad.train.score_temperature, bad[section].teacher = 0.5, "rules"
+    with pytest.raises(jconfig.ConfigError, match=match):
+      jconfig.validate(bad)
 
 
 def _a_model_beside_the_rules(tiny_dataset):

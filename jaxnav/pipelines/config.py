@@ -21,11 +21,11 @@ def _check_over_rules(cfg) -> list[str]:
 
 def _check_teacher(cfg) -> list[str]:
   d, t = cfg.dagger, cfg.train
-  if t.cost_weight > 0 and d.teacher not in ("same", "expert"):
-    return [f"dagger.teacher = {d.teacher!r} labels the rounds, but train.cost_weight = "
-            f"{t.cost_weight!r} prices them by the expert's scores; set dagger.teacher = "
-            "\"expert\" or train.cost_weight = 0"]
-  return []
+  if d.teacher in ("same", "expert"):
+    return []
+  return [f"dagger.teacher = {d.teacher!r} labels the rounds, but train.{field} = {t[field]!r} "
+          f"{use} the expert's scores; set dagger.teacher = \"expert\" or train.{field} = 0"
+          for field, use in train_config.SCORE_FIELDS.items() if t[field] > 0]
 
 
 def _check_patience(cfg) -> list[str]:

@@ -8,6 +8,9 @@ from jaxnav.schema import POSITIVE, PROBABILITY, Bool, Choice, Field, Int, Num, 
 from jaxnav.sim.config import action_names, action_table
 
 TEACHERS = ("expert", "rules", "guarded")
+# The train fields that read the expert's stored scores (> 0: in use), and how they use them:
+# labels from another teacher, or corrupted, have no scores that match them.
+SCORE_FIELDS = {"score_temperature": "learns", "cost_weight": "prices actions by"}
 
 
 def _check_inputs(cfg) -> list[str]:
@@ -28,8 +31,8 @@ def _check_inputs(cfg) -> list[str]:
   if cfg.model.victim_change and t.seq_len < 2:
     errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
                   f"between the window's last two frames), got train.seq_len = {t.seq_len}")
-  for field, use in (("score_temperature", "learns"), ("cost_weight", "prices actions by")):
-    value = t[field]        # both read the expert's stored scores
+  for field, use in SCORE_FIELDS.items():
+    value = t[field]
     if value > 0 and t.teacher != "expert":
       errors.append(f"train.{field} = {value!r} {use} the expert's scores; set train.teacher = "
                     f"\"expert\" (got {t.teacher!r}) or train.{field} = 0")
