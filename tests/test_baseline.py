@@ -109,10 +109,11 @@ def test_tubes_find_the_nearest_point_inside_each_against_numpy(view):
   assert np.isfinite(want).sum() >= 5                                # the tubes find points
 
 
-def fly_rules(view):
+def fly_rules(view, record=None):
   """The rules' flights of episodes 0 and 1 (`jaxnav.fly`'s flight function, their own frames)."""
   env, camera = view[0], view[5]
-  return flights.fly(env, np.arange(2), [0.0], 2, False, policy=policies.rules_policy(camera))[0]
+  return flights.fly(env, np.arange(2), [0.0], 2, False, policy=policies.rules_policy(camera),
+                     record=record)[0]
 
 
 @pytest.fixture(scope="module")
@@ -122,9 +123,13 @@ def rules_flights(view):
 
 @pytest.mark.slow
 def test_the_rules_fly_deterministically_and_decide(view, rules_flights):
-  """Several different actions, the same ones every time."""
-  a, b = rules_flights, fly_rules(view)
+  """Several different actions, the same ones every time; recording more of each step's
+  state (`record`) changes nothing of the flights."""
+  a = rules_flights
+  b = fly_rules(view, record=lambda state: dict(where=state.data.qpos[:3], birds=state.birds.pos))
   np.testing.assert_array_equal(a["action"], b["action"])
+  np.testing.assert_array_equal(a["pos"], b["where"])
+  assert b["birds"].shape == a["action"].shape + (view[0].layout.num_birds, 3)
   assert len(np.unique(a["action"])) > 1
   assert a["overflow"].shape == a["action"].shape + (4,) and not a["overflow"].any()
 

@@ -33,9 +33,11 @@ from jaxnav.rollout.policies import EXPERT, Policy
 from jaxnav.sim.env import Env
 
 
-def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
+def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT, record=None):
   """(models, states, keys, noise_prob) -> per-step outcomes (W, num_steps) of flights
   without stored frames: one jitted program, which takes the policy's params as an argument.
+  record: state -> a dict of more per-step arrays to return (e.g. where the birds are), of
+  the state each step flies into; None: the outcomes alone.
 
   `policy` flies every world (the expert by default; `jaxnav.rollout.policies` has the
   rules and a trained model), with `noise_prob` of its actions replaced by random others (an
@@ -52,9 +54,9 @@ def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT):
       nxt, key, action = recorder.fly_step(env, model, state, key, chosen, noise_prob)
       bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
       overflow = jnp.zeros(4, jnp.int32) if obs is None else obs.overflow
-      return (nxt, memory, key), dict(action=action, collision=nxt.collided,
-                                      bird_collision=bird_hit, reached=nxt.reached,
-                                      pos=nxt.data.qpos[:3], overflow=overflow)
+      out = dict(action=action, collision=nxt.collided, bird_collision=bird_hit,
+                 reached=nxt.reached, pos=nxt.data.qpos[:3], overflow=overflow)
+      return (nxt, memory, key), out | ({} if record is None else record(nxt))
 
     start = (state, policy.init(params, env, model, state), key)
     return jax.lax.scan(body, start, None, length=num_steps)[1]
@@ -104,10 +106,12 @@ def crash_actions(flights: dict[str, np.ndarray], names) -> dict[str, int]:
 
 
 def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
-        policy: Policy = EXPERT, desc: str = "expert flights", clock: dict | None = None):
+        policy: Policy = EXPERT, desc: str = "expert flights", clock: dict | None = None,
+        record=None):
   """Flights of every episode at every noise level: one dict of (episodes, steps) arrays per
   level. ids: a count (ids 0..n-1) or the episode ids. Each batch of worlds is built once
-  and flown at every level, by `policy` (the expert by default).
+  and flown at every level, by `policy` (the expert by default); record: more per-step
+  arrays, as `make_flight_fn`'s.
 
   clock: a dict to fill with the flown steps and seconds, all batches and those after the
   first (which compiles): `steps_per_s` is the steady rate, compile excluded where there are
@@ -115,7 +119,7 @@ def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
   slowest one's seconds)."""
   ids = np.arange(ids) if np.ndim(ids) == 0 else np.asarray(ids)
   init = jax.jit(lambda ids: episodes.init_batch(env, env.cfg.seed, ids))
-  flights = make_flight_fn(env, env.cfg.data.steps_per_episode, policy)
+  flights = make_flight_fn(env, env.cfg.data.steps_per_episode, policy, record)
   starts = range(0, len(ids), worlds)
   mine = [starts[k] for k in distributed.owned(len(starts))]
   parts = [[] for _ in noises]
