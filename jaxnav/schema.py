@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 6
+CONFIG_VERSION = 7
 VERSION_KEY = "config_version"
 
 
@@ -88,8 +88,19 @@ def _migrate_5(saved: dict) -> dict:
   return saved
 
 
+def _migrate_6(saved: dict) -> dict:
+  """6 -> 7: the ring's clearance can have 8 or 16 headings (four before), and a model's
+  `ring` counts the headings it embeds (True / False before: four / none)."""
+  if isinstance(saved.get("camera"), dict):
+    saved["camera"].setdefault("ring_directions", 4)
+  if isinstance(saved.get("model"), dict) and isinstance(saved["model"].get("ring"), bool):
+    saved["model"]["ring"] = 4 if saved["model"]["ring"] else 0
+  return saved
+
+
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
-                                                 3: _migrate_3, 4: _migrate_4, 5: _migrate_5}
+                                                 3: _migrate_3, 4: _migrate_4, 5: _migrate_5,
+                                                 6: _migrate_6}
 
 
 # ------------------------------------------------------------------------ checks

@@ -133,6 +133,12 @@ def test_saved_configs_carry_their_version_and_migrate():
   old["camera"]["max_range_m"] = 8.0
   migrated = schema.load(__import__("json").dumps(old))
   assert migrated.model.depth_max_m == 8.0 and migrated.model.victim_scale_m == 20.0
+  ringed = cfg.to_dict()                    # version 6: a model read a ring of four, or none
+  del ringed["camera"]["ring_directions"]
+  for was, now in ((True, 4), (False, 0)):
+    ringed["model"]["ring"] = was
+    migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 6, **ringed}))
+    assert migrated.model.ring == now and migrated.camera.ring_directions == 4
   newer = __import__("json").dumps({schema.VERSION_KEY: schema.CONFIG_VERSION + 1, **old})
   with pytest.raises(jconfig.ConfigError, match="newer than this jaxnav"):
     schema.load(newer, "'run/config.json'")

@@ -34,10 +34,11 @@ def level_camera(yaw: float) -> np.ndarray:
   return np.stack([right, [0.0, 0.0, 1.0], -ahead], axis=1).astype(np.float32)
 
 
-def numpy_ring(centres, radius, pos, yaw, cam_mat):
-  """The ring's clearance of spheres above the ground z = 0, cast ray by ray in float64."""
+def numpy_ring(centres, radius, pos, yaw, cam_mat, directions=4):
+  """The ring's clearance of spheres above the ground z = 0 in `directions` headings, cast ray
+  by ray in float64."""
   rays = raycast.ray_directions(SPEC.view).astype(np.float64)            # camera frame
-  out = np.full(4, SPEC.range_m)
+  out = np.full(directions, SPEC.range_m)
   c, s = np.cos(yaw), np.sin(yaw)
   for turn in ring.turns().astype(np.float64):
     for ray in rays:
@@ -52,8 +53,8 @@ def numpy_ring(centres, radius, pos, yaw, cam_mat):
         continue
       rel = min(hits) * d
       x, y = c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]
-      for k in range(4):
-        b_ = k * np.pi / 2
+      for k in range(directions):
+        b_ = 2 * np.pi * k / directions
         along, across = np.cos(b_) * x + np.sin(b_) * y, -np.sin(b_) * x + np.cos(b_) * y
         if 0 < along < SPEC.range_m and across ** 2 + rel[2] ** 2 < SPEC.radius_m ** 2:
           out[k] = min(out[k], along)
@@ -79,6 +80,28 @@ def test_the_ring_finds_the_nearest_surface_in_each_headings_tube(yaw):
   # (2.7 m and 1.7 m), where the rays nearest the axis meet them
   assert ref[0] == ref[3] == 5.0 and 2.7 < ref[1] < 2.9 and 1.7 < ref[2] < 1.8, ref
   np.testing.assert_array_equal(np.asarray(dropped), 0)
+
+
+def test_a_ring_of_eight_headings_sees_between_the_four():
+  """camera.ring_directions = 8: the clearance also every 45 degrees, against the rays cast
+  in NumPy; its forward, left, backward and right are the four-heading ring's (what the
+  rules read), and a sphere 2 m ahead-left that those four tubes miss is seen between them."""
+  yaw, pos = 0.4, np.array([0.0, 0.0, 2.0], np.float32)
+  c, s = np.cos(yaw), np.sin(yaw)
+  diagonal = 2.0 * np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0])
+  heading = np.array([diagonal, [0.0, 3.0, 0.0]])
+  world = (pos + heading @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])).astype(np.float32)
+  quat = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], np.float32)
+  cam_mat = level_camera(yaw)
+  eight = SPEC._replace(directions=8)
+  got = {spec.directions: np.asarray(jax.jit(lambda p: ring.observe(spec, p, pos, cam_mat, pos,
+                                                                     quat)[0])(spheres(world, 0.3)))
+         for spec in (SPEC, eight)}
+  ref = numpy_ring(world.astype(np.float64), 0.3, pos.astype(np.float64), yaw,
+                   cam_mat.astype(np.float64), directions=8)
+  np.testing.assert_allclose(got[8], ref, atol=1e-4)
+  np.testing.assert_array_equal(np.asarray(ring.cardinal(got[8])), got[4])
+  assert got[4][0] == 5.0 and 1.6 < got[8][1] < 1.8, got     # ahead: clear; ahead-left: 1.7 m
 
 
 def test_the_views_look_forward_left_back_and_right_of_the_camera():
@@ -129,11 +152,11 @@ def test_the_veto_keeps_a_pilot_from_moving_toward_near_scenery():
 @pytest.mark.slow
 def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_path, tiny_dataset):
   cfg = tiny_config()
-  cfg.camera.ring_pixels, cfg.camera.ring_range_m = 8, 4.0
+  cfg.camera.ring_pixels, cfg.camera.ring_range_m, cfg.camera.ring_directions = 8, 4.0, 8
   man = generate(cfg, tmp_path / "dataset", progress=False)
-  assert man["camera"]["ring_pixels"] == 8
+  assert man["camera"]["ring_pixels"] == 8 and man["camera"]["ring_directions"] == 8
   frames = dataset.load_split(tmp_path / "dataset", "train")
-  assert frames["ring"].shape == (frames["label"].shape[0], 4)
+  assert frames["ring"].shape == (frames["label"].shape[0], 8)
   assert frames["ring"].dtype == np.float32
   assert np.all((frames["ring"] > 0) & (frames["ring"] <= 4.0)) and np.any(frames["ring"] < 4.0)
   # a flight sees the ring the recording stored: the first frame of a train episode again
@@ -146,11 +169,11 @@ def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_pa
                              frames["ring"][0], atol=1e-5)
   # the model reads it (set from the dataset), and trains on the clearance the frames stored
   run_cfg = splits.with_dataset(cfg, man)
-  assert run_cfg.model.ring
+  assert run_cfg.model.ring == 8
   train = splits.load_splits(run_cfg, tmp_path / "dataset", man["action_names"],
                              splits=("train",), noisy_train=False)["train"]
   np.testing.assert_array_equal(np.asarray(train.data["clearance"]), frames["ring"])
-  # ... and flies by it, over the rules that read it too
+  # ... and flies by it, over the rules that read its four headings
   model = models.build_model(run_cfg.model)
   params = tstate.init_params(model, cfg.train.seq_len, 32, 32, seed=0)
   ids = np.unique(frames["episode"])[:3]

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from jaxnav import transforms as tf
 from jaxnav.expert import pilot
-from jaxnav.render import raycast
+from jaxnav.render import raycast, ring
 from jaxnav.render.camera import Observation, spec_of
 
 
@@ -127,11 +127,11 @@ def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
   prev = np.where(flown_last[:, None] >= 0, table[np.maximum(flown_last, 0)], 0.0).astype(np.float32)
 
   @jax.jit
-  def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, ring):
+  def act(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, four):
     def one(d, v, cp, cm, p, q, pr, clear):
       obs = Observation(raycast.mm_to_depth(d), v, cp, cm.reshape(3, 3), jnp.zeros(4, jnp.int32))
       return pilot.nearest_action(table, command(env, obs, p, q, pr, clear))
-    return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, ring)
+    return jax.vmap(one)(depth_mm, victim, cam_pos, cam_mat, pos, quat, prev, four)
 
   keys = ("depth_mm", "victim", "cam_pos", "cam_mat", "pos", "quat")
   n = len(flown_last)
@@ -140,7 +140,7 @@ def label_frames(env, frames: dict[str, np.ndarray], flown_last: np.ndarray,
   for i in tqdm(starts, desc="the rules label the frames", unit="batch", leave=False,
                 disable=not progress):   # padded to whole batches: one compiled program
     idx = np.minimum(np.arange(i, i + batch), n - 1)
-    ring = np.asarray(frames["ring"][idx]) if "ring" in frames else None   # no ring: None
-    got = act(*(np.asarray(frames[k][idx]) for k in keys), prev[idx], ring)
+    four = ring.cardinal(np.asarray(frames["ring"][idx])) if "ring" in frames else None
+    got = act(*(np.asarray(frames[k][idx]) for k in keys), prev[idx], four)
     out[i:i + batch] = np.asarray(got)[:min(batch, n - i)]
   return out

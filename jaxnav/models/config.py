@@ -40,9 +40,9 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
           "ring's too)", POSITIVE),
     Field("memory_embed_dim", 16, "embedding of the clearance (remembered, the ring's, or the "
           "nearer of the two each way)", Int(1)),
-    Field("ring", False, "embed the clearance of the drone's ring of range cameras "
-          "(render/ring.py): set from the dataset, whose camera.ring_pixels > 0 records it",
-          Bool(), derived=True),
+    Field("ring", 0, "headings of the clearance of the drone's ring of range cameras the model "
+          "embeds (render/ring.py; 0: none): set from the dataset, whose camera records "
+          "ring_pixels > 0 and ring_directions", Int(0), derived=True),
     Field("readout", "mean", 'how the last hidden state (h, w, F) reaches the head: "mean" over '
           'the map (the paper\'s; where a feature is, only the borders tell); "profiles": its '
           'means over the rows and over the columns, side by side (where across and where up); '

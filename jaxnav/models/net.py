@@ -34,11 +34,11 @@ def check_model_config(model_cfg) -> None:
 
 def clearance_directions(spec) -> int:
   """The headings of the clearance a model of `spec` (a `ModelSpec` or a `model` section)
-  embeds: the memory's (`memory_directions`) where it remembers, else the ring's four where
-  it reads a ring, else 0 (no clearance input)."""
+  embeds: the memory's (`memory_directions`) where it remembers, else the ring's (`ring`
+  headings) where it reads a ring, else 0 (no clearance input)."""
   if spec.memory_frames:
     return int(spec.memory_directions)
-  return ring.DIRECTIONS if spec.ring else 0
+  return int(spec.ring)
 
 
 def flight_only(spec) -> str | None:
@@ -95,9 +95,9 @@ class DroneActionNet(nn.Module):
   clearance (B, D) float32 is how far the drone could fly level in each of D headings before
   it meets a point of the frames it saw (`render.memory`; forward, left, backward, right,
   ...): what lies beside and behind it, outside the camera's view. Used when
-  `memory_frames > 0`; with `ring`, the ring of range cameras' clearance forward, left,
-  backward and right (`render.ring`), where the model also remembers the nearer of the
-  two in those four headings (`rollout.policies.clearance`).
+  `memory_frames > 0`; with `ring`, the ring of range cameras' clearance in its `ring`
+  headings (`render.ring`), where the model also remembers the nearer of the two in the
+  ring's headings (`rollout.policies.clearance`).
   """
 
   spec: ModelSpec = ModelSpec()

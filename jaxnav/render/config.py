@@ -16,6 +16,9 @@ CAMERA = Section("camera", "what the drone sees: a forward z-depth camera on its
           "clearance each way the rules and the model read (0: no ring)", Int(0)),
     Field("ring_range_m", 5.0, "the ring sees up to this far, and reports its clearance up to it",
           POSITIVE),
+    Field("ring_directions", 4, "headings of the ring's clearance, evenly around from straight "
+          "ahead: 4 (forward, left, back, right), or 8 or 16 with those between (the rules read "
+          "the four)", Choice(4, 8, 16)),
 ))
 
 SENSOR = Section("sensor", "the depth sensor a noisy frame imitates (render/noise.py); used where "

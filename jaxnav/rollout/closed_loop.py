@@ -134,7 +134,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                 veto_m=float(cfg.expert.backoff_m) if veto else None,
                 memory=None if remember is None else remember._asdict(),
                 ring=None if camera.ring is None else dict(pixels=camera.ring.view.width,
-                                                           range_m=camera.ring.range_m),
+                                                           range_m=camera.ring.range_m,
+                                                           directions=camera.ring.directions),
                 episode_ids=ids.tolist(), model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
                 failures={k: flights.failures(f, ids)

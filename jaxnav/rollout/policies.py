@@ -75,8 +75,8 @@ def clearance(spec: memory.MemorySpec | None, camera: Camera, points, obs, state
 
 def cardinal(spec: memory.MemorySpec | None, clear):
   """The clearance forward, left, backward and right among the headings of `clearance`'s
-  `clear`: the memory's four of its `spec.directions`, or the ring's own (spec None)."""
-  return clear if clear is None or spec is None else clear[spec.rules_view()]
+  `clear`: the memory's four of its `spec.directions`, or the ring's (spec None)."""
+  return ring.cardinal(clear) if clear is None or spec is None else clear[spec.rules_view()]
 
 
 def rules_policy(camera: Camera, remember: memory.MemorySpec | None = None) -> Policy:

@@ -28,6 +28,12 @@ def _check_inputs(cfg) -> list[str]:
     errors.append(f"train.batch_size = {t.batch_size}: the {splits['train']} train episodes hold "
                   f"at most {splits['train'] * (d.steps_per_episode - t.seq_len + 1)} windows of "
                   f"{t.seq_len} frames; a smaller batch or more episodes")
+  if (cfg.model.memory_frames and cfg.camera.ring_pixels
+      and cfg.camera.ring_directions not in (4, cfg.model.memory_directions)):
+    errors.append(f"camera.ring_directions = {cfg.camera.ring_directions}: a model that "
+                  "remembers reads the nearer of its memory's clearance and the ring's, so the "
+                  f"ring needs 4 headings or the memory's {cfg.model.memory_directions} "
+                  "(model.memory_directions)")
   if cfg.model.victim_change and t.seq_len < 2:
     errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
                   f"between the window's last two frames), got train.seq_len = {t.seq_len}")

@@ -112,7 +112,8 @@ def with_dataset(cfg, man: dict) -> ml_collections.ConfigDict:
   cfg = ml_collections.ConfigDict(cfg.to_dict())
   cfg.model.num_actions = len(man["action_names"])
   cfg.model.depth_max_m = float(man["camera"]["max_range_m"])
-  cfg.model.ring = bool(man["camera"].get("ring_pixels", 0))
+  camera = man["camera"]
+  cfg.model.ring = int(camera.get("ring_directions", ring.DIRECTIONS)) if camera.get("ring_pixels", 0) else 0
   return cfg
 
 
