@@ -1,10 +1,11 @@
 """Where were the birds that hit the pilots, and what were the pilots doing when they came?
 
   python experiments/closed_loop/bird_strikes.py --workdir=RUN[,RUN...] [--split=tune]
-                                                 [--episodes=200] [--out=runs/bird_strikes]
+                                                 [--episodes=200] [--rules_prior=W]
+                                                 [--out=runs/bird_strikes]
 
-Flies each run's model (checkpoint 'best' of RUN, alone and over the rules at its
-`dagger.rules_prior`), the rule-based pilot and the expert over the split's scenes, recording
+Flies each run's model (checkpoint 'best' of RUN, alone and over the rules at W nats, by
+default its `dagger.rules_prior`), the rule-based pilot and the expert over the split's scenes, recording
 where every bird is at every step. Each flight whose first collision is a bird (a bird strike,
 as `flights.outcomes` counts them) is followed back from the strike: where the bird that hit
 was 1 s and 0.5 s before (its range and bearing from the drone's heading), whether the depth
@@ -120,6 +121,8 @@ def main():
   parser.add_argument("--workdir", required=True, help="runs, comma-separated")
   parser.add_argument("--split", default="tune")
   parser.add_argument("--episodes", type=int, default=200)
+  parser.add_argument("--rules_prior", type=float, default=None,
+                      help="the model over the rules at this weight (default: each run's own)")
   parser.add_argument("--out", default="runs/bird_strikes")
   args = parser.parse_args()
   out = pathlib.Path(args.out)
@@ -134,8 +137,9 @@ def main():
     fly = lambda policy, desc: flights.fly(env, ids, [0.0], worlds, policy=policy, desc=desc,  # noqa: E731
                                            record=record(env))[0]
     pilots = {"model": None}
-    if run_cfg.dagger.rules_prior > 0:
-      pilots["model+rules"] = policies.rules_prior(run_cfg.dagger.rules_prior)
+    weight = run_cfg.dagger.rules_prior if args.rules_prior is None else args.rules_prior
+    if weight > 0:
+      pilots["model+rules"] = policies.rules_prior(weight)
     for name, prior in pilots.items():
       policy = policies.learned_policy(model, params, run_cfg.train.seq_len, camera, prior)
       found[f"{name} {k}"] = strikes(run_cfg, fly(policy, f"{name} of {wd}"), env.action_names)
