@@ -5,12 +5,12 @@
                                                  [--out=runs/bird_strikes]
 
 Flies each run's model (checkpoint 'best' of RUN, alone and over the rules at W nats, by
-default its `dagger.rules_prior`), the rule-based pilot and the expert over the split's scenes, recording
-where every bird is at every step. Each flight whose first collision is a bird (a bird strike,
-as `flights.outcomes` counts them) is followed back from the strike: where the bird that hit
-was 1 s and 0.5 s before (its range and bearing from the drone's heading), whether the depth
-camera's view held it then (its frustum, to `camera.max_range_m`), and the action the pilot
-flew then and into the strike.
+default its `dagger.rules_prior`), the rule-based pilot and the expert over the split's
+scenes, recording where every bird is at every step. Each flight whose first collision is
+a bird (a bird strike, as `flights.outcomes` counts them) is followed back from the strike:
+where the bird that hit was 1 s and 0.5 s before (its range and bearing from the drone's
+heading), whether the depth camera's view held it then (its frustum, to
+`camera.max_range_m`), and the action the pilot flew then and into the strike.
 
 Prints one row per pilot and writes bird_strikes.json and bird_strikes.png (the striking
 birds around the drone 1 s and 0.5 s before, heading up, the camera's view drawn) under --out.
@@ -93,12 +93,14 @@ def summarise(pilot: str, episodes: int, hits: list[dict]) -> dict:
               seen_1s=share(lambda h: h["1s"]["seen"]), seen_05s=share(lambda h: h["0.5s"]["seen"]),
               forward_05s=share(lambda h: h["0.5s"]["action"] == "forward"),
               ahead_05s=share(lambda h: abs(h["0.5s"]["bearing_deg"]) < 45),
-              at_strike=", ".join(f"{k} {v}" for k, v in sorted(at_hit.items(), key=lambda kv: -kv[1])))
+              at_strike=", ".join(f"{k} {v}" for k, v in sorted(at_hit.items(),
+                                                                key=lambda kv: -kv[1])))
 
 
 def plot(path, cfg, found: dict) -> None:
   fig, axes = plt.subplots(1, len(found), figsize=(3.2 * len(found), 3.6), squeeze=False)
-  half = np.arctan(np.tan(np.radians(cfg.camera.fovy_deg) / 2) * cfg.camera.width / cfg.camera.height)
+  aspect = cfg.camera.width / cfg.camera.height
+  half = np.arctan(np.tan(np.radians(cfg.camera.fovy_deg) / 2) * aspect)   # horizontal
   for ax, (pilot, hits) in zip(axes[0], found.items()):
     for side in (-1, 1):
       ax.plot([0, side * 6 * np.sin(half)], [0, 6 * np.cos(half)], color="0.6", lw=0.8)
@@ -134,8 +136,8 @@ def main():
     worlds = min(run_cfg.data.worlds_per_batch, ids.size)
     env = Env(run_cfg)
     camera = Camera(env)
-    fly = lambda policy, desc: flights.fly(env, ids, [0.0], worlds, policy=policy, desc=desc,  # noqa: E731
-                                           record=record(env))[0]
+    def fly(policy, desc, env=env, ids=ids, worlds=worlds):
+      return flights.fly(env, ids, [0.0], worlds, policy=policy, desc=desc, record=record(env))[0]
     pilots = {"model": None}
     weight = run_cfg.dagger.rules_prior if args.rules_prior is None else args.rules_prior
     if weight > 0:

@@ -18,7 +18,7 @@ from jaxnav.errors import ConfigError
 from jaxnav.models import backbones
 from jaxnav.models import convlstm
 from jaxnav.models.config import MODEL, ModelSpec
-from jaxnav.render import memory, ring
+from jaxnav.render import memory
 
 ODOMETRY_DIM = 6    # vx, vy, vz (m/s), wx, wy, wz (rad/s) in the heading frame
 DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}

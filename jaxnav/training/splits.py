@@ -112,8 +112,9 @@ def with_dataset(cfg, man: dict) -> ml_collections.ConfigDict:
   cfg = ml_collections.ConfigDict(cfg.to_dict())
   cfg.model.num_actions = len(man["action_names"])
   cfg.model.depth_max_m = float(man["camera"]["max_range_m"])
-  camera = man["camera"]
-  cfg.model.ring = int(camera.get("ring_directions", ring.DIRECTIONS)) if camera.get("ring_pixels", 0) else 0
+  camera = man["camera"]       # a ring's headings: four where the manifest does not say
+  cfg.model.ring = (int(camera.get("ring_directions", ring.DIRECTIONS))
+                    if camera.get("ring_pixels", 0) else 0)
   return cfg
 
 
