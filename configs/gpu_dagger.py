@@ -1,8 +1,11 @@
 """The GPU recipe of the closed-loop target: `configs/gpu.py` (1,000 scenes, MobileNetV3-Small +
-ConvLSTM-64, bf16) trained 10 epochs, then three DAgger rounds of 500 fresh scenes each
-(3 epochs of 600 steps a round, over the dataset and every recording so far). Every round
-flies the 200 val scenes alone and over the rules (4 nats, the CPU default's weight); the
-round that flew best there is the one reported.
+ConvLSTM-64, bf16) with the CPU default's ring of range cameras and expected-cost loss,
+trained 10 epochs, then three DAgger rounds of 500 fresh scenes each (3 epochs of 600 steps
+a round, over the dataset and every recording so far). Every round flies the 200 val scenes
+alone and over the rules (2 nats, the CPU default's weight); the round that flew best there
+is the one reported. With one round, three seeds on one H100 flew 79.2 +- 0.9% of 300 unseen
+scenes over the rules, the rules 76.7% (experiments/results.md, "Closed loop", the GPU recipe
+with the ring and the cost).
 
   python -m jaxnav.dagger --config=configs/gpu_dagger.py --workdir=runs/gpu_dagger
   python -m jaxnav.benchmark fly --workdir=runs/gpu_dagger/dagger/best --split=unseen --episodes=1000
@@ -29,5 +32,7 @@ def get_config():
   c.dagger.epochs = 3
   c.dagger.steps_per_epoch = 600       # a round costs the same however many frames are recorded
   c.dagger.fly_split = "val"           # the best round is chosen on val, never on unseen
-  c.dagger.rules_prior = 4.0
+  c.dagger.rules_prior = 2.0
+  c.camera.ring_pixels = 8             # the ring, the cost and the prior: configs/default.py
+  c.train.cost_weight = 0.5
   return c
