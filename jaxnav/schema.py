@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 7
+CONFIG_VERSION = 8
 VERSION_KEY = "config_version"
 
 
@@ -98,9 +98,17 @@ def _migrate_6(saved: dict) -> dict:
   return saved
 
 
+def _migrate_7(saved: dict) -> dict:
+  """7 -> 8: a model can read the clearance's change over the window (its last value only
+  before)."""
+  if isinstance(saved.get("model"), dict):
+    saved["model"].setdefault("clearance_change", False)
+  return saved
+
+
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
                                                  3: _migrate_3, 4: _migrate_4, 5: _migrate_5,
-                                                 6: _migrate_6}
+                                                 6: _migrate_6, 7: _migrate_7}
 
 
 # ------------------------------------------------------------------------ checks

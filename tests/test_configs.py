@@ -139,6 +139,9 @@ def test_saved_configs_carry_their_version_and_migrate():
     ringed["model"]["ring"] = was
     migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 6, **ringed}))
     assert migrated.model.ring == now and migrated.camera.ring_directions == 4
+  del ringed["model"]["clearance_change"]   # version 7: a model read the last clearance only
+  migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 7, **ringed}))
+  assert migrated.model.clearance_change is False
   newer = __import__("json").dumps({schema.VERSION_KEY: schema.CONFIG_VERSION + 1, **old})
   with pytest.raises(jconfig.ConfigError, match="newer than this jaxnav"):
     schema.load(newer, "'run/config.json'")

@@ -66,22 +66,36 @@ def change_model():
   return model, tstate.init_params(model, T, H, W, seed=0)
 
 
-@pytest.mark.parametrize("which", ["tiny_model", "change_model"])
+@pytest.fixture(scope="module")
+def clearance_change_model():
+  """The tiny model reading a ring's clearance in four headings and its change
+  (`model.clearance_change`)."""
+  cfg = tiny_config()
+  cfg.model.ring, cfg.model.clearance_change = 4, True
+  model = models.build_model(cfg.model)
+  return model, tstate.init_params(model, T, H, W, seed=0)
+
+
+@pytest.mark.parametrize("which", ["tiny_model", "change_model", "clearance_change_model"])
 def test_stream_and_window_equal_recomputed_window(which, request):
   model, params = request.getfixturevalue(which)
   n, b = 7, 2
   frames = jax.random.uniform(jax.random.key(1), (n, b, H, W, 1))
   victims = jax.random.normal(jax.random.key(2), (n, b, 4)) * 5.0
   prev = jax.random.randint(jax.random.key(3), (n, b), -1, 9)
+  clear = None
+  if models.clearance_directions(model.spec):
+    clear = jax.random.uniform(jax.random.key(4), (n, b, 4), maxval=5.0)
   for mode in streaming.MODES:
     step = streaming.make_step(model, mode)
-    run = jax.jit(lambda s, f, v, p: streaming.run_sequence(step, params, s, f, v, p))
+    run = jax.jit(lambda s, f, v, p: streaming.run_sequence(step, params, s, f, v, p, None, clear))
     state = streaming.init_state(model, params, mode, T, H, W, batch=b)
     state, logits = run(state, frames, victims, prev)
     assert logits.shape == (n, b, 9)
     for i in range(n):
       ref = model.apply({"params": params}, jnp.swapaxes(_window(frames, i), 0, 1),
-                        jnp.swapaxes(_window(victims, i), 0, 1), prev[i])
+                        jnp.swapaxes(_window(victims, i), 0, 1), prev[i],
+                        clearance=None if clear is None else jnp.swapaxes(_window(clear, i), 0, 1))
       np.testing.assert_allclose(logits[i], ref, atol=1e-5, err_msg=f"{mode} frame {i}")
     assert int(state.count[0]) == n
     # without given actions the stream flies its own argmax: frame i sees argmax(logits[i-1])

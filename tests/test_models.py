@@ -9,6 +9,7 @@ import optax
 import pytest
 
 from jaxnav import models, schema
+from jaxnav.errors import ConfigError
 from jaxnav.models.convlstm import ConvLSTM, zero_carry
 
 
@@ -280,6 +281,32 @@ def test_victim_change_input():
                              plain.apply(p0, depth, victims[:, -1]), atol=1e-6)
   with pytest.raises(ValueError, match='victim_change'):        # a dict config is not type-checked
     models.build_model(dict(schema.defaults((models.MODEL,)).model, victim_change=1))
+
+
+def test_clearance_change_input():
+  m = models.build_model(tiny_config(ring=4, clearance_change=True))
+  depth, victim = random_inputs(0, b=2, t=3)
+  rng = np.random.default_rng(4)
+  clear = jnp.asarray(rng.uniform(0.0, 5.0, size=(2, 3, 4)), jnp.float32)   # one per frame
+  params = randomize(jax.jit(functools.partial(m.init, clearance=clear))(key(0), depth, victim), 2)
+  assert params['params']['memory_embed']['kernel'].shape == (8, 16)         # [c_T, gain dc]
+  got = m.apply(params, clear, method=m.clearance_input)
+  change = m.spec.victim_change_gain * (clear[:, -1] - clear[:, -2])
+  np.testing.assert_allclose(got, np.concatenate([clear[:, -1], change], -1), rtol=1e-6)
+  fwd = jax.jit(lambda p, c: m.apply(p, depth, victim, clearance=c))
+  older = clear.at[:, 0].add(1.0)            # frames before the last two do not matter
+  np.testing.assert_allclose(fwd(params, clear), fwd(params, older), atol=1e-6)
+  closing = clear.at[:, 1, 1].add(2.0)       # the left heading was clearer a frame ago
+  assert not np.allclose(fwd(params, clear), fwd(params, closing), atol=1e-4)
+  with pytest.raises(ValueError, match='clearance_change.*B, T, D'):
+    m.apply(params, depth, victim, clearance=clear[:, -1])
+  # without the field only the last clearance is read: (B, T, D) and (B, D) give the same
+  plain = models.build_model(tiny_config(ring=4))
+  p0 = randomize(jax.jit(functools.partial(plain.init, clearance=clear))(key(0), depth, victim), 2)
+  np.testing.assert_allclose(plain.apply(p0, depth, victim, clearance=clear),
+                             plain.apply(p0, depth, victim, clearance=clear[:, -1]), atol=1e-6)
+  with pytest.raises(ConfigError, match='clearance_change.*no clearance'):
+    models.build_model(tiny_config(clearance_change=True))
 
 
 def test_bfloat16_close_to_float32():

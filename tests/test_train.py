@@ -65,6 +65,16 @@ def test_victim_change_needs_two_frames():
     validate_all(cfg)
   cfg.train.seq_len = 2
   validate_all(cfg)
+  cfg.model.victim_change, cfg.model.clearance_change = False, True   # and the clearance's
+  cfg.camera.ring_pixels, cfg.model.memory_frames = 0, 0
+  with pytest.raises(jconfig.ConfigError, match="clearance_change = True reads the change of a "
+                     "clearance the model has none of"):
+    validate_all(cfg)
+  cfg.camera.ring_pixels, cfg.train.seq_len = 8, 1
+  with pytest.raises(jconfig.ConfigError, match="clearance_change = True needs train.seq_len >= 2"):
+    validate_all(cfg)
+  cfg.train.seq_len = 2
+  validate_all(cfg)
 
 
 def test_weighted_cross_entropy_combines_class_and_sample_weights():
@@ -624,6 +634,7 @@ def test_a_model_that_remembers_learns_from_the_clearance_its_flight_would_have(
   # mirrored, the clearance to the left is the clearance to the right
   *_, mirrored = augment.mirror_batch(jax.random.PRNGKey(0), depth, victim, prev, odo,
                                       batch["label"], perm, 1.0, None, clearance)
-  np.testing.assert_array_equal(np.asarray(mirrored)[:, [0, 3, 2, 1]], np.asarray(clearance))
+  np.testing.assert_array_equal(np.asarray(mirrored)[..., [0, 3, 2, 1]], np.asarray(clearance))
+  assert clearance.shape == (16, cfg.train.seq_len, 4)    # every frame of the window
   with pytest.raises(ValueError, match="clearance"):
     model.apply({"params": state.params}, depth, victim, prev, odo)

@@ -40,6 +40,9 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
           "ring's too)", POSITIVE),
     Field("memory_embed_dim", 16, "embedding of the clearance (remembered, the ring's, or the "
           "nearer of the two each way)", Int(1)),
+    Field("clearance_change", False, "also embed the clearance's change between the window's "
+          "last two frames: what closes in beside and behind the drone, a bird or the drone's "
+          "own motion (needs train.seq_len >= 2 and a clearance input)", Bool()),
     Field("ring", 0, "headings of the clearance of the drone's ring of range cameras the model "
           "embeds (render/ring.py; 0: none): set from the dataset, whose camera records "
           "ring_pixels > 0 and ring_directions", Int(0), derived=True),

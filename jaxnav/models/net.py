@@ -92,18 +92,25 @@ class DroneActionNet(nn.Module):
   makes the model worse than the action input does: at rest at the start, it hovers
   (experiments/results.md, "What the model is told").
 
-  clearance (B, D) float32 is how far the drone could fly level in each of D headings before
-  it meets a point of the frames it saw (`render.memory`; forward, left, backward, right,
+  clearance (B, D) float32, or (B, T, D) of every frame of the window, is how far the drone
+  could fly level in each of D headings before it meets a point of the frames it saw (`render.memory`; forward, left, backward, right,
   ...): what lies beside and behind it, outside the camera's view. Used when
   `memory_frames > 0`; with `ring`, the ring of range cameras' clearance in its `ring`
   headings (`render.ring`), where the model also remembers the nearer of the two in the
-  ring's headings (`rollout.policies.clearance`).
+  ring's headings (`rollout.policies.clearance`). With `clearance_change` it also reads the
+  change from the frame before (what closes in beside the camera: a bird flying at the
+  drone shortens one heading's clearance faster than the drone's own motion does), and the
+  window must then hold both frames.
   """
 
   spec: ModelSpec = ModelSpec()
 
   def __post_init__(self):
     check_model_config(dataclasses.asdict(self.spec))
+    if self.spec.clearance_change and not clearance_directions(self.spec):
+      raise ConfigError("model.clearance_change = True: the model reads no clearance to take the "
+                        "change of; set model.memory_frames > 0, or train on a dataset whose "
+                        "camera has a ring (camera.ring_pixels > 0)")
     super().__post_init__()
 
   def setup(self):
@@ -170,7 +177,7 @@ class DroneActionNet(nn.Module):
         raise ValueError('this model reads the clearance around the drone (model.memory_frames '
                          f'> 0 or model.ring): pass clearance (B, {clearance_directions(s)}) '
                          '(render.memory.clearance, render.ring.observe)')
-      parts.append(self.memory_embed(clearance.astype(jnp.float32) / s.memory_range_m)
+      parts.append(self.memory_embed(self.clearance_input(clearance) / s.memory_range_m)
                    .astype(emb.dtype))
     x = jnp.concatenate(parts, axis=-1)
     x = self.drop(x, deterministic=not train)
@@ -190,6 +197,20 @@ class DroneActionNet(nn.Module):
                        f'the victim vectors of a window of >= 2 frames (B, T, 4), got shape '
                        f'{tuple(victim.shape)}')
     return jnp.concatenate([last, self.spec.victim_change_gain * (last - victim[:, -2])],
+                           axis=-1)
+
+  def clearance_input(self, clearance: jax.Array) -> jax.Array:
+    """Clearance (B, T, D) or (B, D) metres -> what the model embeds: the last frame's (B, D),
+    and with `clearance_change` its change since the frame before as well (B, 2 D)."""
+    clearance = jnp.asarray(clearance, jnp.float32)
+    last = clearance[:, -1] if clearance.ndim == 3 else clearance
+    if not self.spec.clearance_change:
+      return last
+    if clearance.ndim != 3 or clearance.shape[1] < 2:
+      raise ValueError(f'this model reads the clearance\'s change (model.clearance_change): pass '
+                       f'the clearance of a window of >= 2 frames (B, T, D), got shape '
+                       f'{tuple(clearance.shape)}')
+    return jnp.concatenate([last, self.spec.victim_change_gain * (last - clearance[:, -2])],
                            axis=-1)
 
   def classify(self, features: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,

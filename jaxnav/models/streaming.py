@@ -1,8 +1,9 @@
 """Per-frame inference (Algorithm 2 as a stream): a ring buffer of the last T inputs, one pure step.
 
-The buffer holds each frame's victim vector beside it, so a model that reads the vector's
-change (`model.victim_change`) gets, from the T-th frame on, the same window in a stream as
-in training (before, the padded window's change is 0: a drone that has not moved).
+The buffer holds each frame's victim vector beside it (and its clearance, for a model that
+reads one), so a model that reads the vector's change (`model.victim_change`, or the
+clearance's, `model.clearance_change`) gets, from the T-th frame on, the same window in a
+stream as in training (before, the padded window's change is 0: a drone that has not moved).
 
 Two modes share one state layout and give the same logits:
   'stream'  the buffer holds CNN feature maps; each new frame costs one `encode` pass, then
@@ -22,9 +23,13 @@ from __future__ import annotations
 
 import functools
 
+from typing import Any
+
 import flax
 import jax
 import jax.numpy as jnp
+
+from jaxnav.models.net import clearance_directions
 
 MODES = ('stream', 'window')
 
@@ -34,6 +39,7 @@ class StreamState:
   buffer: jax.Array   # (B, T, ...) features ('stream') or frames ('window'); slot = count % T
   victims: jax.Array  # (B, T, 4) the victim vector of each buffered frame, same slots
   count: jax.Array    # (B,) int32 frames seen so far
+  clearances: Any = None   # (B, T, D) the clearance of each buffered frame (None: no input)
 
 
 def _item_shape(model, params, mode: str, height: int, width: int):
@@ -50,9 +56,12 @@ def init_state(model, params, mode: str, seq_len: int, height: int, width: int,
   if mode not in MODES:
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
   shape, dtype = _item_shape(model, params, mode, height, width)
+  directions = clearance_directions(model.spec)
   return StreamState(buffer=jnp.zeros((batch, seq_len) + tuple(shape), dtype),
                      victims=jnp.zeros((batch, seq_len, 4), jnp.float32),
-                     count=jnp.zeros((batch,), jnp.int32))
+                     count=jnp.zeros((batch,), jnp.int32),
+                     clearances=(jnp.zeros((batch, seq_len, directions), jnp.float32)
+                                 if directions else None))
 
 
 def reset(state: StreamState, which: jax.Array) -> StreamState:
@@ -65,9 +74,10 @@ def is_padded(state: StreamState) -> jax.Array:
   return state.count < state.buffer.shape[1]
 
 
-def _push(state: StreamState, item: jax.Array, victim: jax.Array) -> StreamState:
-  """Writes item (B, ...) and victim (B, 4) at slot count % T; the first item of a stream
-  fills every slot."""
+def _push(state: StreamState, item: jax.Array, victim: jax.Array,
+          clearance: jax.Array | None = None) -> StreamState:
+  """Writes item (B, ...), victim (B, 4) and clearance (B, D) (where the state buffers one)
+  at slot count % T; the first item of a stream fills every slot."""
   t = state.buffer.shape[1]
   slot = (jax.nn.one_hot(state.count % t, t, dtype=jnp.bool_)
           | (state.count == 0)[:, None])                                # (B, T)
@@ -75,8 +85,14 @@ def _push(state: StreamState, item: jax.Array, victim: jax.Array) -> StreamState
   def write(buffer, x):
     mask = slot.reshape(slot.shape + (1,) * (x.ndim - 1))
     return jnp.where(mask, x[:, None].astype(buffer.dtype), buffer)
+  clearances = state.clearances
+  if clearances is not None:
+    if clearance is None:
+      raise ValueError('this model reads the clearance around the drone: pass clearance (B, '
+                       f'{clearances.shape[-1]}) with every frame')
+    clearances = write(clearances, clearance)
   return StreamState(buffer=write(state.buffer, item), victims=write(state.victims, victim),
-                     count=state.count + 1)
+                     count=state.count + 1, clearances=clearances)
 
 
 def _in_time_order(buffer: jax.Array, count: jax.Array) -> jax.Array:
@@ -95,6 +111,11 @@ def ordered_victims(state: StreamState) -> jax.Array:
   return _in_time_order(state.victims, state.count)
 
 
+def ordered_clearances(state: StreamState) -> jax.Array | None:
+  """The buffered clearances in time order (oldest first): (B, T, D); None: none buffered."""
+  return None if state.clearances is None else _in_time_order(state.clearances, state.count)
+
+
 def _step(model, mode, params, state, frame, victim, prev_action=None, odometry=None,
           clearance=None):
   variables = {'params': params}
@@ -106,13 +127,13 @@ def _step(model, mode, params, state, frame, victim, prev_action=None, odometry=
     clearance = None if clearance is None else clearance[None]
   if mode == 'stream':
     feat = model.apply(variables, frame, method=model.encode)           # (B, h, w, C)
-    state = _push(state, feat, victim)
+    state = _push(state, feat, victim, clearance)
     logits = model.apply(variables, ordered(state), ordered_victims(state), prev_action,
-                         odometry, clearance=clearance, method=model.classify)
+                         odometry, clearance=ordered_clearances(state), method=model.classify)
   else:
-    state = _push(state, frame, victim)
+    state = _push(state, frame, victim, clearance)
     logits = model.apply(variables, ordered(state), ordered_victims(state), prev_action, odometry,
-                         clearance=clearance)
+                         clearance=ordered_clearances(state))
   return state, (logits[0] if single else logits)
 
 

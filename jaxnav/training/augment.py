@@ -19,8 +19,8 @@ def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: f
   flipped, the victim's dy negated, odometry mirrored, actions (label and the one flown
   last) mirrored by perm. per_action: a dict of (B, K) arrays with a value for each action
   (the teacher's scores, the bonus of the rules' action), mirrored too and returned sixth.
-  clearance: (B, D) the remembered clearance per heading (`render.memory`), its headings
-  mirrored, returned seventh (the sixth is then {} where per_action is None)."""
+  clearance: (B, [T,] D) the clearance per heading (`render.memory`, `render.ring`), its
+  headings mirrored, returned seventh (the sixth is then {} where per_action is None)."""
   flip = jax.random.uniform(key, label.shape) < prob
   perm = jnp.asarray(perm)
   depth = jnp.where(flip[:, None, None, None, None], depth[:, :, :, ::-1], depth)
@@ -35,7 +35,8 @@ def mirror_batch(key, depth, victim, prev_action, odometry, label, perm, prob: f
   if clearance is None:
     return out
   heading = memory.mirror_directions(clearance.shape[-1])
-  return out + (jnp.where(flip[:, None], clearance[:, heading], clearance),)
+  along = (-1,) + (1,) * (clearance.ndim - 1)
+  return out + (jnp.where(flip.reshape(along), clearance[..., heading], clearance),)
 
 
 def mirror_permutation(action_table: np.ndarray, names: list[str]) -> np.ndarray:

@@ -37,6 +37,12 @@ def _check_inputs(cfg) -> list[str]:
   if cfg.model.victim_change and t.seq_len < 2:
     errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
                   f"between the window's last two frames), got train.seq_len = {t.seq_len}")
+  if cfg.model.clearance_change and t.seq_len < 2:
+    errors.append(f"model.clearance_change = True needs train.seq_len >= 2 (the change is taken "
+                  f"between the window's last two frames), got train.seq_len = {t.seq_len}")
+  if cfg.model.clearance_change and not (cfg.model.memory_frames or cfg.camera.ring_pixels):
+    errors.append("model.clearance_change = True reads the change of a clearance the model has "
+                  "none of: set model.memory_frames > 0 or camera.ring_pixels > 0 (a ring)")
   for field, use in SCORE_FIELDS.items():
     value = t[field]
     if value > 0 and t.teacher != "expert":

@@ -47,16 +47,16 @@ def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: 
   depth = jnp.zeros((1, seq_len, height, width, 1), jnp.float32)
   victim = jnp.zeros((1, seq_len, 4), jnp.float32)
   odometry = jnp.zeros((1, models.ODOMETRY_DIM), jnp.float32)
-  clearance = _clearance(model, jnp.zeros)
+  clearance = _clearance(model, seq_len, jnp.zeros)
   return jax.jit(lambda k: model.init(k, depth, victim, odometry=odometry,
                                       clearance=clearance))(key)["params"]
 
 
-def _clearance(model, make):
-  """The clearance input of one sample, made by make(shape, dtype); None where the model
-  has none (`models.clearance_directions`)."""
+def _clearance(model, seq_len: int, make):
+  """The clearance input of one window of `seq_len` frames, made by make(shape, dtype); None
+  where the model has none (`models.clearance_directions`)."""
   directions = models.clearance_directions(model.spec)
-  return make((1, directions), jnp.float32) if directions else None
+  return make((1, seq_len, directions), jnp.float32) if directions else None
 
 
 def create_train_state(model, tx, seq_len: int, height: int, width: int, seed: int) -> TrainState:
@@ -71,6 +71,6 @@ def abstract_params(model, seq_len: int, height: int, width: int):
   depth = jax.ShapeDtypeStruct((1, seq_len, height, width, 1), jnp.float32)
   victim = jax.ShapeDtypeStruct((1, seq_len, 4), jnp.float32)
   odometry = jax.ShapeDtypeStruct((1, models.ODOMETRY_DIM), jnp.float32)
-  clearance = _clearance(model, jax.ShapeDtypeStruct)
+  clearance = _clearance(model, seq_len, jax.ShapeDtypeStruct)
   return jax.eval_shape(lambda k, d, v, o, c: model.init(k, d, v, odometry=o, clearance=c),
                         make_key(0), depth, victim, odometry, clearance)["params"]

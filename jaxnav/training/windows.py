@@ -108,16 +108,17 @@ def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
 
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
   """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16 and victim (B, T, 4) of the
-  window's frames [i-T+1 .. i], and prev_action (B,), odometry (B, 6) and label (B,) of frame
-  i (and its scores (B, K), rules (B,) and clearance (B, D) where the split has them).
+  window's frames [i-T+1 .. i] (and clearance (B, T, D) where the split has it), and
+  prev_action (B,), odometry (B, 6) and label (B,) of frame i (and its scores (B, K) and
+  rules (B,) where the split has them).
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
   xp = jnp if isinstance(data["depth_mm"], jax.Array) else np    # traced: a jax.Array too
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
-  return dict(depth_mm=data["depth_mm"][frames], victim=data["victim"][frames],
-              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules",
-                                           "clearance") if k in data})
+  return dict(**{k: data[k][frames] for k in ("depth_mm", "victim", "clearance") if k in data},
+              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules")
+                 if k in data})
 
 
 def split_bytes(frames: dict[str, np.ndarray]) -> int:
