@@ -61,8 +61,9 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
     Field("victim_scale_m", 20.0, "the victim vector (m) is divided by this (a victim 20 m away "
           "has unit distance)", POSITIVE),
     Field("odometry_scale", 2.0, "velocity (m/s) and turn rate (rad/s) are divided by this", POSITIVE),
-    Field("victim_change_gain", 10.0, "the victim vector's change per frame is multiplied by this "
-          "before scaling (at 10 frames/s: the rate per second)", POSITIVE),
+    Field("victim_change_gain", 10.0, "the victim vector's change per frame (and the "
+          "clearance's, with clearance_change) is multiplied by this before scaling (at 10 "
+          "frames/s: the rate per second)", POSITIVE),
 ))
 
 # The model's config as a hashable value (DroneActionNet's one attribute).
