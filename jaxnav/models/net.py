@@ -188,30 +188,24 @@ class DroneActionNet(nn.Module):
   def victim_input(self, victim: jax.Array) -> jax.Array:
     """Victim vectors (B, T, 4) or (B, 4) -> what the model embeds: the last vector (B, 4),
     and with `victim_change` its change since the frame before as well (B, 8)."""
-    victim = jnp.asarray(victim, jnp.float32)
-    last = victim[:, -1] if victim.ndim == 3 else victim
-    if not self.spec.victim_change:
-      return last
-    if victim.ndim != 3 or victim.shape[1] < 2:
-      raise ValueError(f'this model reads the victim vector\'s change (model.victim_change): pass '
-                       f'the victim vectors of a window of >= 2 frames (B, T, 4), got shape '
-                       f'{tuple(victim.shape)}')
-    return jnp.concatenate([last, self.spec.victim_change_gain * (last - victim[:, -2])],
-                           axis=-1)
+    return self._last_and_change(victim, 'victim_change', "the victim vector's", '4')
 
   def clearance_input(self, clearance: jax.Array) -> jax.Array:
     """Clearance (B, T, D) or (B, D) metres -> what the model embeds: the last frame's (B, D),
     and with `clearance_change` its change since the frame before as well (B, 2 D)."""
-    clearance = jnp.asarray(clearance, jnp.float32)
-    last = clearance[:, -1] if clearance.ndim == 3 else clearance
-    if not self.spec.clearance_change:
+    return self._last_and_change(clearance, 'clearance_change', "the clearance's", 'D')
+
+  def _last_and_change(self, values, field: str, what: str, width: str) -> jax.Array:
+    """The last frame's values of (B, T, n) or (B, n), and where `spec.<field>` is set their
+    change since the frame before times `victim_change_gain` beside them (B, 2 n)."""
+    values = jnp.asarray(values, jnp.float32)
+    last = values[:, -1] if values.ndim == 3 else values
+    if not getattr(self.spec, field):
       return last
-    if clearance.ndim != 3 or clearance.shape[1] < 2:
-      raise ValueError(f'this model reads the clearance\'s change (model.clearance_change): pass '
-                       f'the clearance of a window of >= 2 frames (B, T, D), got shape '
-                       f'{tuple(clearance.shape)}')
-    return jnp.concatenate([last, self.spec.victim_change_gain * (last - clearance[:, -2])],
-                           axis=-1)
+    if values.ndim != 3 or values.shape[1] < 2:
+      raise ValueError(f'this model reads {what} change (model.{field}): pass the values of a '
+                       f'window of >= 2 frames (B, T, {width}), got shape {tuple(values.shape)}')
+    return jnp.concatenate([last, self.spec.victim_change_gain * (last - values[:, -2])], axis=-1)
 
   def classify(self, features: jax.Array, victim: jax.Array, prev_action: jax.Array | None = None,
                odometry: jax.Array | None = None, train: bool = False,
