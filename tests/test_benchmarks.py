@@ -89,3 +89,24 @@ def test_fly_rates_over_seeds_are_mean_and_standard_error():
   assert crashes == [dict(pilot="model", runs=2, left=3, forward=2),
                      dict(pilot="rules", runs=1, left=3, forward=1),
                      dict(pilot="expert", runs=1, left=0, forward=1)]
+
+
+def test_fly_report_of_another_comparison_is_not_replaced(tmp_path):
+  from jaxnav.benchmarks import fly
+  from jaxnav.errors import ConfigError
+  ours = dict(workdirs=["/runs/s0", "/runs/s1"], which="best", episodes=None, rules_prior=2.0,
+              veto=False)
+  fly.check_report(tmp_path, "tune", ours, overwrite=False)            # no report yet
+  report = tmp_path / "fly_tune.json"
+  report.write_text(json.dumps(dict(rows=[], comparison=ours)))
+  fly.check_report(tmp_path, "tune", ours, overwrite=False)            # the same, flown again
+  fly.check_report(tmp_path, "unseen", dict(ours, veto=True), overwrite=False)  # another split
+  for other in (dict(ours, workdirs=["/runs/s2"]), dict(ours, veto=True)):
+    with pytest.raises(ConfigError, match=r"fly_tune.json' holds the flights of another.*"
+                                          r"--out=DIR.*--overwrite"):
+      fly.check_report(tmp_path, "tune", other, overwrite=False)
+    fly.check_report(tmp_path, "tune", other, overwrite=True)
+  for theirs in ('{"rows": []}', '{"rows": [', "[1, 2]"):      # no comparison; cut short; a list
+    report.write_text(theirs)
+    with pytest.raises(ConfigError, match="another comparison"):
+      fly.check_report(tmp_path, "tune", ours, overwrite=False)

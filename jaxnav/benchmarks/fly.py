@@ -13,7 +13,8 @@ value), and the rules' and the expert's: reached a victim before any collision, 
 victim and no collision), scenery and bird collisions, timeouts, the time to the first
 victim, and the model's flown steps per second (compile excluded); a second table counts
 each pilot's scenery collisions by the action flown into them. Writes
-fly_<split>.{json,md,png} to --out.
+fly_<split>.{json,md,png} to --out; a report there of other runs or options is refused
+before any flight (--overwrite replaces it), the same comparison flown again replaces its own.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ import numpy as np
 from absl import flags
 
 from jaxnav.data import episodes as episodes_
-from jaxnav.errors import ConfigError
+from jaxnav.errors import ConfigError, DataError
 from jaxnav.figures import plt, save_figure
-from jaxnav.files import atomic_write
+from jaxnav.files import atomic_write, read_json_text
 from jaxnav.reporting import device_name, markdown_table, print_table, write_results
 from jaxnav.rollout import closed_loop, flights
 from jaxnav.training import checkpoint
@@ -46,6 +47,8 @@ _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly each model over
 _VETO = flags.DEFINE_boolean("veto", False, "Fly each model (alone and over the rules) with the "
                              "rules' veto on its clearance: no level move toward scenery nearer "
                              "than expert.backoff_m in its ring's or memory's clearance.")
+_OVERWRITE = flags.DEFINE_boolean("overwrite", False, "Replace --out's fly_<split> report even "
+                                  "when it holds the flights of other runs or options.")
 
 LEARNED = ("model", "model+rules")   # rows flown by each run's model (`closed_loop.fly`)
 COLOURS = {"model": "tab:blue", "model+rules": "tab:cyan", "rules": "tab:orange",
@@ -118,9 +121,30 @@ def plot(path: pathlib.Path, rows: list[dict], title: str) -> pathlib.Path:
   return save_figure(fig, path, dpi=110, tight=False)
 
 
+def check_report(out: pathlib.Path, split: str, comparison: dict, overwrite: bool) -> None:
+  """ConfigError when out/fly_<split>.json holds another comparison than `comparison` (its
+  runs and options; a report without one, or one that does not parse, counts as another):
+  what a user flew is not replaced unless `overwrite`."""
+  path = out / f"fly_{split}.json"
+  if overwrite or not path.exists():
+    return
+  try:
+    theirs = json.loads(read_json_text(path))
+  except DataError:
+    theirs = None
+  if not isinstance(theirs, dict) or theirs.get("comparison") != comparison:
+    raise ConfigError(f"'{path}' holds the flights of another comparison (runs or options) "
+                      f"than --workdir={','.join(comparison['workdirs'])}: pass --out=DIR for "
+                      "this one, or --overwrite to replace it")
+
+
 def run():
   workdirs = [pathlib.Path(w) for w in _WORKDIRS.value]
   split = _SPLIT.value
+  out = pathlib.Path(_OUT.value)
+  comparison = dict(workdirs=[str(w.resolve()) for w in workdirs], which=_WHICH.value,
+                    episodes=_EPISODES.value, rules_prior=_RULES_PRIOR.value, veto=_VETO.value)
+  check_report(out, split, comparison, _OVERWRITE.value)
   worlds = set()
   for wd in workdirs:             # the same scenes for every run, before any flight
     cfg, _ = checkpoint.read_run_files(wd)
@@ -143,8 +167,8 @@ def run():
   crashes = crash_actions(reports)
   print("scenery collisions by the action flown into them (summed over the runs):")
   print_table(crashes)
-  out = pathlib.Path(_OUT.value)
   extra = dict(split=split, workdirs=[str(w) for w in workdirs], which=_WHICH.value,
+               comparison=comparison,
                episode_ids=reports[0]["episode_ids"], crash_actions=crashes,
                per_run=[{"workdir": str(w), "rows": r["rows"], "steps_per_s": r["model_steps_per_s"]}
                         for w, r in zip(workdirs, reports)])
