@@ -93,8 +93,9 @@ class DroneActionNet(nn.Module):
   (experiments/results.md, "What the model is told").
 
   clearance (B, D) float32, or (B, T, D) of every frame of the window, is how far the drone
-  could fly level in each of D headings before it meets a point of the frames it saw (`render.memory`; forward, left, backward, right,
-  ...): what lies beside and behind it, outside the camera's view. Used when
+  could fly level in each of D headings before it meets a point of the frames it saw
+  (`render.memory`; forward, left, backward, right, ...): what lies beside and behind it,
+  outside the camera's view. Used when
   `memory_frames > 0`; with `ring`, the ring of range cameras' clearance in its `ring`
   headings (`render.ring`), where the model also remembers the nearer of the two in the
   ring's headings (`rollout.policies.clearance`). With `clearance_change` it also reads the
