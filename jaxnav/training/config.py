@@ -34,12 +34,10 @@ def _check_inputs(cfg) -> list[str]:
                   "remembers reads the nearer of its memory's clearance and the ring's, so the "
                   f"ring needs 4 headings or the memory's {cfg.model.memory_directions} "
                   "(model.memory_directions)")
-  if cfg.model.victim_change and t.seq_len < 2:
-    errors.append(f"model.victim_change = True needs train.seq_len >= 2 (the change is taken "
-                  f"between the window's last two frames), got train.seq_len = {t.seq_len}")
-  if cfg.model.clearance_change and t.seq_len < 2:
-    errors.append(f"model.clearance_change = True needs train.seq_len >= 2 (the change is taken "
-                  f"between the window's last two frames), got train.seq_len = {t.seq_len}")
+  for change in ("victim_change", "clearance_change"):
+    if cfg.model[change] and t.seq_len < 2:
+      errors.append(f"model.{change} = True needs train.seq_len >= 2 (the change is taken "
+                    f"between the window's last two frames), got train.seq_len = {t.seq_len}")
   if cfg.model.clearance_change and not (cfg.model.memory_frames or cfg.camera.ring_pixels):
     errors.append("model.clearance_change = True reads the change of a clearance the model has "
                   "none of: set model.memory_frames > 0 or camera.ring_pixels > 0 (a ring)")
