@@ -9,10 +9,10 @@ Its shape and what it measures: experiments/results.md, "Current figures" and "C
 does the learned pilot fly?". Two frames still let the ConvLSTM see motion (birds), and the
 time saved on longer windows buys scenes ("Training: what lifts the windowed score"). The
 drone carries a ring of four 8x8 range cameras besides its camera (forward, left, back,
-right), whose clearance the model and the rules both read; the model sees no other input
-than the frames, the victim vector and that clearance: an input that tells it what the
-drone is doing scores higher on windows and flies worse ("Inputs: what the model is told
-about its own motion"). Its loss adds the expected cost of its actions under the expert's
+right), whose clearance the rules read in those four headings and the model in sixteen,
+with its change since the frame before; the model sees no other input than the frames, the
+victim vector and that clearance: an input that tells it what the drone is doing scores
+higher on windows and flies worse ("Inputs: what the model is told about its own motion"). Its loss adds the expected cost of its actions under the expert's
 scores, which prices a step into what the ring shows ("Closed loop", the expected cost under
 the expert's scores). Its flights also fly the model over the rules, which keeps the rules'
 action unless the model prefers another by more than 2 nats.
@@ -28,6 +28,11 @@ def get_config():
   # Four 8x8 range views of 90 degrees: the rules with them halve their scenery collisions
   # (results.md, "Closed loop", a ring of range cameras); 8 px does as well as 16.
   c.camera.ring_pixels = 8
+  # The clearance in sixteen headings, and its change since the frame before: the model alone
+  # flies 7.7 +- 4.1 points higher over the tune scenes (fewer hovers to the time limit), over
+  # the rules as high ("Closed loop", the clearance's change in sixteen headings).
+  c.camera.ring_directions = 16
+  c.model.clearance_change = True
   c.model.backbone = "small_cnn"
   c.model.width = 0.5
   c.model.convlstm_features = 32

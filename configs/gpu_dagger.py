@@ -1,11 +1,12 @@
 """The GPU recipe of the closed-loop target: `configs/gpu.py` (1,000 scenes, MobileNetV3-Small +
-ConvLSTM-64, bf16) with the CPU default's ring of range cameras and expected-cost loss,
+ConvLSTM-64, bf16) with the CPU default's ring of range cameras (its clearance in sixteen
+headings and that clearance's change since the frame before) and expected-cost loss,
 trained 10 epochs, then three DAgger rounds of 500 fresh scenes each (3 epochs of 600 steps
 a round, over the dataset and every recording so far). Every round flies the 200 val scenes
 alone and over the rules (2 nats, the CPU default's weight); the round that flew best there
-is the one reported. With one round, three seeds on one H100 flew 79.2 +- 0.9% of 300 unseen
-scenes over the rules, the rules 76.7% (experiments/results.md, "Closed loop", the GPU recipe
-with the ring and the cost).
+is the one reported. With one round and the clearance in four headings without its change,
+three seeds on one H100 flew 79.2 +- 0.9% of 300 unseen scenes over the rules, the rules 76.7%
+(experiments/results.md, "Closed loop", the GPU recipe with the ring and the cost).
 
   python -m jaxnav.dagger --config=configs/gpu_dagger.py --workdir=runs/gpu_dagger
   python -m jaxnav.benchmark fly --workdir=runs/gpu_dagger/dagger/best --split=unseen --episodes=1000
@@ -33,6 +34,8 @@ def get_config():
   c.dagger.steps_per_epoch = 600       # a round costs the same however many frames are recorded
   c.dagger.fly_split = "val"           # the best round is chosen on val, never on unseen
   c.dagger.rules_prior = 2.0
-  c.camera.ring_pixels = 8             # the ring, the cost and the prior: configs/default.py
+  c.camera.ring_pixels = 8             # the ring in sixteen headings and its change, the cost
+  c.camera.ring_directions = 16        # and the prior: configs/default.py
+  c.model.clearance_change = True
   c.train.cost_weight = 0.5
   return c

@@ -9,5 +9,8 @@ from jaxnav import config as jconfig
 
 
 def get_sweep():
-  return {"scene.num_birds": [0, jconfig.defaults().scene.num_birds],
-          "train.seq_len": [1, 10]}
+  # One frame has no clearance change to read (configs/default.py reads it from T = 2).
+  return [{"scene.num_birds": birds, **frames}
+          for birds in (0, jconfig.defaults().scene.num_birds)
+          for frames in ({"train.seq_len": 1, "model.clearance_change": False},
+                         {"train.seq_len": 10})]

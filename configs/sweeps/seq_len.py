@@ -5,4 +5,6 @@
 
 
 def get_sweep():
-  return {"train.seq_len": [1, 2, 5, 10]}
+  # One frame has no clearance change to read (configs/default.py reads it from T = 2).
+  return ([{"train.seq_len": 1, "model.clearance_change": False}]
+          + [{"train.seq_len": t} for t in (2, 5, 10)])
