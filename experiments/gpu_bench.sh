@@ -90,7 +90,8 @@ PY
       cat "$OUT/dagger_seeds.log"; cat "$OUT"/dagger_seed*/rounds.md 2>/dev/null ;;
     gpu_dagger)  # configs/gpu_dagger.py for each seed in $GD_SEEDS at once, then the best round of each over $GD_EPISODES unseen scenes;
       # resumable across calls: whatever finished within $GD_BUDGET s is packed (no frames) into $OUT/gpu_dagger_state,
-      # which the next call carries as $GD_STATE (runs/gpu_dagger_state); $GD_FLAGS are more config overrides
+      # a tar in parts, which the next call carries as $GD_STATE (runs/gpu_dagger_state); the rounds' tables and the
+      # unseen report are in it (carry_state.py restore it here); $GD_FLAGS are more config overrides
       t0=$(date +%s); root=${GD_ROOT:-/tmp/gpu_dagger}; cfg=${GD_CONFIG:-configs/gpu_dagger.py}; seeds=${GD_SEEDS:-0 1 2}
       state=${GD_STATE:-runs/gpu_dagger_state}; log="$OUT/gpu_dagger.log"; left() { local n=$(( t0 + ${GD_BUDGET:-520} - $(date +%s) )); echo $(( n > 1 ? n : 1 )); }
       if [ -d "$state" ] && [ ! -d "$root" ]; then python experiments/closed_loop/carry_state.py restore "$state" "$root" | tee -a "$log" || exit 1; fi
@@ -109,8 +110,7 @@ PY
         timeout $(left) python -m jaxnav.benchmark fly --workdir=${bests%,} --split=unseen --episodes=${GD_EPISODES:-1000} --out=$root/unseen 2>&1 | clean | tail -n 12 | tee -a "$log"
       fi
       python experiments/closed_loop/carry_state.py pack $root "$OUT/gpu_dagger_state" --max_mb=${GD_MAX_MB:-40} | tee -a "$log"
-      mkdir -p "$OUT/gpu_dagger"; for s in $seeds; do for f in md png; do cp $root/s$s/dagger/rounds.$f "$OUT/gpu_dagger/rounds_seed$s.$f" 2>/dev/null; done; done
-      cp $root/unseen/fly_unseen.* "$OUT/gpu_dagger/" 2>/dev/null
+      cp $root/unseen/fly_unseen.md "$OUT/" 2>/dev/null   # the device hands back 8 files: the card, the log, the state, this
       echo "gpu_dagger: $(( $(date +%s) - t0 )) s; seeds still unfinished: $(unfinished); unseen report: $([ -f $root/unseen/fly_unseen.json ] && echo yes || echo no)" | tee -a "$log"
       tail -n 40 "$log" ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes=1000 --worlds=500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;

@@ -229,12 +229,13 @@ def test_a_run_carried_without_frames_or_finished_latest_checkpoints_resumes_unc
   wd, rows = dagger_run
   carry = _carry_state()
   recorded = {p.name: sha256(p) for p in (dagger.round_dir(wd, 1) / "data").glob("*.npz")}
-  carry.pack(wd, tmp_path / "state", max_mb=100)
-  kept = [p.relative_to(tmp_path / "state") for p in (tmp_path / "state").rglob("*")]
-  assert kept and not [p for p in kept if p.suffix == ".npz" or "latest" in p.parts]
-  assert not [p for p in kept if p.is_symlink()]            # links travel as links.json
+  carry.pack(wd, tmp_path / "state", max_mb=100, part_mb=0.2)
+  handed_back = sorted(p.name for p in (tmp_path / "state").iterdir())   # plain files, one folder
+  assert handed_back[0] == carry.MANIFEST and len(handed_back) >= 3     # the tar cut in parts
   run = tmp_path / "moved"           # another folder, as on another machine
   carry.restore(tmp_path / "state", run)
+  kept = [p.relative_to(run) for p in run.rglob("*")]
+  assert kept and not [p for p in kept if p.suffix == ".npz" or "latest" in p.parts]
   assert (run / "dagger" / "last").resolve() == dagger.round_dir(run, 1).resolve()
   # Both trainings finished, so neither is trained again (none could resume: their latest
   # checkpoints stayed behind); the recording is flown again from round 0's best, byte for byte.
@@ -247,6 +248,24 @@ def test_a_run_carried_without_frames_or_finished_latest_checkpoints_resumes_unc
   cfg.model.head_hidden *= 2                    # and a finished run of another config is refused
   with pytest.raises(CheckpointError, match="different config"):
     dagger.run(cfg, run, progress=False)
+
+
+def test_a_carried_state_missing_or_damaged_in_a_part_is_refused(tmp_path):
+  carry = _carry_state()
+  (tmp_path / "run" / "sub").mkdir(parents=True)
+  (tmp_path / "run" / "sub" / "trained.json").write_text("{}" * 5000)
+  carry.pack(tmp_path / "run", tmp_path / "state", max_mb=1, part_mb=0.004)
+  parts = sorted((tmp_path / "state").glob(carry.PARTS + ".*"))
+  assert len(parts) >= 3
+  parts[1].write_bytes(parts[1].read_bytes()[:-1] + b"x")
+  with pytest.raises(SystemExit, match="state.tar.01' is damaged"):
+    carry.restore(tmp_path / "state", tmp_path / "moved")
+  parts[1].unlink()
+  with pytest.raises(SystemExit, match="state.tar.01' is missing"):
+    carry.restore(tmp_path / "state", tmp_path / "moved")
+  assert not (tmp_path / "moved").exists()       # nothing half restored
+  with pytest.raises(SystemExit, match="over --max_mb=0.001"):
+    carry.pack(tmp_path / "run", tmp_path / "state2", max_mb=0.001)
 
 
 def test_fresh_rounds_stop_when_the_val_flights_stop_improving(dagger_run, tmp_path):
