@@ -96,17 +96,20 @@ def test_fly_report_of_another_comparison_is_not_replaced(tmp_path):
   from jaxnav.errors import ConfigError
   ours = dict(workdirs=["/runs/s0", "/runs/s1"], which="best", episodes=None, rules_prior=2.0,
               veto=False)
-  fly.check_report(tmp_path, "tune", ours, overwrite=False)            # no report yet
+  typed = "s0/dagger/last,s1/dagger/last"    # --workdir as given, resolved in `ours`
+  fly.check_report(tmp_path, "tune", ours, False, typed)               # no report yet
   report = tmp_path / "fly_tune.json"
   report.write_text(json.dumps(dict(rows=[], comparison=ours)))
-  fly.check_report(tmp_path, "tune", ours, overwrite=False)            # the same, flown again
-  fly.check_report(tmp_path, "unseen", dict(ours, veto=True), overwrite=False)  # another split
+  fly.check_report(tmp_path, "tune", ours, False, typed)               # the same, flown again
+  fly.check_report(tmp_path, "unseen", dict(ours, veto=True), False, typed)   # another split
   for other in (dict(ours, workdirs=["/runs/s2"]), dict(ours, veto=True)):
-    with pytest.raises(ConfigError, match=r"fly_tune.json' holds the flights of another.*"
+    with pytest.raises(ConfigError, match=r"fly_tune.json' holds the flights of another "
+                                          r"comparison \(runs /runs/s0,/runs/s1, or other "
+                                          r"options\) than --workdir=s0/dagger/last,s1/.*"
                                           r"--out=DIR.*--overwrite"):
-      fly.check_report(tmp_path, "tune", other, overwrite=False)
-    fly.check_report(tmp_path, "tune", other, overwrite=True)
+      fly.check_report(tmp_path, "tune", other, False, typed)
+    fly.check_report(tmp_path, "tune", other, True, typed)
   for theirs in ('{"rows": []}', '{"rows": [', "[1, 2]"):      # no comparison; cut short; a list
     report.write_text(theirs)
-    with pytest.raises(ConfigError, match="another comparison"):
-      fly.check_report(tmp_path, "tune", ours, overwrite=False)
+    with pytest.raises(ConfigError, match="another comparison \\(runs not recorded"):
+      fly.check_report(tmp_path, "tune", ours, False, typed)

@@ -121,10 +121,11 @@ def plot(path: pathlib.Path, rows: list[dict], title: str) -> pathlib.Path:
   return save_figure(fig, path, dpi=110, tight=False)
 
 
-def check_report(out: pathlib.Path, split: str, comparison: dict, overwrite: bool) -> None:
+def check_report(out: pathlib.Path, split: str, comparison: dict, overwrite: bool,
+                 typed: str) -> None:
   """ConfigError when out/fly_<split>.json holds another comparison than `comparison` (its
-  runs and options; a report without one, or one that does not parse, counts as another):
-  what a user flew is not replaced unless `overwrite`."""
+  runs, resolved, and options; a report without one, or one that does not parse, counts as
+  another): what a user flew is not replaced unless `overwrite`. typed: --workdir as given."""
   path = out / f"fly_{split}.json"
   if overwrite or not path.exists():
     return
@@ -133,9 +134,12 @@ def check_report(out: pathlib.Path, split: str, comparison: dict, overwrite: boo
   except DataError:
     theirs = None
   if not isinstance(theirs, dict) or theirs.get("comparison") != comparison:
-    raise ConfigError(f"'{path}' holds the flights of another comparison (runs or options) "
-                      f"than --workdir={','.join(comparison['workdirs'])}: pass --out=DIR for "
-                      "this one, or --overwrite to replace it")
+    held = theirs.get("comparison") if isinstance(theirs, dict) else None
+    held = (f"runs {','.join(held['workdirs'])}" if isinstance(held, dict) and "workdirs" in held
+            else "runs not recorded")
+    raise ConfigError(f"'{path}' holds the flights of another comparison ({held}, or other "
+                      f"options) than --workdir={typed} (runs {','.join(comparison['workdirs'])}):"
+                      " pass --out=DIR for this one, or --overwrite to replace it")
 
 
 def run():
@@ -144,7 +148,7 @@ def run():
   out = pathlib.Path(_OUT.value)
   comparison = dict(workdirs=[str(w.resolve()) for w in workdirs], which=_WHICH.value,
                     episodes=_EPISODES.value, rules_prior=_RULES_PRIOR.value, veto=_VETO.value)
-  check_report(out, split, comparison, _OVERWRITE.value)
+  check_report(out, split, comparison, _OVERWRITE.value, ','.join(_WORKDIRS.value))
   worlds = set()
   for wd in workdirs:             # the same scenes for every run, before any flight
     cfg, _ = checkpoint.read_run_files(wd)
