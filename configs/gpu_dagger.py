@@ -3,20 +3,19 @@ ConvLSTM-64, bf16) with the CPU default's ring of range cameras (its clearance i
 headings and that clearance's change since the frame before) and expected-cost loss,
 trained 10 epochs, then three DAgger rounds of 500 fresh scenes each (3 epochs of 600 steps
 a round, over the dataset and every recording so far). Every round flies the 200 val scenes
-alone and over the rules (2 nats, the CPU default's weight); the round that flew best there
-is the one reported. With one round and the clearance in four headings without its change,
-three seeds on one H100 flew 79.2 +- 0.9% of 300 unseen scenes over the rules, the rules 76.7%
-(experiments/results.md, "Closed loop", the GPU recipe with the ring and the cost).
+alone and over the rules (2 nats, the CPU default's weight); the round whose model flew best
+there alone is the one reported. Three seeds on one H100, in two device calls, flew 79.7 +- 0.1% of 1,000
+unseen scenes over the rules, the rules 76.2%, the expert 85.1% (experiments/results.md,
+"Closed loop", the GPU recipe in full).
 
   python -m jaxnav.dagger --config=configs/gpu_dagger.py --workdir=runs/gpu_dagger
   python -m jaxnav.benchmark fly --workdir=runs/gpu_dagger/dagger/best --split=unseen --episodes=1000
 
 Three seeds on one GPU, resumable across device calls of 10 minutes (the run's state without
-its frames comes back and is carried into the next call):
+its frames comes back as a tar in parts, experiments/closed_loop/carry_state.py, and is
+carried into the next call):
 
   bash experiments/gpu_bench.sh gpu_dagger
-
-Its CPU smoke run over three calls: experiments/results.md, "Checks from fresh clones".
 """
 
 import pathlib
