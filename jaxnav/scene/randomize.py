@@ -9,6 +9,8 @@ from flax import struct
 from jaxnav.scene.layout import VICTIM_RADIUS_M, SceneLayout
 from jaxnav import transforms as tf
 
+BIRD_RADIUS_M = (0.15, 0.3)   # a bird's sphere, ~ U(min, max)
+
 
 @struct.dataclass
 class SceneParams:
@@ -198,7 +200,7 @@ def sample_scene(key: jax.Array, layout: SceneLayout, scene_cfg, sim_cfg) -> Sce
   bird_heading = jnp.where(crossing, cross_heading, bird_heading)
   bird_z = u((nbird, 1), *scene_cfg.bird_height_m)
   bird_speed = u((nbird,), *scene_cfg.bird_speed_mps)   # the draw order fixes every scene: keep it
-  bird_radius = u((nbird,), 0.15, 0.3)
+  bird_radius = u((nbird,), *BIRD_RADIUS_M)
   if scene_cfg.birds_keep_out:   # else a bird may start inside the drone (1 of 400 episodes did)
     bird_xy = _push_out(bird_xy, bird_radius, start_xy[None], scene_cfg.keepout_m)
 
