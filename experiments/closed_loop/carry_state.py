@@ -102,11 +102,12 @@ def restore(state: pathlib.Path, root: pathlib.Path) -> None:
   chunks = []
   for name, digest in manifest["parts"].items():
     part = state / name
-    if not part.is_file() or hashlib.sha256(part.read_bytes()).hexdigest() != digest:
-      sys.exit(f"'{part}' is {'damaged' if part.is_file() else 'missing'}: the state cannot be "
+    chunk = part.read_bytes() if part.is_file() else None
+    if chunk is None or hashlib.sha256(chunk).hexdigest() != digest:
+      sys.exit(f"'{part}' is {'missing' if chunk is None else 'damaged'}: the state cannot be "
                "restored; copy every part the device handed back (its files_left_out names "
-               "what it kept), or pack with fewer seeds or rounds")
-    chunks.append(part.read_bytes())
+               "what it kept back), or pack with fewer seeds or rounds")
+    chunks.append(chunk)
   data = b"".join(chunks)
   if len(data) != manifest["bytes"]:
     sys.exit(f"'{state}' holds {len(data)} bytes, its {MANIFEST} {manifest['bytes']}: damaged")
