@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import textwrap
 
 import numpy as np
 from absl import flags
@@ -115,7 +116,7 @@ def plot(path: pathlib.Path, rows: list[dict], title: str) -> pathlib.Path:
   ax.set_xticks(x, [k.replace("_", " ") for k in RATES])
   ax.set_ylabel("fraction of episodes")
   ax.set_ylim(0, 1)
-  ax.set_title(title, fontsize=9)
+  ax.set_title("\n".join(textwrap.wrap(title, 110)), fontsize=9)   # long workdirs: wrapped
   ax.legend(fontsize=8)
   fig.tight_layout()
   return save_figure(fig, path, dpi=110, tight=False)
