@@ -15,14 +15,14 @@ Prints a table and writes ring_birds.json and ring_birds.png under --out.
 """
 
 import argparse
-import json
 import pathlib
 
 import numpy as np
 
 from jaxnav import config as jconfig
+from jaxnav.figures import plt, save_figure
 from jaxnav.render import raycast, ring
-from jaxnav.reporting import print_table
+from jaxnav.reporting import print_table, write_results
 from jaxnav.scene.randomize import BIRD_RADIUS_M
 
 
@@ -59,22 +59,17 @@ def main():
         f"views meets ({args.samples} at each distance):")
   print_table(rows)
   out = pathlib.Path(args.out)
-  out.mkdir(parents=True, exist_ok=True)
-  (out / "ring_birds.json").write_text(json.dumps(dict(
+  written = write_results(out, "ring_birds", rows, dict(
       distances_m=distances.tolist(), bird_radius_m=BIRD_RADIUS_M, samples=args.samples,
-      seen={f"{n}px": f for n, f in table.items()}), indent=1))
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
+      seen={f"{n}px": f for n, f in table.items()}))
   fig, ax = plt.subplots(figsize=(5, 3.5))
   for n, f in table.items():
     ax.plot(distances, f, marker="o", label=f"{n}x{n} px views")
   ax.set(xlabel="distance to the bird (m)", ylabel="birds a ray meets", ylim=(0, 1.02),
          title="what the ring sees of a bird")
   ax.legend()
-  fig.tight_layout()
-  fig.savefig(out / "ring_birds.png", dpi=100)
-  print(f"wrote {out / 'ring_birds.json'} and {out / 'ring_birds.png'}")
+  png = save_figure(fig, out / "ring_birds.png", dpi=100)
+  print(f"wrote {written} and {png}")
 
 
 if __name__ == "__main__":
