@@ -95,23 +95,26 @@ PY
       t0=$(date +%s); root=${GD_ROOT:-/tmp/gpu_dagger}; cfg=${GD_CONFIG:-configs/gpu_dagger.py}; seeds=${GD_SEEDS:-0 1 2}
       state=${GD_STATE:-runs/gpu_dagger_state}; log="$OUT/gpu_dagger.log"; left() { local n=$(( t0 + ${GD_BUDGET:-520} - $(date +%s) )); echo $(( n > 1 ? n : 1 )); }
       if [ -d "$state" ] && [ ! -d "$root" ]; then python experiments/closed_loop/carry_state.py restore "$state" "$root" | tee -a "$log" || exit 1; fi
-      unfinished() { for s in $seeds; do [ -f $root/s$s/dagger/rounds.json ] || printf "%s " $s; done; }   # rounds.json: all rounds done
+      sig="$cfg ${GD_FLAGS:-}"   # a seed is done when its dagger run exited 0 with this config (more rounds: run again)
+      unfinished() { for s in $seeds; do [ "$(cat $root/s$s/dagger/finished.txt 2>/dev/null)" = "$sig" ] || printf "%s " $s; done; }
       todo=$(unfinished)
       if [ -n "$todo" ]; then
         python -m jaxnav.generate --config=$cfg --workdir=$root/data ${GD_FLAGS:-} 2>&1 | clean | tail -n 2 | tee -a "$log"
         frac=$(share "$todo")
         for s in $todo; do
           mkdir -p $root/s$s && { [ -e $root/s$s/dataset ] || ln -s ../data/dataset $root/s$s/dataset; }
-          XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout $(left) python -m jaxnav.dagger --config=$cfg --workdir=$root/s$s ${GD_FLAGS:-} --config.train.seed=$s 2>&1 | clean | grep '^done\|^dagger\|^model\|^expert\|^rules\|^epoch\|resuming\|again\|rror' | sed "s|^|seed $s: |" >> "$log" &
+          { XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout $(left) python -m jaxnav.dagger --config=$cfg --workdir=$root/s$s ${GD_FLAGS:-} --config.train.seed=$s 2>&1 && echo "$sig" > $root/s$s/dagger/finished.txt; } | clean | grep '^done\|^dagger\|^model\|^expert\|^rules\|^epoch\|resuming\|again\|rror' | sed "s|^|seed $s: |" >> "$log" &
         done; wait
       fi
       bests=$(for s in $seeds; do printf "%s," $root/s$s/dagger/best; done)
-      if [ ! -f $root/unseen/fly_unseen.json ] && [ -z "$(unfinished)" ] && [ "$(left)" -gt 30 ]; then
-        timeout $(left) python -m jaxnav.benchmark fly --workdir=${bests%,} --split=unseen --episodes=${GD_EPISODES:-1000} --out=$root/unseen 2>&1 | clean | tail -n 12 | tee -a "$log"
+      picked=$(for s in $seeds; do b=$(basename "$(readlink $root/s$s/dagger/best)"); printf "s%s-%s_" $s "${b/#../round-00}"; done)
+      unseen=$root/unseen/${picked%_}   # one report per choice of rounds: a longer run's is a new one
+      if [ ! -f $unseen/fly_unseen.json ] && [ -z "$(unfinished)" ] && [ "$(left)" -gt 30 ]; then
+        timeout $(left) python -m jaxnav.benchmark fly --workdir=${bests%,} --split=unseen --episodes=${GD_EPISODES:-1000} --out=$unseen 2>&1 | clean | tail -n 12 | tee -a "$log"
       fi
       python experiments/closed_loop/carry_state.py pack $root "$OUT/gpu_dagger_state" --max_mb=${GD_MAX_MB:-40} | tee -a "$log"
-      cp $root/unseen/fly_unseen.md "$OUT/" 2>/dev/null   # the device hands back 8 files: the card, the log, the state, this
-      echo "gpu_dagger: $(( $(date +%s) - t0 )) s; seeds still unfinished: $(unfinished); unseen report: $([ -f $root/unseen/fly_unseen.json ] && echo yes || echo no)" | tee -a "$log"
+      cp $unseen/fly_unseen.md "$OUT/" 2>/dev/null   # the device hands back 8 files: the card, the log, the state, this
+      echo "gpu_dagger: $(( $(date +%s) - t0 )) s; seeds still unfinished: $(unfinished); unseen report of $picked: $([ -f $unseen/fly_unseen.json ] && echo yes || echo no)" | tee -a "$log"
       tail -n 40 "$log" ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes=1000 --worlds=500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
     experts)  # the pilot as the default dataset flies it, and with the map and turning birds

@@ -142,6 +142,9 @@ def test_saved_configs_carry_their_version_and_migrate():
   del ringed["model"]["clearance_change"]   # version 7: a model read the last clearance only
   migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 7, **ringed}))
   assert migrated.model.clearance_change is False
+  del ringed["dagger"]["choose_by"]          # version 8: rounds chosen by the pilot recorded
+  migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 8, **ringed}))
+  assert migrated.dagger.choose_by == "recorded"
   newer = __import__("json").dumps({schema.VERSION_KEY: schema.CONFIG_VERSION + 1, **old})
   with pytest.raises(jconfig.ConfigError, match="newer than this jaxnav"):
     schema.load(newer, "'run/config.json'")

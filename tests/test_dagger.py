@@ -212,6 +212,24 @@ def test_splits_and_episode_counts_a_user_gets_wrong_are_named():
   cfg.train.rules_prior, cfg.dagger.rules_prior = 4.0, 2.0   # learned at one weight, flown at another
   with pytest.raises(ConfigError, match="set them equal"):
     validate_all(cfg)
+  cfg = tiny_config()
+  cfg.dagger.choose_by = "over_rules"                        # chosen over the rules, never flown
+  with pytest.raises(ConfigError, match="dagger.choose_by"):
+    validate_all(cfg)
+
+
+def test_rounds_are_chosen_by_the_pilot_asked_for():
+  cfg = tiny_config().dagger
+  rows = [dict(round=0, fly_reached_first=0.7, over_rules_reached_first=0.75),
+          dict(round=1, fly_reached_first=0.72, over_rules_reached_first=0.74),
+          dict(round=2),                                     # not flown (fly_rounds "last")
+          dict(round=3, fly_reached_first=0.72, over_rules_reached_first=0.8)]
+  assert dagger.judging_key(cfg) == "fly_reached_first"
+  assert dagger.best_round(rows, dagger.judging_key(cfg)) == 1   # the first of equals
+  cfg.rules_prior, cfg.choose_by = 2.0, "over_rules"
+  assert dagger.best_round(rows, dagger.judging_key(cfg)) == 3
+  cfg.choose_by, cfg.record_over_rules = "recorded", True       # recorded over the rules
+  assert dagger.judging_key(cfg) == "over_rules_reached_first"
 
 
 def _carry_state():

@@ -16,6 +16,10 @@ def _check_over_rules(cfg) -> list[str]:
     return [f"train.rules_prior = {t.rules_prior!r} trains the model to be flown over the rules "
             f"at that weight, but dagger.rules_prior = {d.rules_prior!r} flies it at another; "
             "set them equal"]
+  if d.choose_by == "over_rules" and not d.rules_prior:
+    return ['dagger.choose_by = "over_rules" chooses the rounds by the model flown over the '
+            'rules, which dagger.rules_prior = 0 does not fly; set dagger.rules_prior > 0 '
+            '(e.g. 2) or choose_by = "recorded"']
   return []
 
 
@@ -71,6 +75,11 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
     Field("record_over_rules", False, "each round records the model flown over the rules "
           "(rules_prior) instead of the model alone: the expert labels the states that pilot "
           "reaches, and its flights choose and stop the rounds", Bool()),
+    Field("choose_by", "recorded", 'which flights over fly_split choose the best round and '
+          'stop the rounds: "recorded" (the pilot the rounds record: the model alone, or over '
+          'the rules with record_over_rules) or "over_rules" (the model over the rules, '
+          'rules_prior: the pilot a report names first where rules_prior > 0)',
+          Choice("recorded", "over_rules")),
     Field("patience", 0, "stop after this many rounds in a row without a better flight over "
           'fly_split (0: fly every round; needs fly_split "val" or "tune")', Int(0)),
 ), checks=(_check_patience, _check_over_rules, _check_teacher))

@@ -12,7 +12,8 @@ A round flies the dataset's train scenes again (`dagger.scenes = "train"`) or ne
 (`"fresh"`: ids in a range no dataset and no report's "unseen" flight holds,
 `jaxnav.data.episodes.fresh_ids`), with the expert's label flown instead on a fraction
 `dagger.expert_prob * dagger.expert_decay ** (r - 1)` of the steps. With `dagger.patience`
-the rounds stop once that many in a row have not flown the val scenes better.
+the rounds stop once that many in a row have not flown the val scenes better (the model alone,
+or over the rules: `dagger.choose_by`).
 
 Layout of DIR/dagger/ (DIR holds the trained run, round 0):
   round-01/data/       the model of round 0 flown over the round's scenes: shards + manifest
@@ -264,8 +265,7 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
     flown_now[run_path] = flown
     return flown
 
-  # the pilot the rounds are recorded with is the one they are chosen and stopped by
-  judged_by = "over_rules_reached_first" if d.record_over_rules else "fly_reached_first"
+  judged_by = judging_key(d)
   frames = dataset.manifest(base / "dataset")["frames_per_split"]["train"]
   rows = [_row(0, base, frames, fly(base), None)]
   data_dirs, prev, since_best = [], base, 0
@@ -304,12 +304,24 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
     if progress:
       print(f"a flight of the last model beside the expert: {movie}")
   if split in CHOOSE_BY:   # rounds are not monotone (results.md, "Closed loop"): pick by flying
-    best = max((row for row in rows if judged_by in row),
-               key=lambda row: row[judged_by])["round"]
+    best = best_round(rows, judged_by)
     _link(base / "dagger" / "best", round_dir(base, best) if best else base)
     if progress:
       print(f"best round by its {split} flights: {best} ({base / 'dagger' / 'best'})")
   return rows
+
+
+def judging_key(d) -> str:
+  """The column of a round's row that chooses the best round and stops the rounds
+  (`dagger.choose_by`): the reached-first rate of the pilot the rounds record (the model
+  alone, or over the rules with `record_over_rules`), or of the model over the rules."""
+  over = d.choose_by == "over_rules" or d.record_over_rules
+  return "over_rules_reached_first" if over else "fly_reached_first"
+
+
+def best_round(rows: list[dict], key: str) -> int:
+  """The round of the rows (those flown) with the highest `key`, the first of equals."""
+  return max((row for row in rows if key in row), key=lambda row: row[key])["round"]
 
 
 def _link(link: pathlib.Path, run: pathlib.Path) -> None:
