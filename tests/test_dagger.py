@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import tiny_config
 
-from jaxnav import models
+from jaxnav import models, schema
 from jaxnav.data import dataset, episodes, recorder
 from jaxnav.errors import CheckpointError, ConfigError, DataError
 from jaxnav.files import LOCK_FILE, sha256
@@ -107,6 +107,11 @@ def test_rerun_resumes_and_a_changed_recording_is_refused(dagger_run):
   cfg_file = dagger.round_dir(wd, 1) / "data" / "config.json"
   seen = json.loads(cfg_file.read_text())
   cfg_file.write_text(json.dumps(dict(seen, policy=dict(run=wd.name, step=seen["policy"]["step"]))))
+  assert dagger.run(_config(), wd, progress=False) == rows
+  assert [p.stat().st_mtime_ns for p in shards] == stamps
+  # nor when it was recorded by a jaxnav whose config layout was older
+  older = dict(seen["data"], **{schema.VERSION_KEY: schema.CONFIG_VERSION - 1})
+  cfg_file.write_text(json.dumps(dict(seen, data=older)))
   assert dagger.run(_config(), wd, progress=False) == rows
   assert [p.stat().st_mtime_ns for p in shards] == stamps
   cfg_file.write_text(json.dumps(seen))

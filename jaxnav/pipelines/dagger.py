@@ -46,7 +46,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from jaxnav import distributed
+from jaxnav import distributed, schema
 from jaxnav.data import dataset, episodes, recorder
 from jaxnav.data import generate as gen
 from jaxnav.errors import DataError
@@ -114,6 +114,15 @@ def _named_by_round(seen, policy_dir: pathlib.Path, r: int):
   return seen
 
 
+def _same_recording(seen, want: dict, where: pathlib.Path) -> bool:
+  """Whether a recording's saved config is `want`, its data part read as a saved config is
+  (`schema.migrate`): a jaxnav whose config layout grew since leaves it valid."""
+  if not (isinstance(seen, dict) and isinstance(seen.get("data"), dict)):
+    return False
+  return (dict(seen, data=schema.migrate(seen["data"], f"'{where}'"))
+          == dict(want, data=schema.migrate(want["data"])))
+
+
 def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
                  progress: bool = True) -> dict:
   """Flies the best model of `policy_dir` (over the rules, with `dagger.record_over_rules`)
@@ -129,7 +138,7 @@ def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
     if cfg_file.is_file():
       redo = f"delete the folder '{out}' (and the rounds after it) to record round {r} again"
       seen = read_json(cfg_file, f"it says what round {r} was recorded with: {redo}")
-      if _named_by_round(seen, policy_dir, r) != want:
+      if not _same_recording(_named_by_round(seen, policy_dir, r), want, cfg_file):
         raise DataError(f"'{out}' holds round {r} recorded with another config or model; "
                         f"refusing to mix them. To redo them, {redo}.")
       return gen.finished_manifest(out, progress) is not None   # damaged: rebuilt below
