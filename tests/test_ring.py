@@ -16,7 +16,7 @@ from jaxnav.errors import DataError, ExportError, FramesError
 from jaxnav.infer import export, predict
 from jaxnav.render import raycast, ring
 from jaxnav.render.camera import Camera
-from jaxnav.rollout import flights, policies
+from jaxnav.rollout import flights, policies, video
 from jaxnav.sim.env import Env
 from jaxnav.training import checkpoint, splits
 from jaxnav.training import state as tstate
@@ -149,6 +149,15 @@ def test_the_veto_keeps_a_pilot_from_moving_toward_near_scenery():
   assert policies.summed(None, None) is None
 
 
+def test_the_video_draws_each_heading_out_to_its_clearance():
+  line = video.ring_rays(np.array([1.0, 1.0]), np.pi / 2, np.array([1.0, 2.0, 3.0, 4.0]))
+  assert line.shape == (12, 2)
+  np.testing.assert_allclose(line[0::3], np.ones((4, 2)))            # every ray from the drone
+  # facing +y: forward, then left (-x), backward (-y) and right (+x), counterclockwise
+  np.testing.assert_allclose(line[1::3], [[1, 2], [-1, 1], [1, -2], [5, 1]], atol=1e-12)
+  assert np.isnan(line[2::3]).all()                                  # apart, not joined
+
+
 @pytest.mark.slow
 def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_path, tiny_dataset):
   cfg = tiny_config()
@@ -182,6 +191,10 @@ def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_pa
   flown = flights.fly(env, ids, [0.0], 3, progress=False, policy=policies.learned_policy(
       model, params, cfg.train.seq_len, camera, prior))[0]
   assert flown["action"].shape == (3, cfg.data.steps_per_episode)
+  # ... and its video draws the ring's clearance about the drone
+  movie = video.flight_video(env, camera, int(ids[0]), flown["action"][0], flown["collision"][0],
+                             flown["pos"][0], "flew", tmp_path / "flight.mp4")
+  assert movie.stat().st_size > 1000
   # no frames folder or exported function holds the ring
   checkpoint.write_run_files(tmp_path, run_cfg, man["action_names"])
   ck = checkpoint.Checkpointer(tmp_path)

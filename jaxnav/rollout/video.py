@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav import transforms as tf
 from jaxnav.data import episodes, recorder
 from jaxnav.figures import plt
 from jaxnav.files import temporary_name
@@ -26,6 +27,17 @@ def _frame_of(fig, background, moving) -> np.ndarray:
   return cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
 
 
+def ring_rays(xy: np.ndarray, yaw: float, clear: np.ndarray) -> np.ndarray:
+  """(3 D, 2) one polyline of the ring's D headings seen from above: from the drone at `xy`
+  out to its clearance `clear` (D,) m in each heading, counterclockwise from the drone's
+  forward (`render.ring`), at heading `yaw` (rad), the rays apart by rows of NaN."""
+  clear = np.asarray(clear, np.float64)
+  angle = yaw + 2 * np.pi * np.arange(clear.size) / clear.size
+  tips = np.asarray(xy, np.float64) + clear[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+  gap = np.full_like(tips, np.nan)
+  return np.stack([np.broadcast_to(xy, tips.shape), tips, gap], 1).reshape(-1, 2)
+
+
 def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.ndarray,
                  expert_pos: np.ndarray, outcome: str, path: pathlib.Path,
                  fps: int = 10) -> pathlib.Path:
@@ -35,7 +47,9 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
 
   Left: the site from above within 12 m of the flight (obstacles as their footprints, the
   birds where they are, the victim), the model's path so far in blue and the expert's whole
-  path dotted grey. Right: the depth frame the model saw and the action it flew next.
+  path dotted grey, and where the camera has a ring of range cameras, its clearance in each
+  heading as rays from the drone (`ring_rays`). Right: the depth frame the model saw and the
+  action it flew next.
   """
   cfg = env.cfg
   replay = jax.jit(lambda e, a: recorder.replay(env, camera, cfg.seed, e, a))  # any episode
@@ -63,6 +77,11 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
   path_line, = ax.plot([], [], "-", color="tab:blue", lw=2, label="model")
   drone, = ax.plot([], [], "o", color="tab:blue", ms=6)
   bird_dots, = ax.plot([], [], "o", color="k", ms=4, label="birds")
+  ring = frames.get("ring")
+  yaw = np.asarray(jax.vmap(tf.quat_yaw)(jnp.asarray(frames["quat"])))
+  if ring is not None:
+    rays, = ax.plot([], [], "-", color="tab:orange", lw=0.8,
+                    label=f"ring's clearance (up to {cfg.camera.ring_range_m:g} m)")
   ax.set_xlim(lo[0], hi[0]); ax.set_ylim(lo[1], hi[1]); ax.set_aspect("equal")
   ax.set_xlabel("x (m)"); ax.set_ylabel("y (m)")
   ax.legend(loc="upper right", fontsize=7)
@@ -72,7 +91,7 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
   title = fig.suptitle("")                    # laid out empty: the text may overhang the rect
   fig.tight_layout(rect=(0, 0, 1, 0.93))
   title.set_text(f"episode {episode}: the model {outcome}")
-  moving = (path_line, drone, bird_dots, image, ad.title)
+  moving = (path_line, drone, bird_dots, image, ad.title) + (() if ring is None else (rays,))
   for artist in moving:
     artist.set_animated(True)     # left out of the background, drawn each step
   fig.canvas.draw()
@@ -87,6 +106,9 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
       path_line.set_data(pos[:t + 1, 0], pos[:t + 1, 1])
       drone.set_data([pos[t, 0]], [pos[t, 1]])
       bird_dots.set_data(birds[t, :, 0], birds[t, :, 1])
+      if ring is not None:
+        line = ring_rays(pos[t, :2], float(yaw[t]), ring[t])
+        rays.set_data(line[:, 0], line[:, 1])
       d = depth[t].astype(np.float32) / 1000.0
       image.set_data(np.where(d > 0, d, cfg.camera.max_range_m))
       ad.set_title(f"step {t} ({t * cfg.sim.control_dt_s:.1f} s): the model flies "
