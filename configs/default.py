@@ -15,7 +15,8 @@ victim vector and that clearance: an input that tells it what the drone is doing
 higher on windows and flies worse ("Inputs: what the model is told about its own motion"). Its loss adds the expected cost of its actions under the expert's
 scores, which prices a step into what the ring shows ("Closed loop", the expected cost under
 the expert's scores). Its flights also fly the model over the rules, which keeps the rules'
-action unless the model prefers another by more than 2 nats.
+action unless the model prefers another by more than 2 nats, and keep the model, alone and
+over the rules, from moving toward scenery the ring shows near, as the rules keep themselves.
 """
 
 from jaxnav import config as jconfig
@@ -58,4 +59,8 @@ def get_config():
   # rules' action, the best of 1-4 over the tune scenes (results.md, "Closed loop", the
   # expected cost; without the ring and the cost 4, of 1-10: "the model over the rules").
   c.dagger.rules_prior = 2.0
+  # ... and with the rules' own veto: no level move toward scenery the ring shows nearer than
+  # expert.backoff_m. Over the tune scenes it never flew worse (+0.5 +- 0.3 points over the
+  # rules, scenery collisions 7.0% -> 5.8%: "Closed loop", the rules' veto on the default).
+  c.dagger.veto = True
   return c

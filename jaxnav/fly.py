@@ -38,9 +38,10 @@ _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly the model over 
                                   "pilot (row 'model+rules'): this many nats on the rules' action "
                                   "(0: not flown; default: the run's dagger.rules_prior).",
                                   lower_bound=0.0)
-_VETO = flags.DEFINE_boolean("veto", False, "Fly the model (alone and over the rules) with the "
+_VETO = flags.DEFINE_boolean("veto", None, "Fly the model (alone and over the rules) with the "
                              "rules' veto on its clearance: no level move toward scenery nearer "
-                             "than expert.backoff_m in its ring's or memory's clearance.")
+                             "than expert.backoff_m in its ring's or memory's clearance (default: "
+                             "the run's dagger.veto).")
 _VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<name>.mp4: one episode flown "
                               "by the model beside the expert (one it failed, if any).")
 

@@ -108,9 +108,10 @@ def _migrate_7(saved: dict) -> dict:
 
 def _migrate_8(saved: dict) -> dict:
   """8 -> 9: the rounds can be chosen by the model over the rules (by the pilot they record
-  before)."""
+  before), and a run's flights vetoed from near scenery (only `fly --veto` before)."""
   if isinstance(saved.get("dagger"), dict):
     saved["dagger"].setdefault("choose_by", "recorded")
+    saved["dagger"].setdefault("veto", False)
   return saved
 
 

@@ -218,6 +218,12 @@ def test_splits_and_episode_counts_a_user_gets_wrong_are_named():
   with pytest.raises(ConfigError, match="set them equal"):
     validate_all(cfg)
   cfg = tiny_config()
+  cfg.dagger.veto = True                                     # a veto with nothing to read
+  with pytest.raises(ConfigError, match="set camera.ring_pixels > 0"):
+    validate_all(cfg)
+  cfg.camera.ring_pixels = 8
+  validate_all(cfg)
+  cfg = tiny_config()
   cfg.dagger.choose_by = "over_rules"                        # chosen over the rules, never flown
   with pytest.raises(ConfigError, match="dagger.choose_by"):
     validate_all(cfg)

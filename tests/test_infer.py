@@ -467,6 +467,9 @@ def test_a_flight_with_other_settings_writes_its_own_report():
   assert report_name(cfg, "unseen", episode_ids(cfg, "unseen", 1000), 4.0, False, None) == "unseen-1000ep"
   assert report_name(cfg, "val", val[:1], 1.0, True, "tof") == "val-1ep-w1-veto-tof"
   assert report_name(cfg, "val", val, 0.0, False, "stereo") == "val-w0-stereo"
+  cfg.dagger.veto = True                       # a run that flies with the veto
+  assert report_name(cfg, "val", val, 4.0, True, None) == "val"
+  assert report_name(cfg, "val", val, 4.0, False, None) == "val-noveto"
 
 
 @pytest.mark.slow

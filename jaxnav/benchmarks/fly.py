@@ -45,9 +45,10 @@ _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly each model over
                                   "pilot with this many nats on the rules' action (0: not "
                                   "flown; default: each run's dagger.rules_prior).",
                                   lower_bound=0.0)
-_VETO = flags.DEFINE_boolean("veto", False, "Fly each model (alone and over the rules) with the "
+_VETO = flags.DEFINE_boolean("veto", None, "Fly each model (alone and over the rules) with the "
                              "rules' veto on its clearance: no level move toward scenery nearer "
-                             "than expert.backoff_m in its ring's or memory's clearance.")
+                             "than expert.backoff_m in its ring's or memory's clearance (default: "
+                             "the run's dagger.veto).")
 _OVERWRITE = flags.DEFINE_boolean("overwrite", False, "Replace --out's fly_<split> report even "
                                   "when it holds the flights of other runs or options.")
 

@@ -16,6 +16,10 @@ def _check_over_rules(cfg) -> list[str]:
     return [f"train.rules_prior = {t.rules_prior!r} trains the model to be flown over the rules "
             f"at that weight, but dagger.rules_prior = {d.rules_prior!r} flies it at another; "
             "set them equal"]
+  if d.veto and not (cfg.camera.ring_pixels or cfg.model.memory_frames):
+    return ["dagger.veto keeps the model from scenery its ring or memory shows, and this run "
+            "has neither; set camera.ring_pixels > 0 (e.g. 8) or model.memory_frames > 0, or "
+            "dagger.veto = False"]
   if d.choose_by == "over_rules" and not d.rules_prior:
     return ['dagger.choose_by = "over_rules" chooses the rounds by the model flown over the '
             'rules, which dagger.rules_prior = 0 does not fly; set dagger.rules_prior > 0 '
@@ -75,6 +79,10 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
     Field("record_over_rules", False, "each round records the model flown over the rules "
           "(rules_prior) instead of the model alone: the expert labels the states that pilot "
           "reaches, and its flights choose and stop the rounds", Bool()),
+    Field("veto", False, "the model's flights over fly_split (alone and over the rules), and "
+          "jaxnav.fly's unless told otherwise, make no level move toward scenery nearer than "
+          "expert.backoff_m in its ring's or memory's clearance (the rules' own veto: "
+          "rollout/policies.clearance_veto); the rounds record the model without it", Bool()),
     Field("choose_by", "recorded", 'which flights over fly_split choose the best round and '
           'stop the rounds: "recorded" (the pilot the rounds record: the model alone, or over '
           'the rules with record_over_rules) or "over_rules" (the model over the rules, '

@@ -267,7 +267,8 @@ def _rounds(cfg, base: pathlib.Path, progress: bool) -> list[dict]:
       if (isinstance(report, dict) and report.get("which") == "best"
           and report.get("episode_ids") == ids
           and report.get("step") == checkpoint.load_meta(run_path)["step"]
-          and report.get("rules_prior", 0.0) == d.rules_prior):
+          and report.get("rules_prior", 0.0) == d.rules_prior
+          and report.get("veto_m") == (cfg.expert.backoff_m if d.veto else None)):
         return report
     flown = closed_loop.fly(run_path, split, progress=progress, reference_flights=theirs)
     theirs = {k: flown["flights"][k] for k in ("rules", "expert")}

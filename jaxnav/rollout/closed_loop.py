@@ -34,15 +34,16 @@ def sensor_config(cfg, sensor: str | None):
 def report_name(cfg, split: str, ids: np.ndarray, weight: float, veto: bool,
                 sensor: str | None) -> str:
   """The name of a flight report in DIR/fly: the split, then what was flown otherwise than the
-  run's own flights (fewer episodes, another rules prior, the veto, a sensor model), so that a
-  flight with other settings never replaces one made before. The run's own: the split alone."""
+  run's own flights (fewer episodes, another rules prior, the veto where the run flies without
+  it or none where it flies with it, a sensor model), so that a flight with other settings
+  never replaces one made before. The run's own: the split alone."""
   parts = [split]
   if ids.size != episode_ids(cfg, split).size:
     parts.append(f"{ids.size}ep")
   if weight != cfg.dagger.rules_prior:
     parts.append(f"w{weight:g}")
-  if veto:
-    parts.append("veto")
+  if veto != cfg.dagger.veto:
+    parts.append("veto" if veto else "noveto")
   if sensor not in (None, "none"):
     parts.append(sensor)
   return "-".join(parts)
@@ -52,7 +53,7 @@ def report_name(cfg, split: str, ids: np.ndarray, weight: float, veto: bool,
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None,
         video: bool = False, sensor: str | None = None,
-        rules_prior: float | None = None, veto: bool = False) -> dict:
+        rules_prior: float | None = None, veto: bool | None = None) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone, and on the frames it remembers where the model
   remembers them, `model.memory_frames`, and the ring's clearance where the run's camera has
@@ -77,7 +78,8 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   the model over the rule-based pilot (`policies.rules_prior`), as the row "model+rules";
   None: the run's `dagger.rules_prior`. veto: the model's rows (alone and over the rules)
   fly with the rules' veto on its clearance (`policies.clearance_veto` at `expert.backoff_m`:
-  no level move toward scenery nearer than that, where the model has a ring or a memory).
+  no level move toward scenery nearer than that, where the model has a ring or a memory);
+  None: the run's `dagger.veto`.
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
   writable_folder(pathlib.Path(workdir) / "fly")   # before any flight, not after them
@@ -86,6 +88,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   env = Env(cfg)
   camera = Camera(env, sensor_config(cfg, sensor))
   weight = cfg.dagger.rules_prior if rules_prior is None else rules_prior
+  veto = cfg.dagger.veto if veto is None else veto
   stem = report_name(cfg, split, ids, weight, veto, sensor)
   guard = policies.clearance_veto(cfg.expert.backoff_m) if veto else None
   priors = {"model": guard}         # the model alone, and over the rules where asked
