@@ -16,14 +16,18 @@ def _check_over_rules(cfg) -> list[str]:
     return [f"train.rules_prior = {t.rules_prior!r} trains the model to be flown over the rules "
             f"at that weight, but dagger.rules_prior = {d.rules_prior!r} flies it at another; "
             "set them equal"]
-  if d.veto and not (cfg.camera.ring_pixels or cfg.model.memory_frames):
-    return ["dagger.veto keeps the model from scenery its ring or memory shows, and this run "
-            "has neither; set camera.ring_pixels > 0 (e.g. 8) or model.memory_frames > 0, or "
-            "dagger.veto = False"]
   if d.choose_by == "over_rules" and not d.rules_prior:
     return ['dagger.choose_by = "over_rules" chooses the rounds by the model flown over the '
             'rules, which dagger.rules_prior = 0 does not fly; set dagger.rules_prior > 0 '
             '(e.g. 2) or choose_by = "recorded"']
+  return []
+
+
+def _check_veto(cfg) -> list[str]:
+  if cfg.dagger.veto and not (cfg.camera.ring_pixels or cfg.model.memory_frames):
+    return ["dagger.veto keeps the model from scenery its ring or memory shows, and this run "
+            "has neither; set camera.ring_pixels > 0 (e.g. 8) or model.memory_frames > 0, or "
+            "dagger.veto = False"]
   return []
 
 
@@ -90,7 +94,7 @@ DAGGER = Section("dagger", "DAgger after training: the model flies, the expert l
           Choice("recorded", "over_rules")),
     Field("patience", 0, "stop after this many rounds in a row without a better flight over "
           'fly_split (0: fly every round; needs fly_split "val" or "tune")', Int(0)),
-), checks=(_check_patience, _check_over_rules, _check_teacher))
+), checks=(_check_patience, _check_over_rules, _check_veto, _check_teacher))
 
 SECTIONS = train_config.SECTIONS + (DAGGER,)
 

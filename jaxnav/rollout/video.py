@@ -78,8 +78,8 @@ def flight_video(env, camera, episode: int, actions: np.ndarray, collisions: np.
   drone, = ax.plot([], [], "o", color="tab:blue", ms=6)
   bird_dots, = ax.plot([], [], "o", color="k", ms=4, label="birds")
   ring = frames.get("ring")
-  yaw = np.asarray(jax.vmap(tf.quat_yaw)(jnp.asarray(frames["quat"])))
   if ring is not None:
+    yaw = np.asarray(jax.vmap(tf.quat_yaw)(jnp.asarray(frames["quat"])))
     rays, = ax.plot([], [], "-", color="tab:orange", lw=0.8,
                     label=f"ring's clearance (up to {cfg.camera.ring_range_m:g} m)")
   ax.set_xlim(lo[0], hi[0]); ax.set_ylim(lo[1], hi[1]); ax.set_aspect("equal")
