@@ -61,6 +61,7 @@ def get_config():
   c.dagger.rules_prior = 2.0
   # ... and with the rules' own veto: no level move toward scenery the ring shows nearer than
   # expert.backoff_m. Over the tune scenes it never flew worse (+0.5 +- 0.3 points over the
-  # rules, scenery collisions 7.0% -> 5.8%: "Closed loop", the rules' veto on the default).
+  # rules, scenery collisions 7.0% -> 5.8%: "Closed loop", the rules' veto on the default's
+  # flights).
   c.dagger.veto = True
   return c
