@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 9
+CONFIG_VERSION = 10
 VERSION_KEY = "config_version"
 
 
@@ -108,16 +108,23 @@ def _migrate_7(saved: dict) -> dict:
 
 def _migrate_8(saved: dict) -> dict:
   """8 -> 9: the rounds can be chosen by the model over the rules (by the pilot they record
-  before), and a run's flights vetoed from near scenery (only `fly --veto` before)."""
+  before)."""
   if isinstance(saved.get("dagger"), dict):
     saved["dagger"].setdefault("choose_by", "recorded")
+  return saved
+
+
+def _migrate_9(saved: dict) -> dict:
+  """9 -> 10: a run's own flights can be vetoed from near scenery (only `fly --veto` before)."""
+  if isinstance(saved.get("dagger"), dict):
     saved["dagger"].setdefault("veto", False)
   return saved
 
 
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
                                                  3: _migrate_3, 4: _migrate_4, 5: _migrate_5,
-                                                 6: _migrate_6, 7: _migrate_7, 8: _migrate_8}
+                                                 6: _migrate_6, 7: _migrate_7, 8: _migrate_8,
+                                                 9: _migrate_9}
 
 
 # ------------------------------------------------------------------------ checks

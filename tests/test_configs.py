@@ -142,9 +142,12 @@ def test_saved_configs_carry_their_version_and_migrate():
   del ringed["model"]["clearance_change"]   # version 7: a model read the last clearance only
   migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 7, **ringed}))
   assert migrated.model.clearance_change is False
-  del ringed["dagger"]["choose_by"], ringed["dagger"]["veto"]   # version 8: chosen by the
+  del ringed["dagger"]["veto"]              # version 9: a run's flights had no veto
+  migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 9, **ringed}))
+  assert migrated.dagger.veto is False
+  del ringed["dagger"]["choose_by"]         # version 8: rounds chosen by the pilot recorded
   migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 8, **ringed}))
-  assert migrated.dagger.choose_by == "recorded" and migrated.dagger.veto is False  # recorded, no veto
+  assert migrated.dagger.choose_by == "recorded" and migrated.dagger.veto is False
   newer = __import__("json").dumps({schema.VERSION_KEY: schema.CONFIG_VERSION + 1, **old})
   with pytest.raises(jconfig.ConfigError, match="newer than this jaxnav"):
     schema.load(newer, "'run/config.json'")
