@@ -454,6 +454,13 @@ def migrate(saved: dict, where: str = "the saved config") -> dict:
   return saved
 
 
+def same_saved(saved: dict, other: dict, where: str = "the saved config") -> bool:
+  """Whether two saved configs (dicts as `dump` writes them, of any layout versions) say the
+  same, each brought to CONFIG_VERSION first: a file saved before the layout grew still
+  equals the same config saved today."""
+  return migrate(saved, where) == migrate(other)
+
+
 def load(text: str, where: str = "the saved config") -> ml_collections.ConfigDict:
   """A config saved with `dump` as a ConfigDict (lists back to tuples), migrated."""
   return ml_collections.ConfigDict(_tuples(migrate(json.loads(text), where)))

@@ -81,7 +81,7 @@ def prepare_dir(out: pathlib.Path, cfg, progress: bool = True) -> bool:
                       "Pick an empty or new --workdir.")
     saved = read_json(cfg_file, f"it says which config made '{out}', so nothing there can be "
                       f"trusted: delete the folder '{out}' and rerun to generate it again")
-    if schema.migrate(saved, f"'{cfg_file}'") != schema.migrate(json.loads(cfg_json)):
+    if not schema.same_saved(saved, json.loads(cfg_json), f"'{cfg_file}'"):
       if finished_work(out):
         raise DataError(f"'{out}' holds a dataset made with a different config; refusing to "
                         "overwrite it. Use a new --workdir, or delete that folder yourself.")

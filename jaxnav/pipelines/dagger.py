@@ -115,12 +115,13 @@ def _named_by_round(seen, policy_dir: pathlib.Path, r: int):
 
 
 def _same_recording(seen, want: dict, where: pathlib.Path) -> bool:
-  """Whether a recording's saved config is `want`, its data part read as a saved config is
-  (`schema.migrate`): a jaxnav whose config layout grew since leaves it valid."""
+  """Whether a recording's saved config is `want`, its data part compared as a dataset's
+  config is (`schema.same_saved`): a jaxnav whose config layout grew since leaves it valid."""
   if not (isinstance(seen, dict) and isinstance(seen.get("data"), dict)):
     return False
-  return (dict(seen, data=schema.migrate(seen["data"], f"'{where}'"))
-          == dict(want, data=schema.migrate(want["data"])))
+  rest = lambda rec: {k: v for k, v in rec.items() if k != "data"}
+  return (rest(seen) == rest(want)
+          and schema.same_saved(seen["data"], want["data"], f"'{where}'"))
 
 
 def record_round(cfg, policy_dir: pathlib.Path, out: pathlib.Path, r: int,
