@@ -186,6 +186,27 @@ def test_label_noise_is_deterministic_and_targets_the_victim():
   np.testing.assert_array_equal(labels.noisy_labels(y, vic, table, 0.0, "random", 5), y)
 
 
+def test_windows_beside_a_bird_weigh_train_bird_weight(tiny_dataset):
+  """A frame weighs train.bird_weight where any recorded bird's centre is nearer the drone than
+  train.bird_radius_m (closed form on three frames), and only the train split carries it."""
+  pos = np.array([[0, 0, 2], [5, 5, 2], [0, 0, 0]], np.float32)
+  birds = np.array([[[2.9, 0, 2], [9, 9, 9]], [[5, 5, 8.1], [5, 8.5, 2]], [[0, 3.1, 0], [0, 0, 3]]],
+                   np.float32)
+  np.testing.assert_array_equal(labels.bird_weights(dict(pos=pos, birds=birds), 4.0, 3.0),
+                                [4.0, 1.0, 1.0])
+  np.testing.assert_array_equal(labels.bird_weights(dict(pos=pos, birds=birds), 4.0, 3.0, chunk=2),
+                                [4.0, 1.0, 1.0])
+  man = dataset.manifest(tiny_dataset)
+  cfg = splits.with_dataset(tiny(bird_weight=5.0, bird_radius_m=4.0), man)
+  loaded = splits.load_splits(cfg, tiny_dataset, man["action_names"], splits=("train", "val"))
+  assert "weight" not in loaded["val"].data
+  frames = dataset.load_split(tiny_dataset, "train")
+  near = np.linalg.norm(frames["birds"] - frames["pos"][:, None], axis=-1).min(1) < 4.0
+  assert 0 < near.sum() < len(near), "the test needs frames with and without a bird near"
+  np.testing.assert_array_equal(np.asarray(loaded["train"].data["weight"]),
+                                np.where(near, 5.0, 1.0))
+
+
 @pytest.mark.slow
 def test_the_rules_as_teacher_label_every_split_a_run_learns_and_is_scored_on(tiny_dataset,
                                                                               tmp_path,
@@ -353,6 +374,14 @@ def test_train_step_shapes_and_loss_decreases_on_a_fixed_batch(tiny_dataset):
   _, g = changed(jax.tree.map(jnp.copy, state), steady, idx)
   _, h = plain(jax.tree.map(jnp.copy, state), steady, idx)
   assert float(g["loss"]) == pytest.approx(float(h["loss"]), abs=1e-6)
+  # the split's loss weights (train.bird_weight): the same weight on every window is a
+  # weighted mean equal to the plain loss; a heavier window pulls it toward its own loss
+  n = s.data["label"].shape[0]
+  _, i = plain(jax.tree.map(jnp.copy, state), dict(s.data, weight=jnp.full(n, 3.0)), idx)
+  assert float(i["loss"]) == pytest.approx(float(c["loss"]), abs=1e-5)
+  heavy = jnp.ones(n).at[np.asarray(idx)[0]].set(50.0)
+  _, j = plain(jax.tree.map(jnp.copy, state), dict(s.data, weight=heavy), idx)
+  assert float(j["loss"]) != pytest.approx(float(c["loss"]), abs=1e-4)
 
 
 # ------------------------------------------------------------------ whole runs

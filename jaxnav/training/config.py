@@ -82,6 +82,11 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
     Field("logit_adjust_tau", 1.0, '"logit_adjust": the prior\'s scale (0: plain CE)', Num(0)),
     Field("change_weight", 1.0, "loss weight of windows whose label differs from the action "
           "flown last (manoeuvre onsets; 1: plain)", POSITIVE),
+    Field("bird_weight", 1.0, "loss weight of training windows whose last frame has a bird "
+          "within train.bird_radius_m of the drone (the recorded birds: where the expert's "
+          "dodges are; 1: plain)", POSITIVE),
+    Field("bird_radius_m", 3.0, "how near a bird makes a window weigh train.bird_weight",
+          POSITIVE),
     Field("prev_action_dropout", 0.25, "the action flown last is hidden (-1) on this fraction of "
           "training windows, so the model also reads the frames", PROBABILITY),
     Field("mirror_prob", 0.0, "windows flipped left-right (frames, victim dy, actions mirrored): "

@@ -59,6 +59,19 @@ def noisy_labels(labels: np.ndarray, victim: np.ndarray, action_table: np.ndarra
   return np.where(hit, other, labels).astype(np.int32)
 
 
+def bird_weights(frames: dict, weight: float, radius_m: float, chunk: int = 65536) -> np.ndarray:
+  """(N,) float32 each frame's loss weight by the birds recorded with it: `weight` where a
+  bird's centre lies within radius_m of the drone's, 1 elsewhere. The birds (N, B, 3) are
+  read `chunk` frames at a time (mapped shards stay on disk)."""
+  n = len(frames["pos"])
+  near = np.zeros(n, bool)
+  for i in range(0, n, chunk):
+    birds = np.asarray(frames["birds"][i:i + chunk], np.float32)             # (C, B, 3)
+    pos = np.asarray(frames["pos"][i:i + chunk], np.float32)                 # (C, 3)
+    near[i:i + chunk] = np.min(np.linalg.norm(birds - pos[:, None], axis=-1), axis=1) < radius_m
+  return np.where(near, weight, 1.0).astype(np.float32)
+
+
 def class_weights(labels: np.ndarray, num_classes: int) -> np.ndarray:
   """Inverse-frequency weights n / (K_present * n_c), mean 1 over samples; 0 for absent classes."""
   counts = np.bincount(labels, minlength=num_classes).astype(np.float64)

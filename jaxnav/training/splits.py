@@ -24,7 +24,8 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
   """{split: windows.Split}, training labels corrupted by train.label_noise when noisy_train.
 
   Every split's labels are train.teacher's (`labels.teacher_labels`);
-  with train.rules_prior > 0 the rules' action on each frame is kept beside them (`rules`).
+  with train.rules_prior > 0 the rules' action on each frame is kept beside them (`rules`),
+  and with train.bird_weight != 1 the train windows' loss weights (`labels.bird_weights`).
   extra_train: more recordings (DAgger rounds) whose train frames join the train split.
   mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
   progress: a bar while the rules label a split.
@@ -40,7 +41,9 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                                  for (d, part), frames_ in zip(sources, parts)])
       frames = (dict(frames, label=labels.teacher_labels(cfg, frames, by_rules))
                 if cfg.train.teacher != "expert" else dict(frames, rules=by_rules))
-    train_labels = None
+    train_labels, weights = None, None
+    if name == "train" and cfg.train.bird_weight != 1.0:
+      weights = labels.bird_weights(frames, cfg.train.bird_weight, cfg.train.bird_radius_m)
     if name == "train" and noisy_train:
       train_labels = labels.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
                                     cfg.train.label_noise, cfg.train.label_noise_mode,
@@ -58,7 +61,8 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
                                          jnp.asarray(np.asarray(frames["ring"], np.float32))))
     out[name] = windows.Split(frames, cfg.train.seq_len, labels=train_labels, on_device=on_device,
                               put=lambda x: parallel.replicate(x, mesh),
-                              prefetch=cfg.train.prefetch_batches, clearance=clearance)
+                              prefetch=cfg.train.prefetch_batches, clearance=clearance,
+                              weights=weights)
   return out
 
 

@@ -90,8 +90,8 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                cost_weight: float = 0.0, sensor=None, max_range_m: float = 12.0,
                rules_prior: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
-  odometry (B,6), label (B,)[, scores (B,K)][, rules (B,)]} (the keyword arguments:
-  `StepConfig`).
+  odometry (B,6), label (B,)[, scores (B,K)][, rules (B,)][, weight (B,)]} (the keyword
+  arguments: `StepConfig`).
 
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
@@ -102,9 +102,10 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                                                   batch["depth_mm"], sensor, max_range_m))
   depth, victim, prev_action, odometry, clearance = model_inputs(model, batch)
   label = batch["label"]
-  changes = None
+  sample_weights = batch.get("weight")   # (B,) the split's loss weights (a bird near), or None
   if change_weight != 1.0:   # before the flown action is hidden; mirroring keeps (in)equality
-    changes = jnp.where((prev_action >= 0) & (label != prev_action), change_weight, 1.0)
+    onset = jnp.where((prev_action >= 0) & (label != prev_action), change_weight, 1.0)
+    sample_weights = onset if sample_weights is None else sample_weights * onset
   if prev_action_dropout > 0:   # teach the "not known" input (-1): recorded frames, first frames
     hide = jax.random.uniform(hide_key, prev_action.shape) < prev_action_dropout
     prev_action = jnp.where(hide, -1, prev_action)
@@ -129,11 +130,13 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
     fitted = logits if logit_prior is None else logits + logit_prior
     if score_temperature > 0:
       targets = losses.score_targets(scores, score_temperature)
-      loss = losses.weighted_soft_cross_entropy(fitted, targets, label, class_weights, changes)
+      loss = losses.weighted_soft_cross_entropy(fitted, targets, label, class_weights,
+                                                sample_weights)
     else:
-      loss = losses.weighted_cross_entropy(fitted, label, class_weights, changes)
+      loss = losses.weighted_cross_entropy(fitted, label, class_weights, sample_weights)
     if cost_weight > 0:   # the cost of what flies: the logits without the loss-only prior
-      loss += cost_weight * losses.expected_cost(logits, scores, label, class_weights, changes)
+      loss += cost_weight * losses.expected_cost(logits, scores, label, class_weights,
+                                                 sample_weights)
     return loss, logits
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)

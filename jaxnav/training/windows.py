@@ -30,11 +30,12 @@ class Split:
 
   def __init__(self, frames: dict[str, np.ndarray], seq_len: int, labels: np.ndarray | None = None,
                on_device: bool = True, put=jax.device_put, prefetch: int = 4,
-               clearance: np.ndarray | None = None):
+               clearance: np.ndarray | None = None, weights: np.ndarray | None = None):
     """put: places each on-device array (`parallel.replicate` puts it on every device).
     prefetch: off the device, batches gathered ahead of the step (`iter_batch_args`).
     clearance: (N, D) the remembered clearance at every frame, for a model that remembers
-    (`render.memory.clearance_of_frames`)."""
+    (`render.memory.clearance_of_frames`). weights: (N,) the loss weight of the window
+    ending at each frame (`labels.bird_weights`); None: all 1."""
     self.seq_len = seq_len
     self.prefetch = prefetch
     self.ends = dataset.window_ends(frames["episode"], frames["step"], seq_len).astype(np.int32)
@@ -54,6 +55,8 @@ class Split:
       self.data["scores"] = xp(np.asarray(frames["scores"], np.float32))
     if "rules" in frames:     # the rules' action on every frame (train.rules_prior)
       self.data["rules"] = xp(np.asarray(frames["rules"], np.int32))
+    if weights is not None:
+      self.data["weight"] = xp(np.asarray(weights, np.float32))
     if clearance is not None:
       self.data["clearance"] = xp(np.asarray(clearance, np.float32))
     self.host_depth = depth
@@ -109,15 +112,16 @@ def previous_actions(frames: dict[str, np.ndarray]) -> np.ndarray:
 def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
   """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16 and victim (B, T, 4) of the
   window's frames [i-T+1 .. i] (and clearance (B, T, D) where the split has it), and
-  prev_action (B,), odometry (B, 6) and label (B,) of frame i (and its scores (B, K) and
-  rules (B,) where the split has them).
+  prev_action (B,), odometry (B, 6) and label (B,) of frame i (and its scores (B, K), rules
+  (B,) and loss weight (B,) where the split has them).
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
   xp = jnp if isinstance(data["depth_mm"], jax.Array) else np    # traced: a jax.Array too
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
   return dict(**{k: data[k][frames] for k in ("depth_mm", "victim", "clearance") if k in data},
-              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules")
+              **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules",
+                                        "weight")
                  if k in data})
 
 
