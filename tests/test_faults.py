@@ -497,3 +497,24 @@ def test_a_workdir_with_no_finished_work_takes_the_corrected_config(tiny_dataset
   ck.close()
   with pytest.raises(CheckpointError, match="different config"):     # one with a checkpoint is
     checkpoint.write_run_files(wd, wrong, names)
+
+
+def test_a_run_config_edited_at_its_own_layout_version_is_named_with_its_fields(tmp_path):
+  """A run's config.json that lacks a field, or holds a value its check refuses, at the layout
+  version it names (no migration fills it) is one CheckpointError naming the file, the fields
+  and the fix, when a run resumes on it or a command loads it, not an AttributeError later."""
+  names = ["hover", "forward"]
+  checkpoint.write_run_files(tmp_path, tiny_config(), names)
+  path = checkpoint.ckpt_dir(tmp_path) / checkpoint.CONFIG_FILE
+  saved = json.loads(path.read_text())
+  del saved["train"]["seq_len"]
+  saved["model"]["backbone"] = "resnet_9000"
+  path.write_text(json.dumps(saved))
+  for attempt in (lambda: checkpoint.read_run_files(tmp_path),
+                  lambda: checkpoint.write_run_files(tmp_path, tiny_config(), names)):
+    with pytest.raises(CheckpointError) as e:
+      attempt()
+    said = str(e.value)
+    assert f"'{path}'" in said and "train.seq_len" in said and "model.backbone" in said
+    assert "--workdir" in said                                # the fix
+  assert "seq_len" not in json.loads(path.read_text())["train"]   # nothing overwritten

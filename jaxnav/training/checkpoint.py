@@ -29,8 +29,9 @@ import orbax.checkpoint as ocp
 
 from jaxnav import distributed, files, schema
 from jaxnav import models
-from jaxnav.errors import CheckpointError
+from jaxnav.errors import CheckpointError, ConfigError
 from jaxnav.files import atomic_write, read_json_text
+from jaxnav.training import config as train_config
 from jaxnav.training import state as tstate
 
 WHICH = ("latest", "best")
@@ -180,6 +181,19 @@ def _run_file(path: pathlib.Path, fix: str) -> str:
   return read_json_text(path, fix, CheckpointError)
 
 
+def _saved_config(path: pathlib.Path, d: pathlib.Path) -> ml_collections.ConfigDict:
+  """The run's config file, migrated; CheckpointError naming the file and every field it lacks
+  or holds wrongly in the sections a training run reads (a file edited or damaged at its own
+  layout version), where reading it would fail later on one of them."""
+  cfg = schema.load(_run_file(path, _config_fix(d)), f"'{path}'")
+  try:
+    schema.validate(cfg, train_config.SECTIONS, checks=())
+  except ConfigError as e:
+    raise CheckpointError(f"'{path}' is not a config this jaxnav can run: {e}; "
+                          f"{_config_fix(d)}") from None
+  return cfg
+
+
 def _config_fix(d: pathlib.Path) -> str:
   return (f"it names the config the run was trained with, so the run cannot be resumed or "
           f"loaded: delete '{d}' to train again from the start, or use a new --workdir")
@@ -198,7 +212,7 @@ def _write_run_files(workdir, cfg, action_names: list[str]) -> None:
   d.mkdir(parents=True, exist_ok=True)
   path = d / CONFIG_FILE
   if path.is_file():
-    old = schema.load(_run_file(path, _config_fix(d)), f"'{path}'")
+    old = _saved_config(path, d)
     diff = [f for f in schema.differences(old, cfg)
             if f not in RESUMABLE_FIELDS and not f.startswith(RESUMABLE_SECTIONS)]
     if diff and not any(_steps(d / which) for which in WHICH):
@@ -220,7 +234,7 @@ def read_run_files(workdir) -> tuple[ml_collections.ConfigDict, list[str]]:
     raise CheckpointError(f"'{workdir}' has no trained model ({d / CONFIG_FILE} missing); train "
                           f"one with `python -m jaxnav.train --config=configs/default.py "
                           f"--workdir={workdir}`")
-  return (schema.load(_run_file(d / CONFIG_FILE, _config_fix(d)), f"'{d / CONFIG_FILE}'"),
+  return (_saved_config(d / CONFIG_FILE, d),
           json.loads(_run_file(d / ACTIONS_FILE, (
               f"rerun `python -m jaxnav.train` with the run's config and --workdir={workdir}: "
               "it writes the file again"))))
