@@ -42,8 +42,9 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
       frames = (dict(frames, label=labels.teacher_labels(cfg, frames, by_rules))
                 if cfg.train.teacher != "expert" else dict(frames, rules=by_rules))
     train_labels, weights = None, None
-    if name == "train" and cfg.train.bird_weight != 1.0:
-      weights = labels.bird_weights(frames, cfg.train.bird_weight, cfg.train.bird_radius_m)
+    if name == "train" and cfg.train.bird_weight != 1.0:   # per part, as the rules' labels
+      weights = np.concatenate([stored_bird_weights(cfg, d, part, frames_)
+                                for (d, part), frames_ in zip(sources, parts)])
     if name == "train" and noisy_train:
       train_labels = labels.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
                                     cfg.train.label_noise, cfg.train.label_noise_mode,
@@ -88,6 +89,16 @@ def stored_rules_labels(cfg, data_dir, split: str, frames: dict, progress: bool 
   rest = {k: v for k, v in cfg.to_dict().items() if k not in ("train", "dagger", "model")}
   return _per_stored_split("rules", data_dir, split, rest,
                            lambda: labels.rules_labels(cfg, frames, progress))
+
+
+def stored_bird_weights(cfg, data_dir, split: str, frames: dict) -> np.ndarray:
+  """`labels.bird_weights` of a stored split's frames at train.bird_weight and bird_radius_m,
+  once per process (`_per_stored_split`): every round reads the birds of each recording so
+  far again otherwise."""
+  t = cfg.train
+  return _per_stored_split(
+      "bird_weights", data_dir, split, dict(weight=t.bird_weight, radius_m=t.bird_radius_m),
+      lambda: labels.bird_weights(frames, t.bird_weight, t.bird_radius_m))
 
 
 def stored_clearance(cfg, data_dir, split: str, frames: dict) -> np.ndarray:
