@@ -49,7 +49,7 @@ def tiny(**train):
                                          ("label_noise_mode", "flip"), ("lr_schedule", "linear"),
                                          ("mirror_prob", 2.0), ("logit_adjust_tau", -1.0),
                                          ("change_weight", 0.0), ("prefetch_batches", -1),
-                                         ("teacher", "planner")])
+                                         ("teacher", "planner"), ("average_decay", 1.0)])
 def test_validate_train_config_names_the_field(field, value):
   cfg = tiny_config()
   with cfg.ignore_type():
@@ -312,6 +312,34 @@ def test_class_weights_are_inverse_frequency():
   np.testing.assert_allclose(w, [6 / 9, 6 / 3, 6 / 6, 0.0], rtol=1e-6)
 
 
+def test_the_parameters_average_follows_its_recurrence_and_is_what_a_run_evaluates():
+  """make_optimizer(average_decay=d) keeps a = d a + (1 - d) p after every step, from a = p0
+  (a NumPy recurrence over the parameters Adam alone reaches), and evaluated_params returns
+  it; without it, the trained parameters."""
+  grad = lambda p: {"w": 2.0 * p["w"] - 1.0, "b": jnp.sin(p["b"])}
+  p0 = {"w": jnp.array([3.0, -2.0]), "b": jnp.array(0.5)}
+  averaged, plain = tstate.make_optimizer(0.1, average_decay=0.8), tstate.make_optimizer(0.1)
+  sa, sp = averaged.init(p0), plain.init(p0)
+  pa, pp = p0, p0
+  want = {k: np.asarray(v, np.float64) for k, v in p0.items()}
+  for _ in range(5):
+    ua, sa = averaged.update(grad(pa), sa, pa)
+    up, sp = plain.update(grad(pp), sp, pp)
+    pa, pp = optax_apply(pa, ua), optax_apply(pp, up)
+    want = {k: 0.8 * want[k] + 0.2 * np.asarray(pp[k]) for k in want}
+  assert_trees_equal(pa, pp)    # the average leaves the updates as they are
+  got = tstate.evaluated_params(tstate.TrainState(params=pa, opt_state=sa, step=0, rng=None))
+  for k in want:
+    np.testing.assert_allclose(np.asarray(got[k]), want[k], rtol=1e-5)
+    assert not np.allclose(np.asarray(got[k]), np.asarray(pa[k]))
+  assert tstate.evaluated_params(tstate.TrainState(params=pp, opt_state=sp, step=0,
+                                                   rng=None)) is pp
+
+
+def optax_apply(params, updates):
+  return jax.tree.map(lambda p, u: p + u, params, updates)
+
+
 # ------------------------------------------------------------------ the step
 
 
@@ -426,6 +454,24 @@ def test_resume_equals_uninterrupted(runs):
   assert ma == mb and [m["epoch"] for m in ma] == [1, 2]
   assert {"train/loss", "train/accuracy", "val/accuracy", "val/macro_f1",
           "val/own_accuracy", "val/own_macro_f1"} <= set(ma[0])
+
+
+@pytest.mark.slow
+def test_a_run_keeps_flies_and_resumes_the_average_of_its_parameters(runs, tiny_dataset):
+  """train.average_decay: the best checkpoint (what flies) holds the average, and a run
+  resumed after an epoch ends where one trained in one go ends, the average included."""
+  cfg = lambda epochs: tiny(epochs=epochs, average_decay=0.9)
+  whole = loop.train(cfg(2), workdir_with(runs["root"] / "avg", tiny_dataset), progress=False)
+  wd = workdir_with(runs["root"] / "avg_resumed", tiny_dataset)
+  first = loop.train(cfg(1), wd, progress=False)
+  _, best, _, _ = checkpoint.load_model(wd, "best")     # one epoch: the best is its average
+  assert_trees_equal(best, tstate.evaluated_params(first["state"]))
+  assert not np.allclose(*(np.asarray(jax.tree.leaves(t)[0]) for t in
+                           (best, first["state"].params)))
+  resumed = loop.train(cfg(2), wd, progress=False)
+  assert_trees_equal(whole["state"], resumed["state"])
+  assert_trees_equal(tstate.evaluated_params(whole["state"]),
+                     tstate.evaluated_params(resumed["state"]))
 
 
 @pytest.mark.slow

@@ -73,6 +73,9 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
     Field("learning_rate", 1e-3, "Adam's (peak) learning rate", POSITIVE),
     Field("lr_schedule", "constant", '"cosine": decayed to 5% over train.epochs',
           Choice("constant", "cosine")),
+    Field("average_decay", 0.0, "> 0: the run scores, keeps and flies the moving average of its "
+          "parameters, this much of it kept per step (e.g. 0.999: about the last 1,000 steps); "
+          "0: the trained parameters", Num(0, 1, open_hi=True)),
     Field("epochs", 20, "passes over the training windows", Int(1)),
     Field("steps_per_epoch", 0, "0: an epoch is one pass over the windows; > 0: at most this "
           "many steps, on a random subset of them (each epoch another)", Int(0)),

@@ -161,7 +161,8 @@ def _prepare(cfg, workdir: pathlib.Path, mesh, progress: bool, extra_train, init
   model = models.build_model(cfg.model)
   tx = tstate.make_optimizer(t.learning_rate, t.lr_schedule,
                              t.epochs * windows.steps_per_epoch(train_split, t.batch_size,
-                                                                t.steps_per_epoch))
+                                                                t.steps_per_epoch),
+                             t.average_decay)
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
   if init_params is not None:
@@ -208,9 +209,9 @@ class ValScores:
   """val/loss, val/accuracy, val/macro_f1 of the windowed val split."""
 
   def __call__(self, run: Run, record: dict) -> None:
-    _, _, acc, f1, loss = step_.evaluate_split(run.predict, run.state.params, run.val_split,
-                                              run.cfg.train.eval_batch_size, len(run.names),
-                                              run.mesh)
+    _, _, acc, f1, loss = step_.evaluate_split(run.predict, tstate.evaluated_params(run.state),
+                                              run.val_split, run.cfg.train.eval_batch_size,
+                                              len(run.names), run.mesh)
     record.update({"val/loss": loss, "val/accuracy": acc, "val/macro_f1": f1})
 
 
@@ -231,7 +232,8 @@ class FedBackScores:
       record.update({"val/own_accuracy": record["val/accuracy"],
                      "val/own_macro_f1": record["val/macro_f1"]})
       return
-    logits = self.streams.logits(self.stream_fn, run.state.params, run.model, run.mesh)
+    logits = self.streams.logits(self.stream_fn, tstate.evaluated_params(run.state), run.model,
+                                 run.mesh)
     own = metrics.scores(self.y, np.argmax(logits, -1), len(run.names))
     record.update({"val/own_accuracy": own["accuracy"], "val/own_macro_f1": own["macro_f1"]})
 
@@ -260,14 +262,15 @@ def _score(record: dict) -> float:
 
 
 class KeepBest:
-  """The best checkpoint (params) of the epoch with the highest val/macro_f1 so far."""
+  """The best checkpoint (the evaluated params: the moving average where the run keeps one)
+  of the epoch with the highest val/macro_f1 so far."""
 
   def __call__(self, run: Run, record: dict) -> None:
     best = run.meta.get("best")
     if best is None or _score(record) > _score(best):
       run.meta = dict(run.meta, best_epoch=record["epoch"], best=record)
-      run.ckpt.save_best(run.state.params, dict(epoch=record["epoch"], step=record["step"],
-                                                metrics=record))
+      run.ckpt.save_best(tstate.evaluated_params(run.state),
+                         dict(epoch=record["epoch"], step=record["step"], metrics=record))
 
 
 class SaveLatest:

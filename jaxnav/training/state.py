@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import flax.struct
 import jax
@@ -25,20 +25,56 @@ def make_key(seed: int) -> jax.Array:
   return jax.random.key(seed, impl=KEY_IMPL)
 
 
+class ParamsAverage(NamedTuple):
+  """The optimizer state of `params_average`: the moving average of the parameters."""
+  params: Any
+
+
+def params_average(decay: float) -> optax.GradientTransformation:
+  """Keeps an exponential moving average of the parameters the updates lead to (decay per
+  step; it starts at the initial parameters, so it needs no bias correction) and leaves the
+  updates as they are. Last in a chain: it sees the updates that are applied. Being
+  optimizer state, it is checkpointed and restored with it."""
+
+  def init(params):
+    return ParamsAverage(params=jax.tree.map(jnp.copy, params))   # its own buffers: donated
+
+  def update(updates, state, params=None):
+    if params is None:
+      raise ValueError("params_average needs the params passed to update")
+    avg = jax.tree.map(lambda a, p, u: decay * a + (1.0 - decay) * (p + u),
+                       state.params, params, updates)
+    return updates, ParamsAverage(params=avg)
+
+  return optax.GradientTransformation(init, update)
+
+
 def make_optimizer(learning_rate: float, schedule: str = "constant",
-                   total_steps: int | None = None) -> optax.GradientTransformation:
-  """Adam at a constant rate, or cosine-decayed to 5% of it over total_steps.
+                   total_steps: int | None = None,
+                   average_decay: float = 0.0) -> optax.GradientTransformation:
+  """Adam at a constant rate, or cosine-decayed to 5% of it over total_steps; with
+  `average_decay` > 0 it also keeps the parameters' moving average (`params_average`),
+  which `evaluated_params` returns.
 
   The schedule's position is a count in the optimizer state, so a resumed run goes on
   from where it stopped.
   """
   if schedule == "constant":
-    return optax.adam(learning_rate)
-  if schedule == "cosine":
+    adam = optax.adam(learning_rate)
+  elif schedule == "cosine":
     if not total_steps or total_steps < 1:
       raise ValueError("a cosine schedule needs total_steps >= 1")
-    return optax.adam(optax.cosine_decay_schedule(learning_rate, total_steps, alpha=0.05))
-  raise ValueError(f"unknown learning-rate schedule {schedule!r}; 'constant' or 'cosine'")
+    adam = optax.adam(optax.cosine_decay_schedule(learning_rate, total_steps, alpha=0.05))
+  else:
+    raise ValueError(f"unknown learning-rate schedule {schedule!r}; 'constant' or 'cosine'")
+  return optax.chain(adam, params_average(average_decay)) if average_decay > 0 else adam
+
+
+def evaluated_params(state: "TrainState"):
+  """The parameters a run scores, keeps as its best and flies: the moving average where its
+  optimizer keeps one (`make_optimizer(average_decay=...)`), else the trained ones."""
+  last = state.opt_state[-1] if isinstance(state.opt_state, tuple) and state.opt_state else None
+  return last.params if isinstance(last, ParamsAverage) else state.params
 
 
 def init_params(model: models.DroneActionNet, seq_len: int, height: int, width: int, seed: int):
