@@ -116,6 +116,31 @@ PY
       cp $unseen/fly_unseen.md "$OUT/" 2>/dev/null   # the device hands back 8 files: the card, the log, the state, this
       echo "gpu_dagger: $(( $(date +%s) - t0 )) s; seeds still unfinished: $(unfinished); unseen report of $picked: $([ -f $unseen/fly_unseen.json ] && echo yes || echo no)" | tee -a "$log"
       tail -n 40 "$log" ;;
+    cpu_seeds)  # README command 1's config for each variant "name:flags" of $CS_VARIANTS and each seed of $CS_SEEDS, all at once
+      # on one card (one dataset), each flown after its round over the tune scenes; for choosing a CPU recipe over more seeds
+      # than the CPU can train (paired seed by seed; the card's last bits differ from the CPU's); within $CS_BUDGET s
+      t0=$(date +%s); root=/tmp/cpu_seeds; seeds=${CS_SEEDS:-0 1 2}; log="$OUT/cpu_seeds.log"
+      python -m jaxnav.generate --config=configs/default.py --workdir=$root/data 2>&1 | clean | tail -n 2 | tee -a "$log"
+      IFS=';' read -ra variants <<< "${CS_VARIANTS:-default:}"
+      runs=$(for v in "${variants[@]}"; do for s in $seeds; do printf "%s " "${v%%:*}_s$s"; done; done); frac=$(share "$runs")
+      for v in "${variants[@]}"; do
+        for s in $seeds; do
+          w=$root/${v%%:*}_s$s; mkdir -p $w && { [ -e $w/dataset ] || ln -s ../data/dataset $w/dataset; }
+          XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout $(( t0 + ${CS_BUDGET:-540} - $(date +%s) )) python -m jaxnav.dagger --config=configs/default.py --workdir=$w ${v#*:} --config.train.seed=$s --config.dagger.fly_split=tune 2>&1 | clean | grep '^done\|^dagger\|^model\|^rules\|^expert\|rror' | sed "s|^|$(basename $w): |" >> "$log" &
+        done
+      done; wait
+      python - "$root" "$OUT/cpu_seeds.json" <<'PY' | tee -a "$log"   # one file back: the device returns at most 8
+import json, pathlib, sys
+runs = {}
+for w in sorted(pathlib.Path(sys.argv[1]).glob("*_s*")):
+    r, rounds = w / "dagger/last/fly/tune.json", w / "dagger/rounds.md"
+    runs[w.name] = dict(tune=json.loads(r.read_text()) if r.exists() else None,
+                        rounds=rounds.read_text() if rounds.exists() else None)
+    rows = {x["pilot"]: x for x in runs[w.name]["tune"]["rows"]} if r.exists() else {}
+    print(w.name, " ".join(f"{p} {x['reached_first']:.3f}" for p, x in rows.items()) or "unfinished")
+pathlib.Path(sys.argv[2]).write_text(json.dumps(runs, indent=1))
+PY
+      echo "cpu_seeds: $(( $(date +%s) - t0 )) s" | tee -a "$log" ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes=1000 --worlds=500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
     experts)  # the pilot as the default dataset flies it, and with the map and turning birds
       map="--config.expert.route_cell_m=0.5 --config.expert.escape_by_room=True"; turn="--config.expert.bird_prediction=turning --config.expert.bird_margin_m=0.3"
