@@ -119,13 +119,18 @@ PY
     cpu_seeds)  # README command 1's config for each variant "name:flags" of $CS_VARIANTS and each seed of $CS_SEEDS, all at once
       # on one card (one dataset), each flown after its round over the tune scenes; for choosing a CPU recipe over more seeds
       # than the CPU can train (paired seed by seed; the card's last bits differ from the CPU's); within $CS_BUDGET s
+      # a variant whose flags change the data ($CS_OWN_DATA: names) generates a dataset of its own, the rest share one
       t0=$(date +%s); root=/tmp/cpu_seeds; seeds=${CS_SEEDS:-0 1 2}; log="$OUT/cpu_seeds.log"
-      python -m jaxnav.generate --config=configs/default.py --workdir=$root/data 2>&1 | clean | tail -n 2 | tee -a "$log"
       IFS=';' read -ra variants <<< "${CS_VARIANTS:-default:}"
+      data_of() { case " ${CS_OWN_DATA:-} " in *" $1 "*) echo data_$1;; *) echo data;; esac; }
+      python -m jaxnav.generate --config=configs/default.py --workdir=$root/data 2>&1 | clean | tail -n 2 | tee -a "$log"
+      for v in "${variants[@]}"; do
+        d=$(data_of ${v%%:*}); [ $d = data ] || python -m jaxnav.generate --config=configs/default.py --workdir=$root/$d ${v#*:} 2>&1 | clean | tail -n 2 | tee -a "$log"
+      done
       runs=$(for v in "${variants[@]}"; do for s in $seeds; do printf "%s " "${v%%:*}_s$s"; done; done); frac=$(share "$runs")
       for v in "${variants[@]}"; do
         for s in $seeds; do
-          w=$root/${v%%:*}_s$s; mkdir -p $w && { [ -e $w/dataset ] || ln -s ../data/dataset $w/dataset; }
+          w=$root/${v%%:*}_s$s; mkdir -p $w && { [ -e $w/dataset ] || ln -s ../$(data_of ${v%%:*})/dataset $w/dataset; }
           XLA_PYTHON_CLIENT_MEM_FRACTION=$frac timeout $(( t0 + ${CS_BUDGET:-540} - $(date +%s) )) python -m jaxnav.dagger --config=configs/default.py --workdir=$w ${v#*:} --config.train.seed=$s --config.dagger.fly_split=tune 2>&1 | clean | grep '^done\|^dagger\|^model\|^rules\|^expert\|rror' | sed "s|^|$(basename $w): |" >> "$log" &
         done
       done; wait
