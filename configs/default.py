@@ -8,7 +8,7 @@ epochs, in about 15 minutes on two cores from a fresh clone, install included.
 Its shape and what it measures: experiments/results.md, "Current figures" and "Closed loop:
 does the learned pilot fly?". Two frames still let the ConvLSTM see motion (birds), and the
 time saved on longer windows buys scenes ("Training: what lifts the windowed score"). The
-drone carries a ring of four 8x8 range cameras besides its camera (forward, left, back,
+drone carries a ring of four 16x16 range cameras besides its camera (forward, left, back,
 right), whose clearance the rules read in those four headings and the model in sixteen,
 with its change since the frame before; the model sees no other input than the frames, the
 victim vector and that clearance: an input that tells it what the drone is doing scores
@@ -26,9 +26,12 @@ def get_config():
   c = jconfig.defaults()
   c.data.num_episodes = 180
   c.data.worlds_per_batch = 60
-  # Four 8x8 range views of 90 degrees: the rules with them halve their scenery collisions
-  # (results.md, "Closed loop", a ring of range cameras); 8 px does as well as 16.
-  c.camera.ring_pixels = 8
+  # Four 16x16 range views of 90 degrees: the rules with them halve their scenery collisions
+  # (results.md, "Closed loop", a ring of range cameras), and at 16 px they see a bird three
+  # metres out where 8 px misses four in ten; with the parameters' average (below) the model
+  # flies higher over the rules than at 8 px ("Closed loop", the parameters' average and a
+  # ring of 16 pixels).
+  c.camera.ring_pixels = 16
   # The clearance in sixteen headings, and its change since the frame before: the model alone
   # flies 7.7 +- 4.1 points higher over the tune scenes (fewer hovers to the time limit), over
   # the rules as high ("Closed loop", the clearance's change in sixteen headings).
@@ -43,6 +46,10 @@ def get_config():
   c.train.batch_size = 32
   c.train.learning_rate = 1e-3
   c.train.epochs = 6
+  # Every score, the best checkpoint and every flight read the moving average of the
+  # parameters (about the last 1,000 steps), not the last step's: the model alone varies
+  # less from seed to seed ("Closed loop", the parameters' average and a ring of 16 pixels).
+  c.train.average_decay = 0.999
   # Half the log prior added to the logits in the loss lifts the rare classes without
   # reweighting any sample; inverse-frequency weights kept this small model from fitting
   # (results.md, "Training: what lifts the windowed score", loss, sequence length and birds).
