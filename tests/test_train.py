@@ -10,6 +10,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from conftest import tiny_config
@@ -325,7 +326,7 @@ def test_the_parameters_average_follows_its_recurrence_and_is_what_a_run_evaluat
   for _ in range(5):
     ua, sa = averaged.update(grad(pa), sa, pa)
     up, sp = plain.update(grad(pp), sp, pp)
-    pa, pp = optax_apply(pa, ua), optax_apply(pp, up)
+    pa, pp = optax.apply_updates(pa, ua), optax.apply_updates(pp, up)
     want = {k: 0.8 * want[k] + 0.2 * np.asarray(pp[k]) for k in want}
   assert_trees_equal(pa, pp)    # the average leaves the updates as they are
   got = tstate.evaluated_params(tstate.TrainState(params=pa, opt_state=sa, step=0, rng=None))
@@ -334,10 +335,6 @@ def test_the_parameters_average_follows_its_recurrence_and_is_what_a_run_evaluat
     assert not np.allclose(np.asarray(got[k]), np.asarray(pa[k]))
   assert tstate.evaluated_params(tstate.TrainState(params=pp, opt_state=sp, step=0,
                                                    rng=None)) is pp
-
-
-def optax_apply(params, updates):
-  return jax.tree.map(lambda p, u: p + u, params, updates)
 
 
 # ------------------------------------------------------------------ the step
@@ -472,6 +469,8 @@ def test_a_run_keeps_flies_and_resumes_the_average_of_its_parameters(runs, tiny_
   assert_trees_equal(whole["state"], resumed["state"])
   assert_trees_equal(tstate.evaluated_params(whole["state"]),
                      tstate.evaluated_params(resumed["state"]))
+  _, latest, _, _ = checkpoint.load_model(wd, "latest")    # what --which=latest flies
+  assert_trees_equal(latest, tstate.evaluated_params(resumed["state"]))
 
 
 @pytest.mark.slow

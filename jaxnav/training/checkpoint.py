@@ -38,6 +38,7 @@ WHICH = ("latest", "best")
 CONFIG_FILE = "config.json"
 ACTIONS_FILE = "action_names.json"
 DIGESTS = "files.sha256.json"
+AVERAGE = "average"   # the latest checkpoint's parameters' average (train.average_decay)
 KEEP_LATEST = 2       # a damaged latest checkpoint leaves the one before to resume from
 # Fields that may change when a run is resumed: they do not change what is computed.
 RESUMABLE_FIELDS = ("train.epochs", "train.eval_batch_size", "train.device_data_max_mb",
@@ -272,9 +273,11 @@ class Checkpointer:
   def save_latest(self, state: tstate.TrainState, meta: dict) -> None:
     step = int(meta["step"])
     train = dict(opt_state=state.opt_state, step=state.step, rng=state.rng)
+    evaluated = tstate.evaluated_params(state)   # the average, where the run keeps one
+    more = {} if evaluated is state.params else {AVERAGE: ocp.args.StandardSave(evaluated)}
     self._save(self.latest, step, ocp.args.Composite(
         params=ocp.args.StandardSave(state.params), train=ocp.args.StandardSave(train),
-        meta=ocp.args.JsonSave(meta)))
+        meta=ocp.args.JsonSave(meta), **more))
     self._prune_best(min(self.latest.all_steps()))
 
   def _prune_best(self, upto: int) -> None:
@@ -360,7 +363,8 @@ def load_model(workdir, which: str = "best"):
 
   Args:
     workdir: a directory written by `python -m jaxnav.train`.
-    which: 'best' (highest val/macro_f1) or 'latest'.
+    which: 'best' (highest val/macro_f1) or 'latest'; of a run with `train.average_decay`,
+      the parameters' average either way (what it scores and flies).
 
   Returns:
     (model, params, cfg, action_names): a `DroneActionNet`, its float32 params pytree (call
@@ -381,12 +385,13 @@ def load_model(workdir, which: str = "best"):
   abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here),
                           tstate.abstract_params(model, cfg.train.seq_len, cfg.camera.height,
                                                  cfg.camera.width))
+  item = AVERAGE if which == "latest" and cfg.train.get("average_decay", 0.0) > 0 else "params"
   try:
-    out = _restore(mngr, step, ocp.args.Composite(params=ocp.args.StandardRestore(abstract)),
+    out = _restore(mngr, step, ocp.args.Composite(**{item: ocp.args.StandardRestore(abstract)}),
                    lambda: _previous_good(workdir, which, step))
   finally:
     mngr.close()
-  return model, out["params"], cfg, names
+  return model, out[item], cfg, names
 
 
 def load_meta(workdir, which: str = "best") -> dict | None:
