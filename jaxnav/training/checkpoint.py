@@ -385,7 +385,7 @@ def load_model(workdir, which: str = "best"):
   abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here),
                           tstate.abstract_params(model, cfg.train.seq_len, cfg.camera.height,
                                                  cfg.camera.width))
-  item = AVERAGE if which == "latest" and cfg.train.get("average_decay", 0.0) > 0 else "params"
+  item = AVERAGE if which == "latest" and cfg.train.average_decay > 0 else "params"
   try:
     out = _restore(mngr, step, ocp.args.Composite(**{item: ocp.args.StandardRestore(abstract)}),
                    lambda: _previous_good(workdir, which, step))
