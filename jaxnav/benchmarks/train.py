@@ -5,7 +5,9 @@
 
 The split is synthetic (random depth, labels and victim vectors of the config's shapes, as
 many frames as --frames), so it measures the step, not the data. The step is the one
-`jaxnav.train` runs: window gather on the device, forward, backward, Adam. Reports the
+`jaxnav.train` runs: window gather on the device, forward, backward, Adam and, where the
+config keeps one (`train.average_decay`), the parameters' moving average; its loss is the
+cross-entropy alone (the synthetic frames hold no expert scores for the cost). Reports the
 steady-state step time and, for the config's own batch size, the projected time of
 train.epochs epochs over --frames frames (evaluation excluded).
 
@@ -108,7 +110,7 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None
   """
   t = cfg.train
   model = models.build_model(cfg.model)
-  tx = tstate.make_optimizer(t.learning_rate)
+  tx = tstate.make_optimizer(t.learning_rate, average_decay=t.average_decay)
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
   host = isinstance(data, windows.Split)
