@@ -36,8 +36,11 @@ def get_config():
   c.dagger.fly_split = "val"           # the best round is chosen on val, never on unseen
   c.dagger.rules_prior = 2.0
   c.dagger.choose_by = "over_rules"    # the pilot reported first
-  c.camera.ring_pixels = 8             # the ring in sixteen headings and its change, the cost
-  c.camera.ring_directions = 16        # and the prior: configs/default.py
+  # The ring in sixteen headings and its change, the cost and the prior: configs/default.py.
+  # Its 16 px ring with the parameters' average flew no higher here over the rules on val
+  # (results.md, "Closed loop", the GPU recipe with the 16 px ring and the parameters' average).
+  c.camera.ring_pixels = 8
+  c.camera.ring_directions = 16
   c.model.clearance_change = True
   c.train.cost_weight = 0.5
   return c
