@@ -141,12 +141,33 @@ def test_the_veto_keeps_a_pilot_from_moving_toward_near_scenery():
   np.testing.assert_array_equal(policies.action_headings(env.actions), [-1, 0, 2, 1, 3, -1, -1])
   veto = policies.clearance_veto(cfg.expert.backoff_m)
   clear = jnp.asarray([5.0, 0.5, 1.1, 1.3])                      # left and behind: too near
-  got = np.asarray(veto(env, None, None, jnp.int32(-1), clear))
+  _, got = veto.bonus(veto.init(), env, None, None, jnp.int32(-1), clear)
   np.testing.assert_array_equal(got, [0, 0, -policies.VETO_NATS, -policies.VETO_NATS, 0, 0, 0])
-  np.testing.assert_array_equal(np.asarray(veto(env, None, None, jnp.int32(-1), None)), 0)
-  both = policies.summed(veto, None, lambda env, state, obs, flown, clear=None: jnp.ones(7))
-  np.testing.assert_array_equal(np.asarray(both(env, None, None, jnp.int32(-1), clear)), got + 1)
+  np.testing.assert_array_equal(veto.bonus((), env, None, None, jnp.int32(-1), None)[1], 0)
+  ones = policies.stateless_prior(lambda env, state, obs, flown, clear=None: jnp.ones(7))
+  both = policies.summed(veto, None, ones)
+  carry, summed = both.bonus(both.init(), env, None, None, jnp.int32(-1), clear)
+  np.testing.assert_array_equal(summed, got + 1)
+  assert carry == ((), ())
   assert policies.summed(None, None) is None
+
+
+def test_a_stalled_prior_gives_its_bonus_only_where_the_drone_makes_no_headway():
+  counted = policies.Prior(init=lambda: jnp.int32(0),   # its own carry goes on every step
+                           bonus=lambda n, *args: (n + 1, jnp.ones(3)))
+  stalled = policies.when_stalled(counted, window_steps=3, progress_m=1.0)
+  carry = stalled.init()
+  # closing in, then hardly (stalled from the fifth step), then the next victim far off
+  distances = [10.0, 9.5, 9.0, 8.9, 8.8, 8.7, 20.0, 19.9, 19.8, 19.7]
+  gates = []
+  for d in distances:
+    obs = types.SimpleNamespace(victim=jnp.float32([d, 0, 0, d]))
+    carry, bonus = stalled.bonus(carry, None, None, obs, jnp.int32(-1), None)
+    gates.append(float(bonus[0]))
+  assert gates == [0, 0, 0, 0, 1, 1, 0, 0, 0, 1]
+  assert int(carry[1]) == len(distances)
+  with pytest.raises(ValueError, match="window_steps"):
+    policies.when_stalled(counted, 0, 1.0)
 
 
 def test_the_video_draws_each_heading_out_to_its_clearance():

@@ -105,15 +105,14 @@ class Memory:
   stream: streaming.StreamState   # batch 1: the cached features of the last T frames
   flown: jax.Array                # () int32, the action predicted (and flown) last; -1 at first
   points: Any = None              # render.memory.PointMemory of a model that remembers
+  prior: Any = ()                 # the carry of its `Prior`
 
 
 def learned_policy(model, params, seq_len: int, camera: Camera,
-                   prior: Callable | None = None) -> Policy:
+                   prior: Prior | None = None) -> Policy:
   """A trained `DroneActionNet` with `params` flying what `camera` sees: the argmax of its
-  logits, or, given `prior(env, state, obs, flown, clear) -> (A,)`, of its log-probabilities
-  plus that prior (a bonus per action from the frame `obs` of `state`, the action flown last
-  `flown`, -1 at first, and the clearance forward, left, backward and right, remembered or
-  the ring's, None for a pilot with neither; e.g. `rules_prior`).
+  logits, or, given a `Prior`, of its log-probabilities plus the prior's bonus per action
+  (e.g. `rules_prior`).
 
   The policy sees exactly what the dataset stores, computed the same way: the depth frame as
   uint16 millimetres through the model's input contract, the victim vector, the drone's
@@ -133,7 +132,8 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
     return Memory(stream=streaming.init_state(model, params, "stream", seq_len, spec.height,
                                               spec.width, batch=1),
                   flown=jnp.int32(-1),
-                  points=None if remember is None else memory.start(remember, spec))
+                  points=None if remember is None else memory.start(remember, spec),
+                  prior=() if prior is None else prior.init())
 
   def act(params, carry, env, mj_model, state, obs=None):
     obs = camera.observe(mj_model, state) if obs is None else obs
@@ -142,25 +142,65 @@ def learned_policy(model, params, seq_len: int, camera: Camera,
     stream, logits = step(params, carry.stream, frame[None, :, :, None], obs.victim[None],
                           carry.flown[None], env.odometry(state)[None],
                           None if clear is None else clear[None])
+    bonus_carry = carry.prior
     if prior is not None:
       four = cardinal(remember, clear)
-      logits = models.over_prior(logits, prior(env, state, obs, carry.flown, four)[None])
+      bonus_carry, bonus = prior.bonus(carry.prior, env, state, obs, carry.flown, four)
+      logits = models.over_prior(logits, bonus[None])
     action = jnp.argmax(logits[0]).astype(jnp.int32)
-    return Memory(stream=stream, flown=action, points=points), action
+    return Memory(stream=stream, flown=action, points=points, prior=bonus_carry), action
 
   return Policy(init=init, act=act, camera=camera, params=params)
 
 
-def rules_prior(weight: float) -> Callable:
-  """A `prior` for `learned_policy`: `weight` added to the log-probability of the rules'
-  action on the same frame (and the model's remembered clearance, where it has one), so the
-  model flies the rules' choice unless it prefers another by more than `weight` nats (0: the
-  model alone; large: the rules alone)."""
+class Prior(NamedTuple):
+  """A bonus per action that `learned_policy` adds to its model's log-probabilities:
+  `init() -> carry`, then every step `bonus(carry, env, state, obs, flown, clear) -> (carry,
+  (A,) float32)`, from the frame `obs` seen from `state`, the action flown last `flown` (-1
+  at first) and the clearance forward, left, backward and right, remembered or the ring's
+  (None for a pilot with neither). The carry is what the prior remembers of the flight."""
+  init: Callable
+  bonus: Callable
 
-  def prior(env, state, obs, flown, clear=None):
-    return weight * jax.nn.one_hot(rules_action(env, obs, state, flown, clear), len(env.actions))
 
-  return prior
+def stateless_prior(fn: Callable) -> Prior:
+  """A `Prior` from `fn(env, state, obs, flown, clear) -> (A,)`, which remembers nothing."""
+  return Prior(init=lambda: (), bonus=lambda carry, *args: (carry, fn(*args)))
+
+
+def rules_prior(weight: float) -> Prior:
+  """`weight` added to the log-probability of the rules' action on the same frame (and the
+  model's remembered clearance, where it has one), so the model flies the rules' choice
+  unless it prefers another by more than `weight` nats (0: the model alone; large: the
+  rules alone)."""
+  return stateless_prior(lambda env, state, obs, flown, clear=None: weight * jax.nn.one_hot(
+      rules_action(env, obs, state, flown, clear), len(env.actions)))
+
+
+def when_stalled(prior: Prior, window_steps: int, progress_m: float,
+                 new_victim_m: float = 1.0) -> Prior:
+  """`prior`'s bonus only on the steps where the drone has not closed in on its victim by
+  `progress_m` over the last `window_steps` steps (the length of the victim vector, which
+  the pilot reads anyway), nothing on the others: e.g. the model alone while it makes
+  headway, over the rules where it has stalled. The first `window_steps` steps of a flight,
+  and of the search for each next victim (the vector's length growing by more than
+  `new_victim_m` in one step), are never stalled. `prior`'s carry is kept every step."""
+  if window_steps < 1:
+    raise ValueError(f"window_steps = {window_steps}: must be at least 1")
+
+  def init():
+    return jnp.full((window_steps,), jnp.inf, jnp.float32), prior.init()
+
+  def bonus(carry, env, state, obs, flown, clear=None):
+    seen, inner = carry
+    distance = obs.victim[-1].astype(jnp.float32)
+    seen = jnp.where(distance > seen[-1] + new_victim_m, jnp.inf, seen)   # the next victim
+    stalled = seen[0] - distance < progress_m                               # inf: not yet
+    inner, given = prior.bonus(inner, env, state, obs, flown, clear)
+    seen = jnp.concatenate([seen[1:], distance[None]])
+    return (seen, inner), jnp.where(stalled, given, 0.0)
+
+  return Prior(init=init, bonus=bonus)
 
 
 VETO_NATS = 1e3   # what a vetoed action loses: more than any model prefers it by
@@ -176,26 +216,30 @@ def action_headings(table: np.ndarray) -> np.ndarray:
   return np.where(moving, quarter, -1).astype(np.int32)
 
 
-def clearance_veto(margin_m: float) -> Callable:
-  """A `prior` for `learned_policy`: `VETO_NATS` off every action that moves level toward
+def clearance_veto(margin_m: float) -> Prior:
+  """A `Prior` for `learned_policy`: `VETO_NATS` off every action that moves level toward
   scenery nearer than `margin_m` in the pilot's clearance forward, left, backward and right
   (the ring's, or a memory's): the veto the rules apply to their own steps back and sideways
   detours (`expert.backoff_m`), applied to the model. Nothing for a pilot with no clearance."""
 
-  def prior(env, state, obs, flown, clear=None):
+  def veto(env, state, obs, flown, clear=None):
     if clear is None:
       return jnp.zeros(len(env.actions))
     heading = action_headings(env.actions)
     near = jnp.asarray(clear)[np.maximum(heading, 0)] < margin_m
     return jnp.where(jnp.asarray(heading >= 0) & near, -VETO_NATS, 0.0)
 
-  return prior
+  return stateless_prior(veto)
 
 
-def summed(*priors) -> Callable | None:
-  """One `prior` adding the bonuses of `priors` (those None left out; all None: None)."""
+def summed(*priors) -> Prior | None:
+  """One `Prior` adding the bonuses of `priors` (those None left out; all None: None)."""
   given = [p for p in priors if p is not None]
   if not given:
     return None
-  return lambda env, state, obs, flown, clear=None: sum(p(env, state, obs, flown, clear)
-                                                        for p in given)
+
+  def bonus(carry, *args):
+    out = [p.bonus(c, *args) for p, c in zip(given, carry)]
+    return tuple(c for c, _ in out), sum(b for _, b in out)
+
+  return Prior(init=lambda: tuple(p.init() for p in given), bonus=bonus)
