@@ -138,11 +138,13 @@ PY
 import json, pathlib, sys
 runs = {}
 for w in sorted(pathlib.Path(sys.argv[1]).glob("*_s*")):
-    r, rounds = w / "dagger/last/fly/tune.json", w / "dagger/rounds.md"
-    runs[w.name] = dict(tune=json.loads(r.read_text()) if r.exists() else None,
+    last, first, rounds = w / "dagger/last/fly/tune.json", w / "fly/tune.json", w / "dagger/rounds.md"
+    r, which = (last, "last round") if last.exists() else (first, "round 0")   # rounds = 0, or cut short
+    runs[w.name] = dict(tune=json.loads(r.read_text()) if r.exists() else None, flown=which,
                         rounds=rounds.read_text() if rounds.exists() else None)
     rows = {x["pilot"]: x for x in runs[w.name]["tune"]["rows"]} if r.exists() else {}
-    print(w.name, " ".join(f"{p} {x['reached_first']:.3f}" for p, x in rows.items()) or "unfinished")
+    print(w.name, which + ":" if rows else "unfinished",
+          " ".join(f"{p} {x['reached_first']:.3f}" for p, x in rows.items()))
 pathlib.Path(sys.argv[2]).write_text(json.dumps(runs, indent=1))
 PY
       echo "cpu_seeds: $(( $(date +%s) - t0 )) s" | tee -a "$log" ;;
