@@ -32,11 +32,6 @@ def get_config():
   # flies higher over the rules than at 8 px ("Closed loop", the parameters' average and a
   # ring of 16 pixels).
   c.camera.ring_pixels = 16
-  # The ring's 90 degree views see more capsules at once than the 60 degree camera: with 24,
-  # 0.02-0.07% of the flights' frames dropped one; with 32 none of the default's dataset,
-  # rounds and flights does, and every figure is the one before ("Closed loop", 32 capsule
-  # candidates).
-  c.camera.candidates = (20, 32, 32, 24)
   # The clearance in sixteen headings, and its change since the frame before: the model alone
   # flies 7.7 +- 4.1 points higher over the tune scenes (fewer hovers to the time limit), over
   # the rules as high ("Closed loop", the clearance's change in sixteen headings).

@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 12
+CONFIG_VERSION = 13
 VERSION_KEY = "config_version"
 
 
@@ -136,10 +136,19 @@ def _migrate_11(saved: dict) -> dict:
   return saved
 
 
+def _migrate_12(saved: dict) -> dict:
+  """12 -> 13: the ring's views keep candidates of their own (the camera's before)."""
+  camera = saved.get("camera")
+  if isinstance(camera, dict) and "candidates" in camera:
+    camera.setdefault("ring_candidates", camera["candidates"])
+  return saved
+
+
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
                                                  3: _migrate_3, 4: _migrate_4, 5: _migrate_5,
                                                  6: _migrate_6, 7: _migrate_7, 8: _migrate_8,
-                                                 9: _migrate_9, 10: _migrate_10, 11: _migrate_11}
+                                                 9: _migrate_9, 10: _migrate_10, 11: _migrate_11,
+                                                 12: _migrate_12}
 
 
 # ------------------------------------------------------------------------ checks

@@ -49,6 +49,7 @@ def tiny_config():
   c.camera.height = 32
   c.camera.max_range_m = 8.0
   c.camera.candidates = (4, 8, 8, 8)
+  c.camera.ring_candidates = (4, 8, 8, 8)   # where a test gives it a ring
   c.expert.nearest = (4, 6, 6, 6)
   c.expert.directions = 8
   c.data.num_episodes = 6

@@ -131,7 +131,8 @@ def test_the_rules_fly_deterministically_and_decide(view, rules_flights):
   np.testing.assert_array_equal(a["pos"], b["where"])
   assert b["birds"].shape == a["action"].shape + (view[0].layout.num_birds, 3)
   assert len(np.unique(a["action"])) > 1
-  assert a["overflow"].shape == a["action"].shape + (4,) and not a["overflow"].any()
+  for name in ("render_overflow", "ring_overflow"):   # the camera's drops, and a ring's (none)
+    assert a[name].shape == a["action"].shape + (4,) and not a[name].any()
 
 
 @pytest.mark.slow

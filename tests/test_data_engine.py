@@ -163,6 +163,11 @@ def test_overflow_summary_names_the_candidates_that_keep_every_geom():
   counts[:50] = (2, 0, 0, 0)                                 # 5%: refused
   with pytest.raises(DataError, match="camera.candidates"):
     check_overflow(overflow_summary(counts, (4, 8, 8, 8)), "x")
+  # the ring's views keep a budget of their own, and their warning names it
+  counts[:] = 0
+  counts[:3] = (0, 0, 2, 0)
+  warning = check_overflow(overflow_summary(counts, (4, 8, 8, 8), "ring_candidates"), "x")
+  assert "ring's views" in warning and '--config.camera.ring_candidates="(4, 8, 12, 8)"' in warning
 
 
 @pytest.mark.slow

@@ -189,14 +189,21 @@ def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_pa
   assert frames["ring"].shape == (frames["label"].shape[0], 8)
   assert frames["ring"].dtype == np.float32
   assert np.all((frames["ring"] > 0) & (frames["ring"] <= 4.0)) and np.any(frames["ring"] < 4.0)
+  # the ring's views count what they dropped apart from the camera, against their own budget
+  assert frames["ring_overflow"].shape == (frames["label"].shape[0], 4)
+  assert not frames["ring_overflow"].any() and not frames["render_overflow"].any()
+  assert man["ring_overflow"]["field"] == "camera.ring_candidates"
+  assert man["ring_overflow"]["candidates"] == list(cfg.camera.ring_candidates)
+  assert man["render_overflow"]["field"] == "camera.candidates"
   # a flight sees the ring the recording stored: the first frame of a train episode again
   env = Env(cfg)
   camera = Camera(env)
   _, mj_model, state, _ = jax.jit(lambda e: episodes.init_world(env, cfg.seed, e))(
       jnp.int32(frames["episode"][0]))
   assert frames["step"][0] == 0
-  np.testing.assert_allclose(np.asarray(jax.jit(camera.observe)(mj_model, state).ring),
-                             frames["ring"][0], atol=1e-5)
+  seen = jax.jit(camera.observe)(mj_model, state)
+  np.testing.assert_allclose(np.asarray(seen.ring), frames["ring"][0], atol=1e-5)
+  np.testing.assert_array_equal(np.asarray(seen.ring_overflow), frames["ring_overflow"][0])
   # the model reads it (set from the dataset), and trains on the clearance the frames stored
   run_cfg = splits.with_dataset(cfg, man)
   assert run_cfg.model.ring == 8

@@ -37,7 +37,8 @@ from jaxnav.errors import DataError
 from jaxnav.files import atomic_write, read_json, sha256, write_json
 from jaxnav.data.shards import write_npz
 from jaxnav.render import raycast
-from jaxnav.render.camera import Camera, check_overflow, overflow_summary, report_overflow, spec_of
+from jaxnav.render.camera import (Camera, check_overflow, overflow_fields, overflow_summary,
+                                  report_overflow, spec_of)
 from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
@@ -204,8 +205,8 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
     frames = {k: np.concatenate([p[k] for p in parts], axis=1)[:real] for k in parts[0]}
     flat, _ = _episode_frames(frames, batch, dcfg.min_episode_frames)
     # a camera that dropped in-view geometry in too many frames fails at its first batch
-    check_overflow(overflow_summary(flat["render_overflow"], env.cfg.camera.candidates),
-                   f"batch {b} of '{out}'")
+    for name, (budget, candidates) in overflow_fields(env.cfg.camera).items():
+      check_overflow(overflow_summary(flat[name], candidates, budget), f"batch {b} of '{out}'")
     flat = _with_intrinsics(flat, spec_of(env.cfg.camera))
     names = np.array([split_of[int(e)] for e in flat["episode"]], dtype=object)
     info = []
@@ -299,21 +300,23 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
   names = env.action_names
   counts = np.zeros(len(names), np.int64)
   executed = np.zeros(len(names), np.int64)
-  overflows = []
+  budgets = overflow_fields(env.cfg.camera)
+  overflows = {name: [np.zeros((0, 4), np.int32)] for name in budgets}
   episodes = {}
   for s in shards:
     arr = np.load(out / s["file"], allow_pickle=False)
     counts += np.bincount(arr["label"], minlength=len(names))
     executed += np.bincount(arr["executed"], minlength=len(names))
-    overflows.append(arr["render_overflow"])
+    for name in budgets:
+      overflows[name].append(arr[name])
     for e in np.unique(arr["episode"]):
       sel = arr["episode"] == e
       episodes[int(e)] = dict(collided=bool(arr["collision"][sel].any()),
                               reached=int(arr["reached"][sel].sum()), frames=int(sel.sum()))
   success = [v["reached"] > 0 and not v["collided"] for v in episodes.values()]
   spec = spec_of(env.cfg.camera)
-  overflow = report_overflow(np.concatenate([np.zeros((0, 4), np.int32)] + overflows),
-                             env.cfg.camera.candidates, f"'{out}'")
+  overflow = {name: report_overflow(np.concatenate(overflows[name]), candidates, f"'{out}'", budget)
+              for name, (budget, candidates) in budgets.items()}
   fx, fy, cx, cy = raycast.intrinsics(spec)
   return dict(
       format="jaxnav-dataset-1", config=json.loads(data_config_json(cfg)), seed=int(cfg.seed),
@@ -329,7 +332,7 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
                   ring_pixels=int(env.cfg.camera.ring_pixels),
                   ring_directions=int(env.cfg.camera.ring_directions),
                   ring_range_m=float(env.cfg.camera.ring_range_m)),
-      num_objects=env.layout.num_objects, render_overflow=overflow,
+      num_objects=env.layout.num_objects, **overflow,
       **{pilot: dict(success_rate=float(np.mean(success)) if success else 0.0,
                      collision_rate=float(np.mean([v["collided"] for v in episodes.values()]))
                      if episodes else 0.0,

@@ -35,6 +35,7 @@ def record(env: Env, camera: Camera, model, state: EnvState, obs=None) -> tuple[
       scores=scores.astype(jnp.float32), render_overflow=obs.overflow)
   if obs.ring is not None:   # the ring's clearance: what the frame cannot give back later
     frame["ring"] = obs.ring.astype(jnp.float32)
+    frame["ring_overflow"] = obs.ring_overflow
   return frame, expert.label(scores)
 
 

@@ -26,8 +26,10 @@ class Observation(NamedTuple):
   cam_mat: jnp.ndarray        # (3, 3) camera-to-world
   overflow: jnp.ndarray       # (4,) int32 in-view geoms the frame dropped, per type
                               # (sphere, ellipsoid, capsule, box): camera.candidates too small
-  ring: jnp.ndarray | None = None   # (4,) the ring's clearance forward, left, backward, right
-                                    # (m; render/ring.py), or None: no ring
+  ring: jnp.ndarray | None = None   # (D,) the ring's clearance in its headings (m;
+                                    # render/ring.py), or None: no ring
+  ring_overflow: jnp.ndarray | None = None   # (4,) int32 the most any ring view dropped, per
+                                             # type: camera.ring_candidates too small
 
 
 def spec_of(camera_cfg) -> raycast.CameraSpec:
@@ -59,7 +61,7 @@ class Camera:
   def observe(self, model, state) -> Observation:
     """What the drone senses in this state: the depth frame, the victim vector, the camera
     pose, and the ring's clearance where it has one (its views' dropped geoms count in
-    `overflow`, the most of any view per type)."""
+    `ring_overflow`, the camera's in `overflow`: each has its own candidate budget)."""
     data = state.data
     prims = self.groups.gather(data.geom_xpos, data.geom_xmat, model.geom_size)
     cam_pos = data.cam_xpos[self.env.camera_id]
@@ -69,49 +71,62 @@ class Camera:
     if self.sensor is not None:
       key = jax.random.fold_in(jax.random.fold_in(state.key, state.step), NOISE_STREAM)
       depth = noise.corrupt(key, depth, self.sensor, self.spec.max_range_m)
-    clear = None
+    clear = dropped = None
     if self.ring is not None:
       clear, dropped = ring.observe(self.ring, prims, cam_pos, cam_mat, data.qpos[:3],
                                     data.qpos[3:7])
-      overflow = jnp.maximum(overflow, dropped)
-    return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat, overflow, clear)
+    return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat, overflow, clear,
+                       dropped)
 
 
 MAX_OVERFLOW_SHARE = 0.01   # frames that may drop in-view geometry before a recording fails
 
 
-def overflow_summary(counts: np.ndarray, candidates) -> dict:
+def overflow_summary(counts: np.ndarray, candidates, budget: str = "candidates") -> dict:
   """What frames' overflow counts (N, 4) say: the share of frames that dropped in-view geometry,
-  the most dropped per type, and the `camera.candidates` that would have kept them all."""
+  the most dropped per type, and the candidates that would have kept them all, for the
+  `camera.<budget>` field whose lists dropped them."""
   counts = np.asarray(counts).reshape(-1, 4)
   worst = counts.max(0) if counts.size else np.zeros(4, np.int64)
   cand = np.asarray(candidates, np.int64)
   return dict(share=float(np.mean(counts.sum(1) > 0)) if counts.size else 0.0,
-              max_dropped=worst.tolist(), candidates=cand.tolist(),
+              max_dropped=worst.tolist(), field=f"camera.{budget}", candidates=cand.tolist(),
               suggested=[int(c + w + (w > 0) * max(2, w // 4)) for c, w in zip(cand, worst)])
 
 
 def check_overflow(summary: dict, what: str) -> str | None:
   """None when no frame of `what` dropped in-view geometry; else the warning to print, naming
-  camera.candidates. Raises DataError when more than MAX_OVERFLOW_SHARE of its frames did."""
+  the candidates field that was short. Raises DataError when more than MAX_OVERFLOW_SHARE of
+  its frames did."""
   if not summary["share"]:
     return None
+  field = summary["field"]
+  view = "ring's views" if field == "camera.ring_candidates" else "camera"
   message = (f"{100 * summary['share']:.2f}% of the frames of {what} dropped in-view geometry "
              f"(at most {summary['max_dropped']} geoms per type: sphere, ellipsoid, capsule, box) "
-             f"because camera.candidates = {tuple(summary['candidates'])} is too small for this "
-             f"camera and scene; pass --config.camera.candidates="
-             f"\"{tuple(summary['suggested'])}\"")
+             f"because {field} = {tuple(summary['candidates'])} is too small for the {view} in "
+             f"this scene; pass --config.{field}=\"{tuple(summary['suggested'])}\"")
   if summary["share"] > MAX_OVERFLOW_SHARE:
     raise DataError(message)
   return message
 
 
-def report_overflow(counts: np.ndarray, candidates, what: str) -> dict:
+def report_overflow(counts: np.ndarray, candidates, what: str, budget: str = "candidates") -> dict:
   """The summary of frames' overflow counts (`overflow_summary`): DataError when too many of
   the frames of `what` dropped in-view geometry (`check_overflow`), a warning on stderr when
   a few did (by process 0 of a job)."""
-  summary = overflow_summary(counts, candidates)
+  summary = overflow_summary(counts, candidates, budget)
   warning = check_overflow(summary, what)
   if warning and distributed.is_writer():
     print(f"warning: {warning}", file=sys.stderr)
   return summary
+
+
+def overflow_fields(camera_cfg) -> dict[str, tuple[str, tuple]]:
+  """The overflow counts a recording of this camera holds, by their field in a dataset's
+  frames and a flight's outcomes: (the `camera` config field of their budget, its value).
+  The ring's only where the camera has one."""
+  fields = {"render_overflow": ("candidates", tuple(camera_cfg.candidates))}
+  if camera_cfg.ring_pixels:
+    fields["ring_overflow"] = ("ring_candidates", tuple(camera_cfg.ring_candidates))
+  return fields

@@ -2,6 +2,7 @@
 nose (and, where asked, a ring of range cameras), and the depth sensor a noisy frame imitates."""
 
 from jaxnav.render.raycast import DEFAULT_CANDIDATES, TYPES
+from jaxnav.render.ring import RING_CANDIDATES
 from jaxnav.schema import POSITIVE, PROBABILITY, Choice, Field, Int, Ints, Num, Section
 
 CAMERA = Section("camera", "what the drone sees: a forward z-depth camera on its nose", (
@@ -10,10 +11,12 @@ CAMERA = Section("camera", "what the drone sees: a forward z-depth camera on its
     Field("fovy_deg", 60.0, "vertical field of view", Num(0, 180, open_lo=True, open_hi=True)),
     Field("max_range_m", 12.0, "no return beyond this (stored as 0 mm)", POSITIVE),
     Field("candidates", DEFAULT_CANDIDATES, "culled geoms kept per frame and type (max in view "
-          "over 3,208 default frames: 16, 25, 22, 14); the ring's views too", Ints(TYPES)),
+          "over 3,208 default frames: 16, 25, 22, 14)", Ints(TYPES)),
     Field("ring_pixels", 0, "a ring of range cameras besides (render/ring.py): four views of this "
           "many pixels square and 90 degrees, facing forward, left, back and right, whose "
           "clearance each way the rules and the model read (0: no ring)", Int(0)),
+    Field("ring_candidates", RING_CANDIDATES, "culled geoms kept per ring view and type: its 90 "
+          "degree views see more at once than the camera", Ints(TYPES)),
     Field("ring_range_m", 5.0, "the ring sees up to this far, and reports its clearance up to it",
           POSITIVE),
     Field("ring_directions", 4, "headings of the ring's clearance, evenly around from straight "

@@ -28,6 +28,11 @@ import numpy as np
 from jaxnav.render import memory, raycast
 
 DIRECTIONS = 4   # forward, left, backward, right: render.memory's headings, counterclockwise
+# culled geoms kept per view and type (sphere, ellipsoid, capsule, box): with the camera's 24
+# capsules, 0.02-0.07% of the default's flight frames dropped one in a 90 degree view; with 32
+# none of its dataset, rounds and flights does (experiments/results.md, "Closed loop", 32
+# capsule candidates)
+RING_CANDIDATES = (20, 32, 32, 24)
 
 
 class RingSpec(NamedTuple):
@@ -44,7 +49,7 @@ def spec_of(camera_cfg, radius_m: float) -> RingSpec | None:
     return None
   n = int(camera_cfg.ring_pixels)
   view = raycast.CameraSpec(width=n, height=n, fovy_deg=90.0, max_range_m=camera_cfg.ring_range_m,
-                            candidates=tuple(camera_cfg.candidates))
+                            candidates=tuple(camera_cfg.ring_candidates))
   return RingSpec(view=view, radius_m=float(radius_m), range_m=float(camera_cfg.ring_range_m),
                   directions=int(camera_cfg.ring_directions))
 

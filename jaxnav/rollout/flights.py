@@ -28,7 +28,7 @@ from jaxnav.data import episodes, recorder, shards
 from jaxnav.errors import DataError
 from jaxnav.files import atomic_write
 from jaxnav.figures import plt, save_figure
-from jaxnav.render.camera import report_overflow
+from jaxnav.render.camera import overflow_fields, report_overflow
 from jaxnav.rollout.policies import EXPERT, Policy
 from jaxnav.sim.env import Env
 
@@ -43,7 +43,8 @@ def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT, record=Non
   rules and a trained model), with `noise_prob` of its actions replaced by random others (an
   argument, so every noise level runs the same compiled program). Nothing is rendered
   unless the policy sees with a camera, so scoring an expert is cheap; a policy's frames
-  count the in-view geoms they dropped (`overflow`, (W, num_steps, 4); zeros for the expert).
+  count the in-view geoms they dropped (`render_overflow`, (W, num_steps, 4); zeros for the
+  expert), and the ring's views theirs (`ring_overflow`, zeros without a ring).
   """
 
   def one_world(params, model, state, key, noise_prob):
@@ -53,9 +54,11 @@ def make_flight_fn(env: Env, num_steps: int, policy: Policy = EXPERT, record=Non
       memory, chosen = policy.act(params, memory, env, model, state, obs)
       nxt, key, action = recorder.fly_step(env, model, state, key, chosen, noise_prob)
       bird_hit = nxt.collided & (env.bird_clearance(nxt, nxt.data.qpos[:3]) < 0.0)
-      overflow = jnp.zeros(4, jnp.int32) if obs is None else obs.overflow
+      none = jnp.zeros(4, jnp.int32)
       out = dict(action=action, collision=nxt.collided, bird_collision=bird_hit,
-                 reached=nxt.reached, pos=nxt.data.qpos[:3], overflow=overflow)
+                 reached=nxt.reached, pos=nxt.data.qpos[:3],
+                 render_overflow=none if obs is None else obs.overflow,
+                 ring_overflow=none if obs is None or obs.ring is None else obs.ring_overflow)
       return (nxt, memory, key), out | ({} if record is None else record(nxt))
 
     start = (state, policy.init(params, env, model, state), key)
@@ -151,8 +154,9 @@ def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
     clock.update(steps=int(tally[:, 0].sum()), seconds=float(tally[:, 1].max()),
                  steps_per_s=float(tally[:, 2].sum() / max(tally[:, 3].max(), 1e-9)))
   # a camera that dropped in-view geometry in too many frames fails the flights; a few warn
-  report_overflow(levels[0]["overflow"], env.cfg.camera.candidates,
-                  f"the {desc} of episodes {ids[0]}-{ids[-1]}" if len(ids) else desc)
+  what = f"the {desc} of episodes {ids[0]}-{ids[-1]}" if len(ids) else desc
+  for name, (budget, candidates) in overflow_fields(env.cfg.camera).items():
+    report_overflow(levels[0][name], candidates, what, budget)
   return levels
 
 
