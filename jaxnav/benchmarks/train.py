@@ -7,7 +7,8 @@ The split is synthetic (random depth, labels and victim vectors of the config's 
 many frames as --frames), so it measures the step, not the data. The step is the one
 `jaxnav.train` runs: window gather on the device, forward, backward, Adam and, where the
 config keeps one (`train.average_decay`), the parameters' moving average; its loss is the
-cross-entropy alone (the synthetic frames hold no expert scores for the cost). Reports the
+config's (the synthetic frames hold random expert scores for `train.cost_weight` and
+`train.score_temperature`, and the ring's clearance for a camera with one). Reports the
 steady-state step time and, for the config's own batch size, the projected time of
 train.epochs epochs over --frames frames (evaluation excluded).
 
@@ -48,6 +49,7 @@ from jaxnav import config as jconfig
 from jaxnav.data import dataset, shards
 from jaxnav.errors import ConfigError
 from jaxnav.reporting import device_name, print_table, write_results
+from jaxnav.sim import config as sim_config
 from jaxnav.training import parallel, windows
 from jaxnav.training import state as tstate
 from jaxnav.training import step as step_
@@ -69,6 +71,14 @@ _PROCESSES = cli.define_numbers("processes", None, "Process counts to time, each
 _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
+def trained_config(cfg) -> ml_collections.ConfigDict:
+  """The config as `jaxnav.train` trains it: the model reads the clearance of the camera's
+  ring where it has one (what `splits.with_dataset` sets from a dataset)."""
+  cfg = ml_collections.ConfigDict(cfg.to_dict())
+  cfg.model.ring = int(cfg.camera.ring_directions) if cfg.camera.ring_pixels else 0
+  return cfg
+
+
 def device_counts(available: int) -> list[int]:
   """1, 2, 4, ... below the number of devices, and that number."""
   counts = [1]
@@ -79,14 +89,19 @@ def device_counts(available: int) -> list[int]:
 
 def synthetic_frames(cfg, frames: int, seed: int = 0) -> dict[str, np.ndarray]:
   """Random frames of the config's shapes, on the host (`parallel.replicate` puts them on
-  the devices)."""
+  the devices): the expert's scores of every action, and the ring's clearance where the
+  model reads one (`model.ring` headings)."""
   rng = np.random.default_rng(seed)
-  h, w = cfg.camera.height, cfg.camera.width
+  h, w, k = cfg.camera.height, cfg.camera.width, cfg.model.num_actions
   host = dict(depth_mm=rng.integers(0, 12000, (frames, h, w), dtype=np.uint16),
               victim=rng.normal(size=(frames, 4)).astype(np.float32),
-              prev_action=rng.integers(-1, cfg.model.num_actions, frames).astype(np.int32),
+              prev_action=rng.integers(-1, k, frames).astype(np.int32),
               odometry=rng.normal(size=(frames, models.ODOMETRY_DIM)).astype(np.float32),
-              label=rng.integers(0, cfg.model.num_actions, frames).astype(np.int32))
+              label=rng.integers(0, k, frames).astype(np.int32),
+              scores=rng.normal(size=(frames, k)).astype(np.float32))
+  if cfg.model.ring:
+    host["clearance"] = rng.uniform(0.2, cfg.camera.ring_range_m,
+                                    (frames, cfg.model.ring)).astype(np.float32)
   return host
 
 
@@ -99,7 +114,8 @@ def mapped_split(host: dict[str, np.ndarray], seq_len: int, folder) -> windows.S
                 vel=host["odometry"][:, :3], ang_vel=host["odometry"][:, 3:])
   path = pathlib.Path(folder) / "synthetic.npz"
   shards.write_npz(path, frames, own=True)     # every process of a job its own
-  return windows.Split(dataset.map_shard(path), seq_len, on_device=False)
+  return windows.Split(dataset.map_shard(path), seq_len, on_device=False,
+                       clearance=host.get("clearance"))
 
 
 def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None = None) -> dict:
@@ -114,9 +130,11 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
   host = isinstance(data, windows.Split)
-  step = step_.make_train_step(model, tx, step_.StepConfig(seq_len=t.seq_len), mesh=mesh,
-                               indexed=not host)
   n = (data.labels if host else data["label"]).shape[0]   # frames
+  names = sim_config.action_names(cfg.sim)
+  hp = step_.StepConfig.of(t, np.asarray(data.labels if host else data["label"]), names,
+                           sim_config.action_table(cfg.sim), cfg.sensor, cfg.camera.max_range_m)
+  step = step_.make_train_step(model, tx, hp, mesh=mesh, indexed=not host)
   rng = np.random.default_rng(1)
   state = parallel.replicate(state, mesh)
   ends = rng.integers(t.seq_len - 1, n, (steps, batch)).astype(np.int32)
@@ -147,7 +165,7 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None
 def run():
   if _PROCESSES.value:
     return run_processes(_PROCESSES.value)
-  base = cli.config_value(_CONFIG)
+  base = trained_config(cli.config_value(_CONFIG))
   available = jax.device_count()
   counts = _DEVICES.value or device_counts(available)
   batches = _BATCH.value
@@ -245,7 +263,7 @@ def _launched(n: int) -> list[dict]:
 def run_processes(counts: list[int]) -> None:
   """--processes: in one process, each count timed (n > 1 as a job it starts); in a job, the
   job itself (its count the only one asked for)."""
-  cfg = cli.config_value(_CONFIG)
+  cfg = trained_config(cli.config_value(_CONFIG))
   batches = _BATCH.value
   if min(counts) < 1:
     raise ConfigError(f"--processes={_PROCESSES.value}: counts must be >= 1")
