@@ -32,8 +32,9 @@ _WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "Checkpoint: bes
 _EPISODES = flags.DEFINE_integer("episodes", None, "Fly only the split's first N episodes "
                                  "('unseen': N new scenes).", lower_bound=1)
 _SENSOR = flags.DEFINE_enum("sensor", "none", ["none", "stereo", "tof"], "What the model and the "
-                            "rules see: the ideal depth, or every frame as that sensor would "
-                            "report it (the run's `sensor` section, render/noise.py).")
+                            "rules see: the ideal depth, or every frame (and the ring's views) "
+                            "as that sensor would report it (the run's `sensor` section, "
+                            "render/noise.py).")
 _RULES_PRIOR = flags.DEFINE_float("rules_prior", None, "Also fly the model over the rule-based "
                                   "pilot (row 'model+rules'): this many nats on the rules' action "
                                   "(0: not flown; default: the run's dagger.rules_prior).",

@@ -5,6 +5,7 @@ import types
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import pytest
 from conftest import spheres, tiny_config
@@ -14,7 +15,7 @@ from jaxnav.data import dataset, episodes
 from jaxnav.data.generate import generate
 from jaxnav.errors import DataError, ExportError, FramesError
 from jaxnav.infer import export, predict
-from jaxnav.render import raycast, ring
+from jaxnav.render import noise, raycast, ring
 from jaxnav.render.camera import Camera
 from jaxnav.rollout import flights, policies, video
 from jaxnav.sim.env import Env
@@ -80,6 +81,22 @@ def test_the_ring_finds_the_nearest_surface_in_each_headings_tube(yaw):
   # (2.7 m and 1.7 m), where the rays nearest the axis meet them
   assert ref[0] == ref[3] == 5.0 and 2.7 < ref[1] < 2.9 and 1.7 < ref[2] < 1.8, ref
   np.testing.assert_array_equal(np.asarray(dropped), 0)
+
+
+def test_a_ring_seen_through_a_sensor_model_loses_returns_and_errs_by_its_noise():
+  pos = np.array([0.0, 0.0, 2.0], np.float32)
+  quat = np.array([1.0, 0, 0, 0], np.float32)
+  world = pos + np.array([[-2.0, 0.0, 0.0], [0.0, 3.0, 0.0]], np.float32)
+  see = jax.jit(lambda p, corrupt: ring.observe(SPEC, p, pos, level_camera(0.0), pos, quat,
+                                                corrupt)[0], static_argnums=1)
+  ideal = np.asarray(see(spheres(world, 0.3), None))
+  lost = np.asarray(see(spheres(world, 0.3), jnp.zeros_like))      # no return: nothing seen
+  np.testing.assert_array_equal(lost, SPEC.range_m)
+  tof = ml_collections.ConfigDict(dict(model="tof", std_at_1m_m=0.02, quantum_at_1m_m=0.0,
+                                       edge_jump_m=0.5, edge_dropout=0.0, far_dropout=0.0))
+  noisy = np.asarray(see(spheres(world, 0.3), lambda d: noise.corrupt(jax.random.key(0), d, tof,
+                                                                       SPEC.range_m)))
+  assert not np.array_equal(noisy, ideal) and np.allclose(noisy, ideal, atol=0.25), (noisy, ideal)
 
 
 def test_a_ring_of_eight_headings_sees_between_the_four():
@@ -204,6 +221,11 @@ def test_a_drone_with_a_ring_records_it_and_its_model_and_rules_fly_by_it(tmp_pa
   seen = jax.jit(camera.observe)(mj_model, state)
   np.testing.assert_allclose(np.asarray(seen.ring), frames["ring"][0], atol=1e-5)
   np.testing.assert_array_equal(np.asarray(seen.ring_overflow), frames["ring_overflow"][0])
+  # a camera with a sensor model reports the ring's views through it too, the same each time
+  stereo = jax.jit(Camera(env, cfg.sensor).observe)
+  noisy = np.asarray(stereo(mj_model, state).ring)
+  assert not np.array_equal(noisy, np.asarray(seen.ring))
+  np.testing.assert_array_equal(noisy, np.asarray(stereo(mj_model, state).ring))
   # the model reads it (set from the dataset), and trains on the clearance the frames stored
   run_cfg = splits.with_dataset(cfg, man)
   assert run_cfg.model.ring == 8

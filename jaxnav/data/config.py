@@ -53,8 +53,9 @@ DATA = Section("data", "what is stored: episodes recorded as verified shards, sp
     Field("split_fractions", (0.7, 0.2, 0.1), "of the episodes, in id order",
           Fractions(("train", "val", "test"))),
     Field("min_episode_frames", 10, "shorter episodes (an early crash) are dropped", Int(1)),
-    Field("sensor_noise", False, "store depth as the `sensor` section's camera would report it "
-          "(the ideal depth otherwise)", Bool()),
+    Field("sensor_noise", False, "store depth as the `sensor` section's camera would report it, "
+          "and the clearance of a ring whose views report the same way (the ideal depth "
+          "otherwise)", Bool()),
 ), checks=(_check_lengths,))
 
 # What a dataset depends on: its config.json holds these, and a rerun must match them.

@@ -17,6 +17,7 @@ from jaxnav.scene.geometry import GeomGroups
 
 
 NOISE_STREAM = 0x5E   # the sensor's noise: a stream of its own beside the state's bird noise
+RING_STREAM = 1       # ... and within it the ring's, apart from the camera's
 
 
 class Observation(NamedTuple):
@@ -45,8 +46,9 @@ class Camera:
   `camera.ring_pixels > 0` (`ring`: its `RingSpec`, else None). Built once on the host;
   `observe` is pure.
 
-  sensor: a `sensor` config section whose model corrupts every frame (render/noise.py; its
-  noise is a function of the state, so flights stay reproducible); None: the ideal depth."""
+  sensor: a `sensor` config section whose model corrupts every frame, the ring's views too
+  (render/noise.py, over the ring's range; its noise is a function of the state, so flights
+  stay reproducible); None: the ideal depth."""
 
   def __init__(self, env, sensor=None):
     self.env = env
@@ -68,13 +70,16 @@ class Camera:
     cam_mat = data.cam_xmat[self.env.camera_id].reshape(3, 3)
     depth, overflow = raycast.render_depth(prims, cam_pos, cam_mat, self.spec,
                                            return_overflow=True)
+    corrupt_ring = None
     if self.sensor is not None:
       key = jax.random.fold_in(jax.random.fold_in(state.key, state.step), NOISE_STREAM)
       depth = noise.corrupt(key, depth, self.sensor, self.spec.max_range_m)
+      corrupt_ring = lambda views: noise.corrupt(jax.random.fold_in(key, RING_STREAM), views,
+                                                 self.sensor, self.ring.range_m)
     clear = dropped = None
     if self.ring is not None:
       clear, dropped = ring.observe(self.ring, prims, cam_pos, cam_mat, data.qpos[:3],
-                                    data.qpos[3:7])
+                                    data.qpos[3:7], corrupt_ring)
     return Observation(depth, self.env.victim_vector(state), cam_pos, cam_mat, overflow, clear,
                        dropped)
 

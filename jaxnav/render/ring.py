@@ -62,14 +62,18 @@ def turns() -> np.ndarray:
                    np.stack([zero, zero, one], -1)], 1).astype(np.float32)
 
 
-def observe(spec: RingSpec, prims, cam_pos, cam_mat, pos, quat):
+def observe(spec: RingSpec, prims, cam_pos, cam_mat, pos, quat, corrupt=None):
   """The ring at the camera pose (cam_pos, cam_mat camera-to-world) of a drone at `pos` with
   attitude `quat`: ((spec.directions,) float32 clearance in m, capped at `spec.range_m`, in
   headings counterclockwise from forward (4: forward, left, backward, right); (4,) int32
-  in-view geoms per type the views dropped, the most of any view)."""
+  in-view geoms per type the views dropped, the most of any view). corrupt: the views'
+  depth (4, n, n) m -> what a real range sensor reports of it (`render.noise`), or None:
+  the ideal depth."""
   mats = jnp.asarray(turns()) @ jnp.asarray(cam_mat).reshape(3, 3)           # (4, 3, 3)
   depth, dropped = jax.vmap(
       lambda m: raycast.render_depth(prims, cam_pos, m, spec.view, return_overflow=True))(mats)
+  if corrupt is not None:
+    depth = corrupt(depth)
   pts, valid = jax.vmap(lambda d, m: memory.frame_points(spec.view, d, cam_pos, m, 1))(depth, mats)
   seen = memory.PointMemory(points=pts.reshape(1, -1, 3), valid=valid.reshape(1, -1),
                             count=jnp.int32(1))

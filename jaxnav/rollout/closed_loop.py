@@ -73,8 +73,9 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   (`flights.make_flight_fn`'s outputs). video: also DIR/fly/<name>.mp4, one episode flown
   by the model beside the expert (`jaxnav.rollout.video`): the first the model failed and the
   expert did not, else the first. sensor: "stereo" or "tof": the model and the rules see
-  every frame as that depth sensor would report it (the run's `sensor` section; the expert is
-  privileged and unaffected); None or "none": the ideal depth. rules_prior: > 0 also flies
+  every frame, and the ring's views, as that depth sensor would report them (the run's
+  `sensor` section; the expert is privileged and unaffected); None or "none": the ideal
+  depth. rules_prior: > 0 also flies
   the model over the rule-based pilot (`policies.rules_prior`), as the row "model+rules";
   None: the run's `dagger.rules_prior`. veto: the model's rows (alone and over the rules)
   fly with the rules' veto on its clearance (`policies.clearance_veto` at `expert.backoff_m`:

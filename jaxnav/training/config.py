@@ -95,7 +95,8 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
     Field("mirror_prob", 0.0, "windows flipped left-right (frames, victim dy, actions mirrored): "
           "the mirror world, where the expert mirrors too", PROBABILITY),
     Field("sensor_noise", False, "training windows' depth as the `sensor` section's camera "
-          "would report it, new noise every step (augmentation)", Bool()),
+          "would report it, new noise every step (augmentation; a ring's clearance stays as "
+          "stored: its views are not)", Bool()),
     Field("teacher", "expert", 'whose labels every split is learned and scored on: "expert" '
           '(stored), "rules" (the rule-based pilot on each stored frame) or "guarded" (the '
           "rules' action unless the expert predicts it collides, then the expert's)",
