@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 13
+CONFIG_VERSION = 14
 VERSION_KEY = "config_version"
 
 
@@ -144,11 +144,21 @@ def _migrate_12(saved: dict) -> dict:
   return saved
 
 
+def _migrate_13(saved: dict) -> dict:
+  """13 -> 14: a model can learn where the birds are beside its actions (it did not before)."""
+  if isinstance(saved.get("model"), dict):
+    saved["model"].setdefault("bird_headings", 0)
+  if isinstance(saved.get("train"), dict):
+    saved["train"].setdefault("bird_aux_weight", 1.0)
+    saved["train"].setdefault("bird_aux_range_m", 5.0)
+  return saved
+
+
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
                                                  3: _migrate_3, 4: _migrate_4, 5: _migrate_5,
                                                  6: _migrate_6, 7: _migrate_7, 8: _migrate_8,
                                                  9: _migrate_9, 10: _migrate_10, 11: _migrate_11,
-                                                 12: _migrate_12}
+                                                 12: _migrate_12, 13: _migrate_13}
 
 
 # ------------------------------------------------------------------------ checks

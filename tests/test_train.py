@@ -17,7 +17,7 @@ from conftest import tiny_config
 from jaxnav import config as jconfig
 from jaxnav import models
 from jaxnav.data import dataset
-from jaxnav.errors import CheckpointError, TrainingDiverged
+from jaxnav.errors import CheckpointError, ConfigError, TrainingDiverged
 from jaxnav.render import memory
 from jaxnav.render.camera import spec_of
 from jaxnav.sim.config import action_names, action_table
@@ -206,6 +206,55 @@ def test_windows_beside_a_bird_weigh_train_bird_weight(tiny_dataset):
   assert 0 < near.sum() < len(near), "the test needs frames with and without a bird near"
   np.testing.assert_array_equal(np.asarray(loaded["train"].data["weight"]),
                                 np.where(near, 5.0, 1.0))
+
+
+def test_the_bird_head_learns_how_near_the_birds_are_and_flights_never_see_it(tiny_dataset):
+  """model.bird_headings: the targets in closed form (a bird 2 m out at 45 degrees of a drone
+  yawed by 90 degrees, one beyond range), carried by the train split only; the head's loss
+  joins the step's and trains the head, and the action logits are the model's without it."""
+  yaw, pos = np.pi / 2, np.array([1.0, 2.0, 3.0])
+  turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])     # by 90 degrees
+  bird = pos + turn @ (2.0 * np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0]))
+  frames = dict(pos=pos[None], quat=np.array([[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]]),
+                birds=np.stack([bird, pos + [0.0, 0.0, 9.0]])[None])
+  np.testing.assert_allclose(labels.bird_nearness(frames, 8, 5.0), [[0, 0.6, 0, 0, 0, 0, 0, 0]],
+                             atol=1e-6)
+  np.testing.assert_allclose(labels.bird_nearness(frames, 4, 5.0), [[0, 0.6, 0, 0]], atol=1e-6)
+  man = dataset.manifest(tiny_dataset)
+  cfg = splits.with_dataset(tiny(), man)
+  cfg.model.bird_headings = 8
+  loaded = splits.load_splits(cfg, tiny_dataset, man["action_names"], splits=("train", "val"))
+  assert "bird_nearness" not in loaded["val"].data
+  s = loaded["train"]
+  np.testing.assert_allclose(np.asarray(s.data["bird_nearness"]),
+                             labels.bird_nearness(dataset.load_split(tiny_dataset, "train"), 8,
+                                                  cfg.train.bird_aux_range_m))
+  assert np.asarray(s.data["bird_nearness"]).any()
+  model = models.build_model(cfg.model)
+  tx = tstate.make_optimizer(1e-3)
+  state = tstate.create_train_state(model, tx, cfg.train.seq_len, 32, 32, seed=0)
+  idx = jnp.asarray(s.ends[:8])
+  with_head = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len,
+                                                               bird_aux_weight=1.0))
+  without = step_.make_train_step(model, tx, step_.StepConfig(cfg.train.seq_len))
+  after, a = with_head(jax.tree.map(jnp.copy, state), s.data, idx)
+  plain, b = without(jax.tree.map(jnp.copy, state), s.data, idx)
+  assert float(a["loss"]) > float(b["loss"]) + 0.1                   # plus a cross-entropy
+  moved = lambda new: not np.array_equal(np.asarray(new.params["bird_out"]["kernel"]),
+                                         np.asarray(state.params["bird_out"]["kernel"]))
+  assert moved(after) and not moved(plain)
+  batch = windows.gather(s.data, idx, cfg.train.seq_len)
+  depth, victim, prev, odometry, clearance = step_.model_inputs(model, batch)
+  logits = model.apply({"params": after.params}, depth, victim, prev, odometry,
+                       clearance=clearance)
+  sown_logits, sown = model.apply({"params": after.params}, depth, victim, prev, odometry,
+                                  clearance=clearance, mutable=[models.BIRDS[0]])
+  np.testing.assert_array_equal(np.asarray(logits), np.asarray(sown_logits))
+  assert sown[models.BIRDS[0]][models.BIRDS[1]][0].shape == (8, 8)
+  bad = tiny_config()
+  bad.model.bird_headings, bad.train.mirror_prob = 8, 0.5
+  with pytest.raises(ConfigError, match="train.mirror_prob = 0.5: the mirror does not flip the bird"):
+    validate_all(bad)
 
 
 @pytest.mark.slow

@@ -2,6 +2,7 @@
 
 from jaxnav.models.config import MODEL, ModelSpec
 from jaxnav.models.net import (
+    BIRDS,
     ODOMETRY_DIM,
     DroneActionNet,
     build_model,
@@ -17,6 +18,7 @@ from jaxnav.models.net import (
 )
 
 __all__ = [
+    'BIRDS',
     'MODEL',
     'ODOMETRY_DIM',
     'DroneActionNet',

@@ -20,6 +20,7 @@ from jaxnav.models import convlstm
 from jaxnav.models.config import MODEL, ModelSpec
 from jaxnav.render import memory
 
+BIRDS = ("intermediates", "birds")   # where the bird head's logits (B, bird_headings) are sown
 ODOMETRY_DIM = 6    # vx, vy, vz (m/s), wx, wy, wz (rad/s) in the heading frame
 DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
 
@@ -102,6 +103,12 @@ class DroneActionNet(nn.Module):
   change from the frame before (what closes in beside the camera: a bird flying at the
   drone shortens one heading's clearance faster than the drone's own motion does), and the
   window must then hold both frames.
+
+  With `bird_headings`, a second head on the action head's hidden layer gives logits of how
+  near the nearest bird is in that many headings (`training.labels.bird_nearness`), sown as
+  `BIRDS` where that collection is mutable (training): a task that makes the features the
+  actions are read from tell where the birds are. Flights, `predict` and `export` never
+  compute it.
   """
 
   spec: ModelSpec = ModelSpec()
@@ -132,6 +139,8 @@ class DroneActionNet(nn.Module):
       self.memory_embed = nn.Dense(s.memory_embed_dim, dtype=cdtype)
     self.head_fc = nn.Dense(s.head_hidden, dtype=cdtype)
     self.head_out = nn.Dense(s.num_actions, dtype=cdtype)
+    if s.bird_headings:
+      self.bird_out = nn.Dense(s.bird_headings, dtype=cdtype)
     self.drop = nn.Dropout(s.dropout)
 
   def depth01(self, depth_mm):
@@ -184,6 +193,8 @@ class DroneActionNet(nn.Module):
     x = self.drop(x, deterministic=not train)
     x = nn.relu(self.head_fc(x))
     x = self.drop(x, deterministic=not train)
+    if s.bird_headings and (self.is_initializing() or self.is_mutable_collection(BIRDS[0])):
+      self.sow(*BIRDS, self.bird_out(x).astype(jnp.float32))
     return self.head_out(x).astype(jnp.float32)
 
   def victim_input(self, victim: jax.Array) -> jax.Array:

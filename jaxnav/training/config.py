@@ -57,6 +57,10 @@ def _check_inputs(cfg) -> list[str]:
                   "action flown before each stored frame, which a model fed its own predictions "
                   "(model.prev_action_embed_dim > 0) would not have flown; set "
                   "model.prev_action_embed_dim = 0 or train.rules_prior = 0")
+  if t.mirror_prob > 0 and cfg.model.bird_headings:
+    errors.append(f"train.mirror_prob = {t.mirror_prob!r}: the mirror does not flip the bird "
+                  f"head's targets (model.bird_headings = {cfg.model.bird_headings}); set one of "
+                  "them to 0")
   if t.mirror_prob > 0:
     from jaxnav.training import augment  # pylint: disable=import-outside-toplevel
     try:
@@ -90,6 +94,11 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
           "dodges are; 1: plain)", POSITIVE),
     Field("bird_radius_m", 3.0, "how near a bird makes a window weigh train.bird_weight",
           POSITIVE),
+    Field("bird_aux_weight", 1.0, "weight of the loss of the model's bird head "
+          "(model.bird_headings > 0): the binary cross-entropy of its nearness to the recorded "
+          "birds' (`labels.bird_nearness`)", Num(0)),
+    Field("bird_aux_range_m", 5.0, "the bird head's nearness: 1 - distance / this for the "
+          "nearest bird within it in a heading, 0 where none is", POSITIVE),
     Field("prev_action_dropout", 0.25, "the action flown last is hidden (-1) on this fraction of "
           "training windows, so the model also reads the frames", PROBABILITY),
     Field("mirror_prob", 0.0, "windows flipped left-right (frames, victim dy, actions mirrored): "

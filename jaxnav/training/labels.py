@@ -72,6 +72,28 @@ def bird_weights(frames: dict, weight: float, radius_m: float, chunk: int = 6553
   return np.where(near, weight, 1.0).astype(np.float32)
 
 
+def bird_nearness(frames: dict, headings: int, range_m: float, chunk: int = 65536) -> np.ndarray:
+  """(N, headings) float32 how near the nearest recorded bird is in each of `headings` sectors
+  around the drone, counterclockwise from forward in its heading frame (yaw only), each
+  360 / headings degrees wide about its heading: 1 - d / range_m for the nearest bird centre
+  in the sector within range_m of the drone's (d its distance), 0 where none is. Read `chunk`
+  frames at a time (mapped shards stay on disk)."""
+  n = len(frames["pos"])
+  out = np.zeros((n, headings), np.float32)
+  for i in range(0, n, chunk):
+    birds = np.asarray(frames["birds"][i:i + chunk], np.float64)             # (C, B, 3)
+    pos = np.asarray(frames["pos"][i:i + chunk], np.float64)                 # (C, 3)
+    w, x, y, z = np.moveaxis(np.asarray(frames["quat"][i:i + chunk], np.float64), -1, 0)
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))[:, None]  # (C, 1)
+    rel = birds - pos[:, None]
+    bearing = np.arctan2(rel[..., 1], rel[..., 0]) - yaw                     # (C, B)
+    sector = np.round(bearing / (2 * np.pi / headings)).astype(np.int64) % headings
+    near = np.clip(1.0 - np.linalg.norm(rel, axis=-1) / range_m, 0.0, 1.0)
+    out[i:i + chunk] = np.max(np.where(sector[..., None] == np.arange(headings), near[..., None],
+                                       0.0), axis=1)
+  return out
+
+
 def class_weights(labels: np.ndarray, num_classes: int) -> np.ndarray:
   """Inverse-frequency weights n / (K_present * n_c), mean 1 over samples; 0 for absent classes."""
   counts = np.bincount(labels, minlength=num_classes).astype(np.float64)

@@ -25,7 +25,8 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
 
   Every split's labels are train.teacher's (`labels.teacher_labels`);
   with train.rules_prior > 0 the rules' action on each frame is kept beside them (`rules`),
-  and with train.bird_weight != 1 the train windows' loss weights (`labels.bird_weights`).
+  with train.bird_weight != 1 the train windows' loss weights (`labels.bird_weights`), and
+  with model.bird_headings the bird head's targets (`labels.bird_nearness`).
   extra_train: more recordings (DAgger rounds) whose train frames join the train split.
   mesh: a `parallel.data_mesh`: splits held on the device are put whole on each of its devices.
   progress: a bar while the rules label a split.
@@ -45,6 +46,10 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
     if name == "train" and cfg.train.bird_weight != 1.0:   # per part, as the rules' labels
       weights = np.concatenate([stored_bird_weights(cfg, d, part, frames_)
                                 for (d, part), frames_ in zip(sources, parts)])
+    birds = None
+    if name == "train" and cfg.model.bird_headings:   # the bird head's targets, per part
+      birds = np.concatenate([stored_bird_nearness(cfg, d, part, frames_)
+                              for (d, part), frames_ in zip(sources, parts)])
     if name == "train" and noisy_train:
       train_labels = labels.noisy_labels(frames["label"], frames["victim"], action_table(cfg, names),
                                     cfg.train.label_noise, cfg.train.label_noise_mode,
@@ -63,7 +68,7 @@ def load_splits(cfg, data_dir, names, splits=("train", "val"), noisy_train: bool
     out[name] = windows.Split(frames, cfg.train.seq_len, labels=train_labels, on_device=on_device,
                               put=lambda x: parallel.replicate(x, mesh),
                               prefetch=cfg.train.prefetch_batches, clearance=clearance,
-                              weights=weights)
+                              weights=weights, birds=birds)
   return out
 
 
@@ -99,6 +104,15 @@ def stored_bird_weights(cfg, data_dir, split: str, frames: dict) -> np.ndarray:
   return _per_stored_split(
       "bird_weights", data_dir, split, dict(weight=t.bird_weight, radius_m=t.bird_radius_m),
       lambda: labels.bird_weights(frames, t.bird_weight, t.bird_radius_m))
+
+
+def stored_bird_nearness(cfg, data_dir, split: str, frames: dict) -> np.ndarray:
+  """`labels.bird_nearness` of a stored split's frames in model.bird_headings at
+  train.bird_aux_range_m, once per process (`_per_stored_split`)."""
+  headings, range_m = cfg.model.bird_headings, cfg.train.bird_aux_range_m
+  return _per_stored_split("bird_nearness", data_dir, split,
+                           dict(headings=headings, range_m=range_m),
+                           lambda: labels.bird_nearness(frames, headings, range_m))
 
 
 def stored_clearance(cfg, data_dir, split: str, frames: dict) -> np.ndarray:

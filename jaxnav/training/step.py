@@ -43,6 +43,8 @@ class StepConfig:
   rules_prior: > 0: the model learns over the rule-based pilot, as it flies with
     `policies.rules_prior`: its log-probabilities plus this many nats on the rules' action of
     the window's last frame (the batch's `rules`) are what the loss scores.
+  bird_aux_weight: the weight of the bird head's binary cross-entropy against the batch's
+    `bird_nearness` (a model with `bird_headings`, a split with its targets; else unused).
   """
   seq_len: int
   class_weights: np.ndarray | None = None
@@ -56,6 +58,7 @@ class StepConfig:
   sensor: object = None
   max_range_m: float = 12.0
   rules_prior: float = 0.0
+  bird_aux_weight: float = 0.0
 
   @classmethod
   def of(cls, train_cfg, train_labels: np.ndarray, names: list[str], table: np.ndarray,
@@ -73,7 +76,7 @@ class StepConfig:
         mirror_prob=float(t.mirror_prob), change_weight=float(t.change_weight),
         score_temperature=float(t.score_temperature), cost_weight=float(t.cost_weight),
         sensor=sensor if t.sensor_noise else None, max_range_m=float(max_range_m),
-        rules_prior=float(t.rules_prior))
+        rules_prior=float(t.rules_prior), bird_aux_weight=float(t.bird_aux_weight))
 
 
 def model_inputs(model, batch):
@@ -88,10 +91,10 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
                prev_action_dropout: float = 0.0, mirror=None, mirror_prob: float = 0.0,
                logit_prior=None, change_weight: float = 1.0, score_temperature: float = 0.0,
                cost_weight: float = 0.0, sensor=None, max_range_m: float = 12.0,
-               rules_prior: float = 0.0):
+               rules_prior: float = 0.0, bird_aux_weight: float = 0.0):
   """One Adam step on a batch {depth_mm (B,T,H,W) uint16, victim (B,T,4), prev_action (B,),
-  odometry (B,6), label (B,)[, scores (B,K)][, rules (B,)][, weight (B,)]} (the keyword
-  arguments: `StepConfig`).
+  odometry (B,6), label (B,)[, scores (B,K)][, rules (B,)][, weight (B,)][, bird_nearness
+  (B,H)]} (the keyword arguments: `StepConfig`).
 
   Returns (new state, {'loss', 'accuracy'}) and is pure: jit it with the state donated.
   """
@@ -121,10 +124,14 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
     (depth, victim, prev_action, odometry, label), per_action = mirrored[:5], mirrored[5]
     clearance = mirrored[6] if clearance is not None else None
   scores = per_action.get("scores")
+  birds = batch.get("bird_nearness") if model.spec.bird_headings and bird_aux_weight > 0 else None
+  sow = {} if birds is None else dict(mutable=[models.BIRDS[0]])   # the bird head's logits
 
   def loss_fn(params):
-    logits = model.apply({"params": params}, depth, victim, prev_action, odometry, train=True,
-                         clearance=clearance, rngs={"dropout": dropout_key}, method="unrolled")
+    out = model.apply({"params": params}, depth, victim, prev_action, odometry, train=True,
+                      clearance=clearance, rngs={"dropout": dropout_key}, method="unrolled",
+                      **sow)
+    logits, sown = out if sow else (out, None)
     if rules_prior:   # what the model flies over the rules (`models.over_prior`)
       logits = models.over_prior(logits, rules_prior * per_action["rules"])
     fitted = logits if logit_prior is None else logits + logit_prior
@@ -137,6 +144,9 @@ def train_step(state: TrainState, batch, *, model, tx, class_weights=None,
     if cost_weight > 0:   # the cost of what flies: the logits without the loss-only prior
       loss += cost_weight * losses.expected_cost(logits, scores, label, class_weights,
                                                  sample_weights)
+    if birds is not None:   # where the birds are, from the hidden layer the actions are read from
+      guess = sown[models.BIRDS[0]][models.BIRDS[1]][0]
+      loss += bird_aux_weight * jnp.mean(optax.sigmoid_binary_cross_entropy(guess, birds))
     return loss, logits
 
   (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -165,7 +175,8 @@ def make_train_step(model, tx, hp: StepConfig, indexed: bool = True, mesh=None):
                            logit_prior=as_jnp(hp.logit_prior),
                            score_temperature=hp.score_temperature,
                            cost_weight=hp.cost_weight, sensor=hp.sensor,
-                           max_range_m=hp.max_range_m, rules_prior=hp.rules_prior)
+                           max_range_m=hp.max_range_m, rules_prior=hp.rules_prior,
+                           bird_aux_weight=hp.bird_aux_weight)
   seq_len = hp.seq_len
   if mesh is None:
     if indexed:

@@ -30,12 +30,14 @@ class Split:
 
   def __init__(self, frames: dict[str, np.ndarray], seq_len: int, labels: np.ndarray | None = None,
                on_device: bool = True, put=jax.device_put, prefetch: int = 4,
-               clearance: np.ndarray | None = None, weights: np.ndarray | None = None):
+               clearance: np.ndarray | None = None, weights: np.ndarray | None = None,
+               birds: np.ndarray | None = None):
     """put: places each on-device array (`parallel.replicate` puts it on every device).
     prefetch: off the device, batches gathered ahead of the step (`iter_batch_args`).
     clearance: (N, D) the remembered clearance at every frame, for a model that remembers
     (`render.memory.clearance_of_frames`). weights: (N,) the loss weight of the window
-    ending at each frame (`labels.bird_weights`); None: all 1."""
+    ending at each frame (`labels.bird_weights`); None: all 1. birds: (N, H) the bird head's
+    targets at every frame (`labels.bird_nearness`), or None: no bird head."""
     self.seq_len = seq_len
     self.prefetch = prefetch
     self.ends = dataset.window_ends(frames["episode"], frames["step"], seq_len).astype(np.int32)
@@ -59,6 +61,8 @@ class Split:
       self.data["weight"] = xp(np.asarray(weights, np.float32))
     if clearance is not None:
       self.data["clearance"] = xp(np.asarray(clearance, np.float32))
+    if birds is not None:
+      self.data["bird_nearness"] = xp(np.asarray(birds, np.float32))
     self.host_depth = depth
 
   @property
@@ -113,7 +117,7 @@ def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
   """Window ends idx (B,) -> depth_mm (B, T, H, W) uint16 and victim (B, T, 4) of the
   window's frames [i-T+1 .. i] (and clearance (B, T, D) where the split has it), and
   prev_action (B,), odometry (B, 6) and label (B,) of frame i (and its scores (B, K), rules
-  (B,) and loss weight (B,) where the split has them).
+  (B,), loss weight (B,) and bird head targets (B, H) where the split has them).
 
   NumPy in, NumPy out; JAX in (or traced), JAX out.
   """
@@ -121,7 +125,7 @@ def gather(data: dict[str, Any], idx, seq_len: int) -> dict[str, Any]:
   frames = idx[:, None] + xp.arange(1 - seq_len, 1)[None, :]          # (B, T), oldest first
   return dict(**{k: data[k][frames] for k in ("depth_mm", "victim", "clearance") if k in data},
               **{k: data[k][idx] for k in ("prev_action", "odometry", "label", "scores", "rules",
-                                        "weight")
+                                        "weight", "bird_nearness")
                  if k in data})
 
 
