@@ -149,7 +149,7 @@ def _migrate_13(saved: dict) -> dict:
   if isinstance(saved.get("model"), dict):
     saved["model"].setdefault("bird_headings", 0)
   if isinstance(saved.get("train"), dict):
-    saved["train"].setdefault("bird_aux_weight", 1.0)
+    saved["train"].setdefault("bird_aux_weight", 5.0)
     saved["train"].setdefault("bird_aux_range_m", 5.0)
   return saved
 

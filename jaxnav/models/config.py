@@ -53,7 +53,9 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
     Field("head_hidden", 128, "hidden units of the action head", Int(1)),
     Field("bird_headings", 0, "an auxiliary head on the action head's hidden layer predicts how "
           "near the nearest bird is in this many headings around the drone, learned from the "
-          "recorded birds (train.bird_aux_weight) and never flown (0: none)", Choice(0, 4, 8, 16)),
+          "recorded birds (train.bird_aux_weight) and never flown (0: none; 8 flew 2.3 +- 2.0 points "
+          "lower over the rules: results.md, \"Closed loop\", a head that learns where the "
+          "birds are)", Choice(0, 4, 8, 16)),
     Field("dropout", 0.1, "on the fused vector and the head's hidden layer, in training only",
           Num(0, 1, open_hi=True)),
     Field("dtype", "float32", "compute dtype; the parameters stay float32", Choice(*DTYPES)),

@@ -94,9 +94,10 @@ TRAIN = Section("train", "how it learns: Adam on T-frame windows, data-parallel 
           "dodges are; 1: plain)", POSITIVE),
     Field("bird_radius_m", 3.0, "how near a bird makes a window weigh train.bird_weight",
           POSITIVE),
-    Field("bird_aux_weight", 1.0, "weight of the loss of the model's bird head "
+    Field("bird_aux_weight", 5.0, "weight of the loss of the model's bird head "
           "(model.bird_headings > 0): the binary cross-entropy of its nearness to the recorded "
-          "birds' (`labels.bird_nearness`)", Num(0)),
+          "birds' (`labels.bird_nearness`; the part a head can learn is about 0.09 nats at "
+          "weight 1 on the default's data, beside a cross-entropy near 1.7)", Num(0)),
     Field("bird_aux_range_m", 5.0, "the bird head's nearness: 1 - distance / this for the "
           "nearest bird within it in a heading, 0 where none is", POSITIVE),
     Field("prev_action_dropout", 0.25, "the action flown last is hidden (-1) on this fraction of "
