@@ -38,7 +38,8 @@ def bench(tmp_path, *args) -> dict:
     ("generate", ["--config=TINY", "--worlds=2", "--steps=2", "--nopaper_dataset"], "generate.json"),
     ("latency", ["--config=TINY", "--frames=3", "--warmup=1", "--batches=1,2", "--min_seconds=0"], "latency.json"),
     ("train", ["--config=TINY", "--batch=8", "--frames=40", "--steps=2", "--data=device", "--data=host",
-               "--config.train.cost_weight=0.5", "--config.camera.ring_pixels=8"], "train.json"),
+               "--config.train.cost_weight=0.5", "--config.camera.ring_pixels=8",
+               "--config.model.bird_headings=4"], "train.json"),
     ("expert", ["--config=TINY", "--episodes=2", "--worlds=2", "--noise=0"], "expert.json"),
     ("train", ["--config=TINY", "--batch=8", "--frames=40", "--steps=2", "--processes=1,2"], "train.json"),
 ])

@@ -90,7 +90,7 @@ def device_counts(available: int) -> list[int]:
 def synthetic_frames(cfg, frames: int, seed: int = 0) -> dict[str, np.ndarray]:
   """Random frames of the config's shapes, on the host (`parallel.replicate` puts them on
   the devices): the expert's scores of every action, and the ring's clearance where the
-  model reads one (`model.ring` headings)."""
+  model reads one (`model.ring` headings), and the bird head's targets where it has one."""
   rng = np.random.default_rng(seed)
   h, w, k = cfg.camera.height, cfg.camera.width, cfg.model.num_actions
   host = dict(depth_mm=rng.integers(0, 12000, (frames, h, w), dtype=np.uint16),
@@ -102,6 +102,8 @@ def synthetic_frames(cfg, frames: int, seed: int = 0) -> dict[str, np.ndarray]:
   if cfg.model.ring:
     host["clearance"] = rng.uniform(0.2, cfg.camera.ring_range_m,
                                     (frames, cfg.model.ring)).astype(np.float32)
+  if cfg.model.bird_headings:   # the bird head's targets
+    host["bird_nearness"] = rng.uniform(0.0, 1.0, (frames, cfg.model.bird_headings)).astype(np.float32)
   return host
 
 
@@ -115,7 +117,7 @@ def mapped_split(host: dict[str, np.ndarray], seq_len: int, folder) -> windows.S
   path = pathlib.Path(folder) / "synthetic.npz"
   shards.write_npz(path, frames, own=True)     # every process of a job its own
   return windows.Split(dataset.map_shard(path), seq_len, on_device=False,
-                       clearance=host.get("clearance"))
+                       clearance=host.get("clearance"), birds=host.get("bird_nearness"))
 
 
 def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None = None) -> dict:
