@@ -32,6 +32,11 @@ def get_config():
   # flies higher over the rules than at 8 px ("Closed loop", the parameters' average and a
   # ring of 16 pixels).
   c.camera.ring_pixels = 16
+  # 32 capsules for the camera too (the ring keeps its own 32, camera.ring_candidates): at 24
+  # the camera dropped one in 0.06% of the frames its DAgger round records, the states the
+  # model flies into; at 32 none of the dataset, the round and the flights drops any
+  # (results.md, "Closed loop", the ring's own candidate budget).
+  c.camera.candidates = (20, 32, 32, 24)
   # The clearance in sixteen headings, and its change since the frame before: the model alone
   # flies 7.7 +- 4.1 points higher over the tune scenes (fewer hovers to the time limit), over
   # the rules as high ("Closed loop", the clearance's change in sixteen headings).

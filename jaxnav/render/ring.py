@@ -28,10 +28,10 @@ import numpy as np
 from jaxnav.render import memory, raycast
 
 DIRECTIONS = 4   # forward, left, backward, right: render.memory's headings, counterclockwise
-# culled geoms kept per view and type (sphere, ellipsoid, capsule, box): with the camera's 24
-# capsules, 0.02-0.07% of the default's flight frames dropped one in a 90 degree view; with 32
-# none of its dataset, rounds and flights does (experiments/results.md, "Closed loop", 32
-# capsule candidates)
+# culled geoms kept per view and type (sphere, ellipsoid, capsule, box): with 24 capsules
+# shared with the camera, 0.02-0.07% of the default's flight frames dropped one; with 32 none
+# of its dataset, rounds and flights does (experiments/results.md, "Closed loop", 32 capsule
+# candidates)
 RING_CANDIDATES = (20, 32, 32, 24)
 
 
