@@ -50,7 +50,7 @@ from jaxnav.data import dataset, shards
 from jaxnav.errors import ConfigError
 from jaxnav.reporting import device_name, print_table, write_results
 from jaxnav.sim import config as sim_config
-from jaxnav.training import parallel, windows
+from jaxnav.training import parallel, splits, windows
 from jaxnav.training import state as tstate
 from jaxnav.training import step as step_
 
@@ -72,11 +72,11 @@ _OUT = flags.DEFINE_string("out", "runs/benchmarks", "Output folder.")
 
 
 def trained_config(cfg) -> ml_collections.ConfigDict:
-  """The config as `jaxnav.train` trains it: the model reads the clearance of the camera's
-  ring where it has one (what `splits.with_dataset` sets from a dataset)."""
-  cfg = ml_collections.ConfigDict(cfg.to_dict())
-  cfg.model.ring = int(cfg.camera.ring_directions) if cfg.camera.ring_pixels else 0
-  return cfg
+  """The config as `jaxnav.train` trains it on a dataset of its own: the model's fields that
+  a dataset fixes (`splits.with_dataset`: its actions, its depth range, the ring it reads),
+  from the config's actions and camera."""
+  return splits.with_dataset(cfg, dict(action_names=sim_config.action_names(cfg.sim),
+                                       camera=cfg.camera.to_dict()))
 
 
 def device_counts(available: int) -> list[int]:
@@ -132,9 +132,9 @@ def time_step(cfg, data, batch: int, steps: int, mesh=None, prefetch: int | None
   state = tstate.create_train_state(model, tx, t.seq_len, cfg.camera.height, cfg.camera.width,
                                     t.seed)
   host = isinstance(data, windows.Split)
-  n = (data.labels if host else data["label"]).shape[0]   # frames
-  names = sim_config.action_names(cfg.sim)
-  hp = step_.StepConfig.of(t, np.asarray(data.labels if host else data["label"]), names,
+  frame_labels = np.asarray(data.labels if host else data["label"])
+  n = frame_labels.shape[0]   # frames
+  hp = step_.StepConfig.of(t, frame_labels, sim_config.action_names(cfg.sim),
                            sim_config.action_table(cfg.sim), cfg.sensor, cfg.camera.max_range_m)
   step = step_.make_train_step(model, tx, hp, mesh=mesh, indexed=not host)
   rng = np.random.default_rng(1)

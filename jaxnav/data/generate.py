@@ -37,8 +37,7 @@ from jaxnav.errors import DataError
 from jaxnav.files import atomic_write, read_json, sha256, write_json
 from jaxnav.data.shards import write_npz
 from jaxnav.render import raycast
-from jaxnav.render.camera import (Camera, check_overflow, overflow_fields, overflow_summary,
-                                  report_overflow, spec_of)
+from jaxnav.render.camera import Camera, check_recording, overflow_fields, spec_of
 from jaxnav.sim import mjcf
 from jaxnav.sim.env import Env
 
@@ -205,8 +204,7 @@ def record_batches(env: Env, out: pathlib.Path, ids: np.ndarray, split_of: dict,
     frames = {k: np.concatenate([p[k] for p in parts], axis=1)[:real] for k in parts[0]}
     flat, _ = _episode_frames(frames, batch, dcfg.min_episode_frames)
     # a camera that dropped in-view geometry in too many frames fails at its first batch
-    for name, (budget, candidates) in overflow_fields(env.cfg.camera).items():
-      check_overflow(overflow_summary(flat[name], candidates, budget), f"batch {b} of '{out}'")
+    check_recording(flat, env.cfg.camera, f"batch {b} of '{out}'", warn=False)
     flat = _with_intrinsics(flat, spec_of(env.cfg.camera))
     names = np.array([split_of[int(e)] for e in flat["episode"]], dtype=object)
     info = []
@@ -300,23 +298,22 @@ def manifest_of(cfg, env: Env, out: pathlib.Path, shards, splits, dropped,
   names = env.action_names
   counts = np.zeros(len(names), np.int64)
   executed = np.zeros(len(names), np.int64)
-  budgets = overflow_fields(env.cfg.camera)
-  overflows = {name: [np.zeros((0, 4), np.int32)] for name in budgets}
+  overflows = {name: [np.zeros((0, 4), np.int32)] for name in overflow_fields(env.cfg.camera)}
   episodes = {}
   for s in shards:
     arr = np.load(out / s["file"], allow_pickle=False)
     counts += np.bincount(arr["label"], minlength=len(names))
     executed += np.bincount(arr["executed"], minlength=len(names))
-    for name in budgets:
-      overflows[name].append(arr[name])
+    for name, parts in overflows.items():
+      parts.append(arr[name])
     for e in np.unique(arr["episode"]):
       sel = arr["episode"] == e
       episodes[int(e)] = dict(collided=bool(arr["collision"][sel].any()),
                               reached=int(arr["reached"][sel].sum()), frames=int(sel.sum()))
   success = [v["reached"] > 0 and not v["collided"] for v in episodes.values()]
   spec = spec_of(env.cfg.camera)
-  overflow = {name: report_overflow(np.concatenate(overflows[name]), candidates, f"'{out}'", budget)
-              for name, (budget, candidates) in budgets.items()}
+  overflow = check_recording({k: np.concatenate(v) for k, v in overflows.items()}, env.cfg.camera,
+                             f"'{out}'")
   fx, fy, cx, cy = raycast.intrinsics(spec)
   return dict(
       format="jaxnav-dataset-1", config=json.loads(data_config_json(cfg)), seed=int(cfg.seed),

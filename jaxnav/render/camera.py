@@ -106,7 +106,7 @@ def check_overflow(summary: dict, what: str) -> str | None:
   if not summary["share"]:
     return None
   field = summary["field"]
-  view = "ring's views" if field == "camera.ring_candidates" else "camera"
+  view = "ring's views" if field == f"camera.{RING_BUDGET}" else "camera"
   message = (f"{100 * summary['share']:.2f}% of the frames of {what} dropped in-view geometry "
              f"(at most {summary['max_dropped']} geoms per type: sphere, ellipsoid, capsule, box) "
              f"because {field} = {tuple(summary['candidates'])} is too small for the {view} in "
@@ -116,22 +116,27 @@ def check_overflow(summary: dict, what: str) -> str | None:
   return message
 
 
-def report_overflow(counts: np.ndarray, candidates, what: str, budget: str = "candidates") -> dict:
-  """The summary of frames' overflow counts (`overflow_summary`): DataError when too many of
-  the frames of `what` dropped in-view geometry (`check_overflow`), a warning on stderr when
-  a few did (by process 0 of a job)."""
-  summary = overflow_summary(counts, candidates, budget)
-  warning = check_overflow(summary, what)
-  if warning and distributed.is_writer():
-    print(f"warning: {warning}", file=sys.stderr)
-  return summary
+RING_BUDGET = "ring_candidates"
 
 
-def overflow_fields(camera_cfg) -> dict[str, tuple[str, tuple]]:
+def overflow_fields(camera_cfg) -> dict[str, str]:
   """The overflow counts a recording of this camera holds, by their field in a dataset's
-  frames and a flight's outcomes: (the `camera` config field of their budget, its value).
-  The ring's only where the camera has one."""
-  fields = {"render_overflow": ("candidates", tuple(camera_cfg.candidates))}
-  if camera_cfg.ring_pixels:
-    fields["ring_overflow"] = ("ring_candidates", tuple(camera_cfg.ring_candidates))
-  return fields
+  frames and a flight's outcomes: the `camera` config field of their budget. The ring's
+  only where the camera has one."""
+  return {"render_overflow": "candidates",
+          **({"ring_overflow": RING_BUDGET} if camera_cfg.ring_pixels else {})}
+
+
+def check_recording(counts: dict, camera_cfg, what: str, warn: bool = True) -> dict:
+  """{field: `overflow_summary`} of a recording's overflow counts `counts` ({field: (..., 4)},
+  the fields of `overflow_fields`, e.g. a dataset's frames or a flight's outcomes):
+  DataError when too many of the frames of `what` dropped in-view geometry by either budget
+  (`check_overflow`); with `warn`, a warning on stderr when a few did (by process 0 of a
+  job)."""
+  out = {}
+  for name, budget in overflow_fields(camera_cfg).items():
+    out[name] = overflow_summary(counts[name], camera_cfg[budget], budget)
+    warning = check_overflow(out[name], what)
+    if warn and warning and distributed.is_writer():
+      print(f"warning: {warning}", file=sys.stderr)
+  return out

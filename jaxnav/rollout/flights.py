@@ -28,7 +28,7 @@ from jaxnav.data import episodes, recorder, shards
 from jaxnav.errors import DataError
 from jaxnav.files import atomic_write
 from jaxnav.figures import plt, save_figure
-from jaxnav.render.camera import overflow_fields, report_overflow
+from jaxnav.render.camera import check_recording
 from jaxnav.rollout.policies import EXPERT, Policy
 from jaxnav.sim.env import Env
 
@@ -154,9 +154,8 @@ def fly(env: Env, ids, noises: list[float], worlds: int, progress: bool = True,
     clock.update(steps=int(tally[:, 0].sum()), seconds=float(tally[:, 1].max()),
                  steps_per_s=float(tally[:, 2].sum() / max(tally[:, 3].max(), 1e-9)))
   # a camera that dropped in-view geometry in too many frames fails the flights; a few warn
-  what = f"the {desc} of episodes {ids[0]}-{ids[-1]}" if len(ids) else desc
-  for name, (budget, candidates) in overflow_fields(env.cfg.camera).items():
-    report_overflow(levels[0][name], candidates, what, budget)
+  check_recording(levels[0], env.cfg.camera,
+                  f"the {desc} of episodes {ids[0]}-{ids[-1]}" if len(ids) else desc)
   return levels
 
 
