@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import jax
+import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -91,6 +92,21 @@ def test_fly_rates_over_seeds_are_mean_and_standard_error():
   assert crashes == [dict(pilot="model", runs=2, left=3, forward=2),
                      dict(pilot="rules", runs=1, left=3, forward=1),
                      dict(pilot="expert", runs=1, left=0, forward=1)]
+
+
+def test_fly_against_the_rules_is_paired_scene_by_scene():
+  from jaxnav.benchmarks import fly
+  rules = np.array([1, 1, 0, 0], bool)
+  ours = np.array([[1, 0, 1, 0], [1, 1, 1, 1]], bool)   # two runs over the same four scenes
+  row, = fly.against_rules({"model+rules": ours}, rules)
+  # differences [0, -1, 1, 0] and [0, 0, 1, 1]: per scene [0, -0.5, 1, 0.5], per run [0, 0.5]
+  assert row["pilot"] == "model+rules" and row["runs"] == 2 and row["episodes"] == 4
+  assert row["points"] == 25.0
+  assert row["se_scenes"] == pytest.approx(100 * np.sqrt(1.25 / 3) / 2, abs=0.01)
+  assert row["se_runs"] == pytest.approx(25.0)
+  assert (row["better"], row["worse"]) == (3, 1)
+  same, = fly.against_rules({"model": rules[None]}, rules)
+  assert (same["points"], same["se_scenes"], same["better"], same["worse"]) == (0.0, 0.0, 0, 0)
 
 
 def test_fly_report_of_another_comparison_is_not_replaced(tmp_path):

@@ -11,8 +11,11 @@ run's `dagger.rules_prior`, or --rules_prior) each model also flies over the rul
 of the model over the rules) as the mean and standard error over the runs (with every run's
 value), and the rules' and the expert's: reached a victim before any collision, success (a
 victim and no collision), scenery and bird collisions, timeouts, the time to the first
-victim, and the model's flown steps per second (compile excluded); a second table counts
-each pilot's scenery collisions by the action flown into them. Writes
+victim, and the model's flown steps per second (compile excluded). A second table sets the
+model's rate of reaching a victim first (alone and over the rules) against the rules' scene
+by scene: the difference in points with its standard error over the scenes and over the
+runs, and the scenes each reached first where the other did not; a third counts each
+pilot's scenery collisions by the action flown into them. Writes
 fly_<split>.{json,md,png} to --out; a report there of other runs or options is refused
 before any flight (--overwrite replaces it), the same comparison flown again replaces its own.
 """
@@ -89,6 +92,28 @@ def aggregate(reports: list[dict]) -> list[dict]:
     r = next(x for x in reports[0]["rows"] if x["pilot"] == pilot)
     rows.append(dict(pilot=pilot, runs=1, episodes=r["episodes"],
                      **{k: r[k] for k in RATES}, first_victim_s=r["first_victim_s"]))
+  return rows
+
+
+def against_rules(each: dict[str, np.ndarray], rules: np.ndarray) -> list[dict]:
+  """Each learned pilot's rate of reaching a victim first less the rules', paired scene by
+  scene. each: pilot -> (runs, E) bool its outcome in each of E episodes, run by run; rules:
+  (E,) bool the rules' in the same episodes. One row per pilot: the difference in points
+  (the mean over runs and scenes); its standard error over the scenes (each scene's
+  difference averaged over the runs first: how far another draw of scenes could move it)
+  and over the runs (how far another draw of training seeds could); and the episodes it
+  reached first where the rules did not (`better`) and the reverse (`worse`), summed over
+  the runs."""
+  theirs = np.asarray(rules, np.float64)
+  rows = []
+  for pilot, ours in each.items():
+    diff = np.asarray(ours, np.float64) - theirs                 # (runs, E) in {-1, 0, 1}
+    _, over_scenes = mean_se(diff.mean(0))
+    _, over_runs = mean_se(diff.mean(1))
+    rows.append(dict(pilot=pilot, against="rules", runs=diff.shape[0], episodes=diff.shape[1],
+                     points=round(100 * float(diff.mean()), 2),
+                     se_scenes=round(100 * over_scenes, 2), se_runs=round(100 * over_runs, 2),
+                     better=int((diff > 0).sum()), worse=int((diff < 0).sum())))
   return rows
 
 
@@ -170,13 +195,24 @@ def run():
            f"{', '.join(map(str, workdirs))}")
   print(f"device: {device_name()}; {title}")
   print_table([{k: v for k, v in r.items() if k != "reached_first_each"} for r in rows])
+  first = lambda f: flights.outcomes(f)["reached_first"]
+  each = {p: np.stack([first(rep["flights"][p]) for rep in reports])
+          for p in LEARNED if all(p in rep["flights"] for rep in reports)}
+  paired = against_rules(each, first(reports[0]["flights"]["rules"]))
+  print("reached a victim first, less the rules' in the same scenes (points; standard error "
+        "over the scenes and over the runs):")
+  print_table(paired)
   crashes = crash_actions(reports)
   print("scenery collisions by the action flown into them (summed over the runs):")
   print_table(crashes)
   extra = dict(split=split, workdirs=[str(w) for w in workdirs], which=_WHICH.value,
                comparison=comparison,
-               episode_ids=reports[0]["episode_ids"], crash_actions=crashes,
-               per_run=[{"workdir": str(w), "rows": r["rows"], "steps_per_s": r["model_steps_per_s"]}
+               episode_ids=reports[0]["episode_ids"], against_rules=paired,
+               crash_actions=crashes,
+               rules_reached_first=first(reports[0]["flights"]["rules"]).astype(int).tolist(),
+               per_run=[{"workdir": str(w), "rows": r["rows"], "steps_per_s": r["model_steps_per_s"],
+                         "reached_first": {p: first(r["flights"][p]).astype(int).tolist()
+                                           for p in each}}
                         for w, r in zip(workdirs, reports)])
   path = write_results(out, f"fly_{split}", rows, extra)
   keys = list(dict.fromkeys(k for r in rows for k in r))
