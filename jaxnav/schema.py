@@ -28,7 +28,7 @@ from jaxnav.errors import ConfigError
 # Version of the saved config layout (`dump`). A saved config of an older version is brought
 # up to date by MIGRATIONS[v] (v -> v + 1) in turn; fields renamed or added with a value that
 # reproduces what was saved before get a migration here.
-CONFIG_VERSION = 14
+CONFIG_VERSION = 15
 VERSION_KEY = "config_version"
 
 
@@ -154,11 +154,22 @@ def _migrate_13(saved: dict) -> dict:
   return saved
 
 
+def _migrate_14(saved: dict) -> dict:
+  """14 -> 15: a model can take its own motion out of the clearance's change (it did not),
+  and knows the time between its frames (one control step)."""
+  if isinstance(saved.get("model"), dict):
+    saved["model"].setdefault("ego_motion", False)
+    sim = saved.get("sim") if isinstance(saved.get("sim"), dict) else {}
+    saved["model"].setdefault("frame_dt_s", float(sim.get("control_dt_s", 0.1)))
+  return saved
+
+
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {0: _migrate_0, 1: _migrate_1, 2: _migrate_2,
                                                  3: _migrate_3, 4: _migrate_4, 5: _migrate_5,
                                                  6: _migrate_6, 7: _migrate_7, 8: _migrate_8,
                                                  9: _migrate_9, 10: _migrate_10, 11: _migrate_11,
-                                                 12: _migrate_12, 13: _migrate_13}
+                                                 12: _migrate_12, 13: _migrate_13,
+                                                 14: _migrate_14}
 
 
 # ------------------------------------------------------------------------ checks

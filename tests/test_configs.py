@@ -139,6 +139,12 @@ def test_saved_configs_carry_their_version_and_migrate():
     ringed["model"]["ring"] = was
     migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 6, **ringed}))
     assert migrated.model.ring == now and migrated.camera.ring_directions == 4
+  for k in ("ego_motion", "frame_dt_s"):     # version 14: no model took its motion out
+    del ringed["model"][k]
+  ringed["sim"]["control_dt_s"] = 0.05
+  migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 14, **ringed}))
+  assert migrated.model.ego_motion is False and migrated.model.frame_dt_s == 0.05
+  ringed["sim"]["control_dt_s"] = 0.1
   del ringed["model"]["clearance_change"]   # version 7: a model read the last clearance only
   migrated = schema.load(__import__("json").dumps({schema.VERSION_KEY: 7, **ringed}))
   assert migrated.model.clearance_change is False

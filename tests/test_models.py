@@ -11,6 +11,7 @@ import pytest
 from jaxnav import models, schema
 from jaxnav.errors import ConfigError
 from jaxnav.models.convlstm import ConvLSTM, zero_carry
+from jaxnav.render import memory
 
 
 def tiny_config(**overrides):
@@ -307,6 +308,43 @@ def test_clearance_change_input():
                              plain.apply(p0, depth, victim, clearance=clear[:, -1]), atol=1e-6)
   with pytest.raises(ConfigError, match='clearance_change.*no clearance'):
     models.build_model(tiny_config(clearance_change=True))
+
+
+def test_ego_motion_leaves_what_moves_by_itself():
+  """A drone flying through still points: the clearance's change less its own motion is zero
+  in every heading where the same point blocks the tube in both frames (render.memory's
+  clearance is linear in the drone's position along a heading), and what a point moving by
+  itself adds is its own closing speed."""
+  m = models.build_model(tiny_config(ring=16, clearance_change=True, ego_motion=True))
+  plain = models.build_model(tiny_config(ring=16, clearance_change=True))
+  dt, gain = m.spec.frame_dt_s, m.spec.victim_change_gain
+  points = jnp.array([[[3.0, 0.2, 1.0], [-0.3, 2.5, 1.1], [-2.0, -2.0, 0.9]]])   # world
+  seen = memory.PointMemory(points=points, valid=jnp.ones((1, 3), bool), count=jnp.int32(1))
+  quat, velocity = jnp.array([1.0, 0.0, 0.0, 0.0]), np.array([1.2, 0.5, 0.0])     # yaw 0
+  before, now = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]) + velocity * dt
+  clear = lambda pos, mem=seen: memory.clearance(mem, jnp.asarray(pos, jnp.float32), quat, 16,
+                                                 0.75, 5.0)
+  window = jnp.stack([clear(before), clear(now)])[None]                          # (1, 2, 16)
+  odometry = jnp.asarray(np.r_[velocity, 0, 0, 0], jnp.float32)[None]
+  blocked = np.asarray((window[0] < 5.0).all(0))
+  assert blocked.sum() >= 3 and not blocked.all()
+  got = np.asarray(m.clearance_input(window, odometry))
+  np.testing.assert_allclose(got[:, :16], window[:, -1])
+  np.testing.assert_allclose(got[0, 16:], 0.0, atol=1e-4)             # nothing moves by itself
+  change = np.asarray(plain.clearance_input(window))[0, 16:]
+  assert np.abs(change[blocked]).max() > 0.5                            # the drone's own motion
+  np.testing.assert_allclose(change[~blocked], 0.0)
+  # the point ahead flies at the drone at 3 m/s: it alone is left, at its closing speed
+  moved = memory.PointMemory(points=points.at[0, 0, 0].add(-3.0 * dt), valid=seen.valid,
+                             count=seen.count)
+  closing = jnp.stack([clear(before), clear(now, moved)])[None]
+  got = np.asarray(m.clearance_input(closing, odometry))[0, 16:]
+  assert got[0] == pytest.approx(-3.0 * dt * gain, abs=1e-4)
+  np.testing.assert_allclose(np.delete(got, 0), 0.0, atol=1e-4)
+  with pytest.raises(ValueError, match='ego_motion.*odometry'):
+    m.clearance_input(window)
+  with pytest.raises(ConfigError, match='ego_motion.*clearance_change = True'):
+    models.build_model(tiny_config(ring=16, ego_motion=True))
 
 
 def test_bfloat16_close_to_float32():

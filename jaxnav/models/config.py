@@ -43,6 +43,9 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
     Field("clearance_change", False, "also embed the clearance's change between the window's "
           "last two frames: what closes in beside and behind the drone, a bird or the drone's "
           "own motion (needs train.seq_len >= 2 and a clearance input)", Bool()),
+    Field("ego_motion", False, "the clearance's change (clearance_change) less what the "
+          "drone's own level velocity explains in each heading where something is seen in both "
+          "frames: what is left moves by itself, a bird (needs clearance_change)", Bool()),
     Field("ring", 0, "headings of the clearance of the drone's ring of range cameras the model "
           "embeds (render/ring.py; 0: none): set from the dataset, whose camera records "
           "ring_pixels > 0 and ring_directions", Int(0), derived=True),
@@ -66,6 +69,8 @@ MODEL = Section("model", "what learns: DroneActionNet (CNN per frame -> ConvLSTM
     Field("victim_scale_m", 20.0, "the victim vector (m) is divided by this (a victim 20 m away "
           "has unit distance)", POSITIVE),
     Field("odometry_scale", 2.0, "velocity (m/s) and turn rate (rad/s) are divided by this", POSITIVE),
+    Field("frame_dt_s", 0.1, "seconds between a window's frames (the dataset's sim.control_dt_s)",
+          POSITIVE, derived=True),
     Field("victim_change_gain", 10.0, "the victim vector's change per frame (and the "
           "clearance's, with clearance_change) is multiplied by this before scaling (at 10 "
           "frames/s: the rate per second)", POSITIVE),

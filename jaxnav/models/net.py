@@ -119,6 +119,10 @@ class DroneActionNet(nn.Module):
       raise ConfigError("model.clearance_change = True: the model reads no clearance to take the "
                         "change of; set model.memory_frames > 0, or train on a dataset whose "
                         "camera has a ring (camera.ring_pixels > 0)")
+    if self.spec.ego_motion and not self.spec.clearance_change:
+      raise ConfigError("model.ego_motion = True takes the drone's own motion out of the "
+                        "clearance's change, which the model does not read: set "
+                        "model.clearance_change = True, or model.ego_motion = False")
     super().__post_init__()
 
   def setup(self):
@@ -187,8 +191,8 @@ class DroneActionNet(nn.Module):
         raise ValueError('this model reads the clearance around the drone (model.memory_frames '
                          f'> 0 or model.ring): pass clearance (B, {clearance_directions(s)}) '
                          '(render.memory.clearance, render.ring.observe)')
-      parts.append(self.memory_embed(self.clearance_input(clearance) / s.memory_range_m)
-                   .astype(emb.dtype))
+      parts.append(self.memory_embed(self.clearance_input(clearance, odometry)
+                                     / s.memory_range_m).astype(emb.dtype))
     x = jnp.concatenate(parts, axis=-1)
     x = self.drop(x, deterministic=not train)
     x = nn.relu(self.head_fc(x))
@@ -202,10 +206,29 @@ class DroneActionNet(nn.Module):
     and with `victim_change` its change since the frame before as well (B, 8)."""
     return self._last_and_change(victim, 'victim_change', "the victim vector's", '4')
 
-  def clearance_input(self, clearance: jax.Array) -> jax.Array:
+  def clearance_input(self, clearance: jax.Array, odometry: jax.Array | None = None) -> jax.Array:
     """Clearance (B, T, D) or (B, D) metres -> what the model embeds: the last frame's (B, D),
-    and with `clearance_change` its change since the frame before as well (B, 2 D)."""
-    return self._last_and_change(clearance, 'clearance_change', "the clearance's", 'D')
+    and with `clearance_change` its change since the frame before as well (B, 2 D). With
+    `ego_motion` the change is what the drone's own motion does not explain: flying at v
+    toward heading h (unit u_h, counterclockwise from forward) shortens the clearance to
+    still scenery there by v . u_h per second, which is added back wherever the heading saw
+    something (below `memory_range_m`) in both frames; odometry (B, 6): the velocity in the
+    heading frame at the last frame."""
+    out = self._last_and_change(clearance, 'clearance_change', "the clearance's", 'D')
+    s = self.spec
+    if not s.ego_motion:
+      return out
+    if odometry is None:
+      raise ValueError("this model takes the drone's own motion out of the clearance's change "
+                       "(model.ego_motion): pass odometry (B, 6)")
+    values = jnp.asarray(clearance, jnp.float32)
+    d = values.shape[-1]
+    seen = (values[:, -1] < s.memory_range_m) & (values[:, -2] < s.memory_range_m)
+    angle = 2 * np.pi * np.arange(d) / d
+    odometry = jnp.asarray(odometry, jnp.float32)
+    toward = odometry[:, :1] * np.cos(angle) + odometry[:, 1:2] * np.sin(angle)   # (B, D) m/s
+    own = jnp.where(seen, toward * s.frame_dt_s, 0.0)
+    return out.at[:, d:].add(s.victim_change_gain * own)
 
   def _last_and_change(self, values, field: str, what: str, width: str) -> jax.Array:
     """The last frame's values of (B, T, n) or (B, n), and where `spec.<field>` is set their

@@ -41,6 +41,14 @@ def _check_inputs(cfg) -> list[str]:
   if cfg.model.clearance_change and not (cfg.model.memory_frames or cfg.camera.ring_pixels):
     errors.append("model.clearance_change = True reads the change of a clearance the model has "
                   "none of: set model.memory_frames > 0 or camera.ring_pixels > 0 (a ring)")
+  m = cfg.model
+  if m.ego_motion and not m.clearance_change:
+    errors.append("model.ego_motion = True takes the drone's own motion out of the clearance's "
+                  "change, which the model does not read: set model.clearance_change = True")
+  if m.ego_motion and cfg.camera.ring_pixels and cfg.camera.ring_range_m != m.memory_range_m:
+    errors.append(f"model.ego_motion = True tells a heading that sees something by its clearance "
+                  f"below model.memory_range_m = {m.memory_range_m!r}, but the ring reports up to "
+                  f"camera.ring_range_m = {cfg.camera.ring_range_m!r}; set them equal")
   for field, use in SCORE_FIELDS.items():
     value = t[field]
     if value > 0 and t.teacher != "expert":

@@ -136,14 +136,16 @@ def prepare_dataset(cfg, workdir, progress: bool = True) -> pathlib.Path:
 
 def with_dataset(cfg, man: dict) -> ml_collections.ConfigDict:
   """A copy of cfg with the model's fields that the dataset fixes: its number of actions
-  (model.num_actions), its depth range (model.depth_max_m = the camera's max_range_m) and
-  whether it reads the ring's clearance (model.ring: the camera had a ring)."""
+  (model.num_actions), its depth range (model.depth_max_m = the camera's max_range_m),
+  whether it reads the ring's clearance (model.ring: the camera had a ring) and the time
+  between its frames (model.frame_dt_s = sim.control_dt_s)."""
   cfg = ml_collections.ConfigDict(cfg.to_dict())
   cfg.model.num_actions = len(man["action_names"])
   cfg.model.depth_max_m = float(man["camera"]["max_range_m"])
   camera = man["camera"]       # a ring's headings: four where the manifest does not say
   cfg.model.ring = (int(camera.get("ring_directions", ring.DIRECTIONS))
                     if camera.get("ring_pixels", 0) else 0)
+  cfg.model.frame_dt_s = float(cfg.sim.control_dt_s)
   return cfg
 
 
