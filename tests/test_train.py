@@ -76,6 +76,15 @@ def test_victim_change_needs_two_frames():
     validate_all(cfg)
   cfg.train.seq_len = 2
   validate_all(cfg)
+  cfg.model.ego_motion = True                      # the drone's own motion taken out
+  validate_all(cfg)
+  cfg.camera.ring_range_m = 4.0
+  with pytest.raises(jconfig.ConfigError, match=r"ego_motion .* camera.ring_range_m = 4.0; set "
+                     "them equal"):
+    validate_all(cfg)
+  cfg.camera.ring_range_m, cfg.model.clearance_change = cfg.model.memory_range_m, False
+  with pytest.raises(jconfig.ConfigError, match="ego_motion = True .* set model.clearance_change"):
+    validate_all(cfg)
 
 
 def test_weighted_cross_entropy_combines_class_and_sample_weights():
