@@ -196,9 +196,10 @@ def run():
   print(f"device: {device_name()}; {title}")
   print_table([{k: v for k, v in r.items() if k != "reached_first_each"} for r in rows])
   first = lambda f: flights.outcomes(f)["reached_first"]
-  each = {p: np.stack([first(rep["flights"][p]) for rep in reports])
+  each = {p: np.stack([first(rep["flights"][p]) for rep in reports])    # (runs, episodes)
           for p in LEARNED if all(p in rep["flights"] for rep in reports)}
-  paired = against_rules(each, first(reports[0]["flights"]["rules"]))
+  rules_first = first(reports[0]["flights"]["rules"])
+  paired = against_rules(each, rules_first)
   print("reached a victim first, less the rules' in the same scenes (points; standard error "
         "over the scenes and over the runs):")
   print_table(paired)
@@ -209,11 +210,10 @@ def run():
                comparison=comparison,
                episode_ids=reports[0]["episode_ids"], against_rules=paired,
                crash_actions=crashes,
-               rules_reached_first=first(reports[0]["flights"]["rules"]).astype(int).tolist(),
+               rules_reached_first=rules_first.astype(int).tolist(),
                per_run=[{"workdir": str(w), "rows": r["rows"], "steps_per_s": r["model_steps_per_s"],
-                         "reached_first": {p: first(r["flights"][p]).astype(int).tolist()
-                                           for p in each}}
-                        for w, r in zip(workdirs, reports)])
+                         "reached_first": {p: v[i].astype(int).tolist() for p, v in each.items()}}
+                        for i, (w, r) in enumerate(zip(workdirs, reports))])
   path = write_results(out, f"fly_{split}", rows, extra)
   keys = list(dict.fromkeys(k for r in rows for k in r))
   atomic_write(out / f"fly_{split}.md", ("\n".join(

@@ -224,7 +224,7 @@ class DroneActionNet(nn.Module):
     values = jnp.asarray(clearance, jnp.float32)
     d = values.shape[-1]
     seen = (values[:, -1] < s.memory_range_m) & (values[:, -2] < s.memory_range_m)
-    angle = 2 * np.pi * np.arange(d) / d
+    angle = memory.bearings(d)
     odometry = jnp.asarray(odometry, jnp.float32)
     toward = odometry[:, :1] * np.cos(angle) + odometry[:, 1:2] * np.sin(angle)   # (B, D) m/s
     own = jnp.where(seen, toward * s.frame_dt_s, 0.0)

@@ -91,6 +91,13 @@ def remember(memory: PointMemory, points, valid) -> PointMemory:
                      valid=memory.valid.at[slot].set(valid), count=memory.count + 1)
 
 
+def bearings(directions: int) -> np.ndarray:
+  """(directions,) float64 the headings of a clearance, rad counterclockwise from straight
+  ahead in the heading frame: heading k at 2 pi k / directions (with 4: forward, left,
+  backward, right)."""
+  return 2 * np.pi * np.arange(directions) / directions
+
+
 def clearance(memory: PointMemory, pos, quat, directions: int, radius_m: float, range_m: float):
   """(directions,) float32 how far (m) the drone at `pos` can fly level in each of
   `directions` headings before its tube of `radius_m` meets a remembered point: heading k is
@@ -102,7 +109,7 @@ def clearance(memory: PointMemory, pos, quat, directions: int, radius_m: float, 
   c, s = jnp.cos(yaw), jnp.sin(yaw)
   x = c * rel[:, 0] + s * rel[:, 1]                                    # heading frame
   y = -s * rel[:, 0] + c * rel[:, 1]
-  bearing = 2 * np.pi * np.arange(directions) / directions
+  bearing = bearings(directions)
   cb, sb = np.cos(bearing)[:, None], np.sin(bearing)[:, None]          # (D, 1)
   # per coordinate, not a norm over a coordinate axis: XLA on the CPU fuses it
   along = cb * x[None] + sb * y[None]                                  # (D, P)

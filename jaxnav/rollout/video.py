@@ -14,6 +14,7 @@ from jaxnav import transforms as tf
 from jaxnav.data import episodes, recorder
 from jaxnav.figures import plt
 from jaxnav.files import temporary_name
+from jaxnav.render import memory
 from jaxnav.scene import layout as L
 
 
@@ -32,7 +33,7 @@ def ring_rays(xy: np.ndarray, yaw: float, clear: np.ndarray) -> np.ndarray:
   out to its clearance `clear` (D,) m in each heading, counterclockwise from the drone's
   forward (`render.ring`), at heading `yaw` (rad), the rays apart by rows of NaN."""
   clear = np.asarray(clear, np.float64)
-  angle = yaw + 2 * np.pi * np.arange(clear.size) / clear.size
+  angle = yaw + memory.bearings(clear.size)
   tips = np.asarray(xy, np.float64) + clear[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
   gap = np.full_like(tips, np.nan)
   return np.stack([np.broadcast_to(xy, tips.shape), tips, gap], 1).reshape(-1, 2)
