@@ -43,6 +43,8 @@ _VETO = flags.DEFINE_boolean("veto", None, "Fly the model (alone and over the ru
                              "rules' veto on its clearance: no level move toward scenery nearer "
                              "than expert.backoff_m in its ring's or memory's clearance (default: "
                              "the run's dagger.veto).")
+_WORLDS = flags.DEFINE_integer("worlds", None, "Episodes flown at once (default: the run's "
+                               "data.worlds_per_batch).", lower_bound=1)
 _VIDEO = flags.DEFINE_boolean("video", True, "Also write DIR/fly/<name>.mp4: one episode flown "
                               "by the model beside the expert (one it failed, if any).")
 
@@ -52,7 +54,7 @@ def main(argv):
   from jaxnav.rollout import closed_loop  # pylint: disable=import-outside-toplevel
   closed_loop.fly(_WORKDIR.value, _SPLIT.value, _WHICH.value, _EPISODES.value,
                   video=_VIDEO.value, sensor=_SENSOR.value, rules_prior=_RULES_PRIOR.value,
-                  veto=_VETO.value,
+                  veto=_VETO.value, worlds=_WORLDS.value,
                   progress=distributed.is_writer())
 
 

@@ -507,6 +507,13 @@ def test_fly_flies_what_the_model_predicts_on_its_own_frames(odometry_workdir):
                                    prev[:, None], odometry[:, None])[:, 0]
   np.testing.assert_array_equal(np.asarray(jnp.argmax(logits, -1)), flown)
   assert len(set(flown.tolist())) > 1                    # the check sees the model decide
+  # the same episodes flown one at a time (`worlds`, e.g. a GPU's thousand at once): the same
+  # flights, the rules' and the expert's read from the dataset's flight cache
+  alone = closed_loop.fly(wd, "val", progress=False, worlds=1)
+  assert alone["worlds"] == 1 and report["worlds"] == min(cfg.data.worlds_per_batch, len(ids)) > 1
+  for key, value in report["flights"]["model"].items():
+    np.testing.assert_array_equal(alone["flights"]["model"][key], value, err_msg=key)
+  assert alone["rows"] == report["rows"]
 
 
 def test_unseen_scenes_are_in_no_split():

@@ -2,6 +2,7 @@
 
   python -m jaxnav.benchmark fly --workdir=runs/default/dagger/last,runs/seed1/dagger/last --split=unseen
   python -m jaxnav.benchmark fly --workdir=runs/gpu/dagger/best --split=unseen --episodes=1000
+  python -m jaxnav.benchmark fly --workdir=A,B,C --split=tune --episodes=1000 --worlds=1000   # GPU
 
 Each --workdir is one trained run (one training seed) of the same data config; every run's
 model flies the same episodes of --split ("unseen": scenes no run trained, validated or
@@ -52,6 +53,10 @@ _VETO = flags.DEFINE_boolean("veto", None, "Fly each model (alone and over the r
                              "rules' veto on its clearance: no level move toward scenery nearer "
                              "than expert.backoff_m in its ring's or memory's clearance (default: "
                              "the run's dagger.veto).")
+_WORLDS = flags.DEFINE_integer("worlds", None, "Episodes flown at once (default: each run's "
+                               "data.worlds_per_batch); e.g. 1000 to fly a CPU run's scenes on a "
+                               "GPU in one batch. The flights do not depend on it (checked on the "
+                               "CPU).", lower_bound=1)
 _OVERWRITE = flags.DEFINE_boolean("overwrite", False, "Replace --out's fly_<split> report even "
                                   "when it holds the flights of other runs or options.")
 
@@ -187,7 +192,8 @@ def run():
   reports, theirs = [], None
   for wd in workdirs:
     report = closed_loop.fly(wd, split, _WHICH.value, _EPISODES.value, reference_flights=theirs,
-                             rules_prior=_RULES_PRIOR.value, veto=_VETO.value)
+                             rules_prior=_RULES_PRIOR.value, veto=_VETO.value,
+                             worlds=_WORLDS.value)
     theirs = {k: report["flights"][k] for k in ("rules", "expert")}
     reports.append(report)
   rows = aggregate(reports)

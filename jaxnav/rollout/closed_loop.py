@@ -53,7 +53,8 @@ def report_name(cfg, split: str, ids: np.ndarray, weight: float, veto: bool,
 def fly(workdir, split: str = "test", which: str = "best", episodes: int | None = None,
         progress: bool = True, reference_flights: dict | None = None,
         video: bool = False, sensor: str | None = None,
-        rules_prior: float | None = None, veto: bool | None = None) -> dict:
+        rules_prior: float | None = None, veto: bool | None = None,
+        worlds: int | None = None) -> dict:
   """Flies the model of `workdir`, the rule-based pilot (`jaxnav.expert.rules`: the
   expert's rules on the depth frame alone, and on the frames it remembers where the model
   remembers them, `model.memory_frames`, and the ring's clearance where the run's camera has
@@ -80,12 +81,13 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
   None: the run's `dagger.rules_prior`. veto: the model's rows (alone and over the rules)
   fly with the rules' veto on its clearance (`policies.clearance_veto` at `expert.backoff_m`:
   no level move toward scenery nearer than that, where the model has a ring or a memory);
-  None: the run's `dagger.veto`.
+  None: the run's `dagger.veto`. worlds: how many episodes fly at once (None: the run's
+  `data.worlds_per_batch`; a GPU flies a CPU run's thousand scenes at once).
   """
   model, params, cfg, _ = checkpoint.load_model(workdir, which)
   writable_folder(pathlib.Path(workdir) / "fly")   # before any flight, not after them
   ids = episode_ids(cfg, split, episodes)
-  worlds = min(cfg.data.worlds_per_batch, ids.size)
+  worlds = min(worlds or cfg.data.worlds_per_batch, ids.size)
   env = Env(cfg)
   camera = Camera(env, sensor_config(cfg, sensor))
   weight = cfg.dagger.rules_prior if rules_prior is None else rules_prior
@@ -140,7 +142,7 @@ def fly(workdir, split: str = "test", which: str = "best", episodes: int | None 
                 ring=None if camera.ring is None else dict(pixels=camera.ring.view.width,
                                                            range_m=camera.ring.range_m,
                                                            directions=camera.ring.directions),
-                episode_ids=ids.tolist(), model_flight_seconds=seconds,
+                episode_ids=ids.tolist(), worlds=worlds, model_flight_seconds=seconds,
                 model_steps_per_s=clock["steps_per_s"],
                 failures={k: flights.failures(f, ids)
                           for k, f in (*learned.items(), *refs.items())},
