@@ -148,6 +148,18 @@ for w in sorted(pathlib.Path(sys.argv[1]).glob("*_s*")):
 pathlib.Path(sys.argv[2]).write_text(json.dumps(runs, indent=1))
 PY
       echo "cpu_seeds: $(( $(date +%s) - t0 )) s" | tee -a "$log" ;;
+    fly_tune)  # CPU runs carried under $FT_ROOT/<group>/<run>/checkpoints (a run's checkpoints folder alone), each group flown
+      # over $FT_EPISODES tune scenes in one batch (`benchmark fly --worlds`), the rules and the expert flown once for all groups
+      t0=$(date +%s); root=${FT_ROOT:-runs/carry}; n=${FT_EPISODES:-1000}; mkdir -p /tmp/fly_tune/dataset
+      for g in "$root"/*/; do
+        g=$(basename "$g"); ws=""
+        for r in "$root/$g"/*/; do
+          w=/tmp/fly_tune/${g}_$(basename "$r"); mkdir -p $w && cp -r "$r/checkpoints" $w/ && ln -sfn /tmp/fly_tune/dataset $w/dataset; ws="$ws,$w"
+        done
+        python -m jaxnav.benchmark fly --workdir=${ws#,} --split=tune --episodes=$n --worlds=$n --out=/tmp/fly_tune/out_$g 2>&1 | clean | tail -n 24 | sed "s|^|$g: |" | tee -a "$OUT/fly_tune.log"
+        cp /tmp/fly_tune/out_$g/fly_tune.json "$OUT/$g.json"   # one file a group: the device returns at most 8
+      done
+      echo "fly_tune: $(( $(date +%s) - t0 )) s" | tee -a "$OUT/fly_tune.log" ;;
     expert) python -m jaxnav.benchmark expert --config=configs/default.py --episodes=1000 --worlds=500 --out "$OUT" 2>&1 | grep -v warp | tail -n 6 | tee "$OUT/expert.log" ;;
     experts)  # the pilot as the default dataset flies it, and with the map and turning birds
       map="--config.expert.route_cell_m=0.5 --config.expert.escape_by_room=True"; turn="--config.expert.bird_prediction=turning --config.expert.bird_margin_m=0.3"
